@@ -1,0 +1,18 @@
+# gs-realblur: real blurry frames + 3DGS-rendered sharp counterparts -> a deblurring dataset.
+# `snakemake --cores 2` builds the embedded demo; see README.md.
+from snakemake.utils import min_version
+
+min_version("9.0")
+
+
+configfile: "config/config.yaml"
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/capture.smk"
+
+
+rule all:
+    input:
+        expand("results/scenes/{scene}/frames.parquet", scene=SCENES),
+    default_target: True

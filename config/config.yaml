@@ -1,0 +1,37 @@
+# gs-realblur: the embedded demo (CPU-sized). `snakemake --cores 2` builds it with no data of yours.
+# Every key is checked against workflow/schemas/config.schema.yaml at start-up.
+
+# The scene sheet: one row per capture (scene, sharp, blurry, notes).
+scenes: config/scenes.tsv
+
+# The synthetic demo capture (rule demo_capture), used by scene-sheet rows whose sharp/blurry paths are
+# results/demo/<name>/sharp.mp4 and results/demo/<name>/blurry.mp4.
+demo:
+  seed: 0               # the scene named "demo" uses this seed; other demo names mix their name in
+  width: 320
+  height: 240
+  hfov_deg: 60.0
+  sharp_frames: 60      # gimbal video length
+  blurry_frames: 40     # handheld video length
+  blur_samples: 64      # renders averaged per blurry frame (linear RGB)
+  blur_min_px: 4.0      # blur length of each blurry frame is drawn in [min, max] pixels
+  blur_max_px: 20.0
+  sharp_supersample: 2  # n x n rays per pixel for the sharp video (anti-aliasing)
+  shot_noise: 0.002     # variance per unit linear intensity
+  read_noise: 0.002     # standard deviation, linear
+  fps: 30.0
+  crf: 12               # H.264 quality (lower = better)
+  texture_px_per_m: 80.0   # texel density of the photo textures
+
+# Frame extraction (rule extract).
+extract:
+  downscale: 1.0        # divide both sides by this (area filter)
+  held_out_every: 8     # every n-th kept sharp frame (0, n, 2n, ...) is held out of 3DGS training
+  sharp:
+    stride: 1           # keep every stride-th frame
+    max_frames: null    # then at most this many, evenly spread
+    sharpest_of: 1      # keep the sharpest frame of each window of this many (1 = keep all)
+  blurry:
+    stride: 1
+    max_frames: null
+    sharpest_of: 1

@@ -1,0 +1,35 @@
+# gs-realblur with the GS-RealBlur paper's settings: 4K phone video, full-resolution frames.
+# Use: snakemake --configfile config/paper.yaml --cores N   (fill config/scenes.tsv with your captures)
+# Later stages (3DGS 30k steps, 36 dB gate, MUSIQ >= 63, NAFNet 200k iterations) add their keys here
+# as they land.
+
+scenes: config/scenes.tsv
+
+demo:
+  seed: 0
+  width: 320
+  height: 240
+  hfov_deg: 60.0
+  sharp_frames: 60
+  blurry_frames: 40
+  blur_samples: 121     # GS-Blur's sample count
+  blur_min_px: 4.0
+  blur_max_px: 20.0
+  sharp_supersample: 2
+  shot_noise: 0.002
+  read_noise: 0.002
+  fps: 30.0
+  crf: 12
+  texture_px_per_m: 80.0   # texel density of the photo textures
+
+extract:
+  downscale: 1.0        # the paper keeps 4K frames
+  held_out_every: 8
+  sharp:
+    stride: 5           # 30 fps gimbal video: every 5th frame keeps ample overlap
+    max_frames: 300
+    sharpest_of: 2      # drop the softer frame of each pair (gimbal micro-blur)
+  blurry:
+    stride: 10
+    max_frames: 200
+    sharpest_of: 1

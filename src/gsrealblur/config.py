@@ -1,0 +1,99 @@
+"""Start-up checks of the workflow configuration and the scene sheet.
+
+Both are validated against the JSON schemas in ``workflow/schemas`` (through
+``snakemake.utils.validate``) before any job starts; errors name the file and the key or row.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pandas as pd
+
+DEMO_PATH = re.compile(r"^results/demo/(?P<name>[A-Za-z0-9][A-Za-z0-9_-]*)/(?P<role>sharp|blurry)\.mp4$")
+
+
+class ConfigError(ValueError):
+    """The configuration or the scene sheet is invalid; the message names the file and the key/row."""
+
+
+def _key_path(error) -> str:
+    parts = [str(p) for p in error.absolute_path]
+    return ".".join(parts) if parts else "(top level)"
+
+
+def _describe(error) -> str:
+    """One line for a jsonschema error: the offending key and what is wrong."""
+    if error.validator == "additionalProperties":
+        extra = sorted(set(error.instance) - set(error.schema.get("properties", {})))
+        where = _key_path(error)
+        keys = ", ".join(f"'{k}'" if where == "(top level)" else f"'{where}.{k}'" for k in extra)
+        allowed = ", ".join(sorted(error.schema.get("properties", {})))
+        return f"unknown key {keys} (a typo?); allowed here: {allowed}"
+    if error.validator == "required":
+        return f"key '{_key_path(error)}': {error.message}"
+    return f"key '{_key_path(error)}': {error.message}"
+
+
+def validate_config(config: dict, schema_path: str | Path, config_files: list[str]) -> None:
+    """Validate ``config`` (defaults filled in place by snakemake); raise :class:`ConfigError` naming the key."""
+    import jsonschema
+    import yaml
+
+    schema = yaml.safe_load(Path(schema_path).read_text())
+    validator = jsonschema.Draft202012Validator(schema)
+    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    if errors:
+        lines = "\n  ".join(_describe(e) for e in errors[:10])
+        raise ConfigError(f"invalid configuration ({', '.join(config_files) or 'config'}):\n  {lines}")
+    from snakemake.utils import validate
+
+    validate(config, str(schema_path), set_default=True)
+
+
+def load_scene_sheet(path: str | Path, schema_path: str | Path, workdir: str | Path = ".") -> pd.DataFrame:
+    """Read and check the scene sheet: schema per row, unique names, inputs that exist.
+
+    Paths are relative to ``workdir``. A path of the form ``results/demo/<name>/{sharp,blurry}.mp4`` is
+    the output of rule ``demo_capture`` and need not exist yet.
+    """
+    import jsonschema
+    import yaml
+
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"scene sheet {path} not found; set 'scenes' in the config to your TSV file")
+    try:
+        sheet = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False, comment="#")
+    except Exception as exc:
+        raise ConfigError(f"scene sheet {path}: not a readable TSV file ({exc})") from exc
+    sheet.columns = [c.strip() for c in sheet.columns]
+    missing = [c for c in ("scene", "sharp", "blurry") if c not in sheet.columns]
+    if missing:
+        raise ConfigError(f"scene sheet {path}: columns {missing} missing; the header must be: scene<TAB>sharp<TAB>blurry<TAB>notes")
+    if sheet.empty:
+        raise ConfigError(f"scene sheet {path} has no rows; add one line per capture")
+    schema = yaml.safe_load(Path(schema_path).read_text())
+    validator = jsonschema.Draft202012Validator(schema)
+    problems = []
+    for i, row in sheet.iterrows():
+        record = {k: (v.strip() if isinstance(v, str) else v) for k, v in row.items()}
+        for err in validator.iter_errors(record):
+            problems.append(f"row {i + 2} (scene '{record.get('scene', '')}'): {_describe(err)}")
+    dups = sheet.scene[sheet.scene.duplicated()].unique().tolist()
+    for name in dups:
+        rows = [str(i + 2) for i in sheet.index[sheet.scene == name]]
+        problems.append(f"scene name '{name}' appears on rows {', '.join(rows)}; scene names must be unique")
+    workdir = Path(workdir)
+    for i, row in sheet.iterrows():
+        for role in ("sharp", "blurry"):
+            value = row[role].strip()
+            if not value or DEMO_PATH.match(value):
+                continue
+            if not (workdir / value).exists():
+                problems.append(f"row {i + 2} (scene '{row.scene}'): {role} capture '{value}' does not exist")
+    if problems:
+        raise ConfigError(f"invalid scene sheet {path}:\n  " + "\n  ".join(problems))
+    sheet = sheet.apply(lambda col: col.str.strip())
+    return sheet.set_index("scene", drop=False)

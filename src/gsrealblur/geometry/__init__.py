@@ -1,0 +1,25 @@
+"""Camera model, pose conventions and rotation maps.
+
+Convention (COLMAP's): a pose is world-to-camera, ``x_cam = R @ x_world + t``; quaternions are
+``(w, x, y, z)`` with ``w >= 0``; the camera frame is OpenCV's (x right, y down, z forward).
+"""
+
+from .pose import (
+    camera_center,
+    look_at,
+    project,
+    quat_to_rotmat,
+    rotmat_to_quat,
+    so3_exp,
+    so3_log,
+)
+
+__all__ = [
+    "camera_center",
+    "look_at",
+    "project",
+    "quat_to_rotmat",
+    "rotmat_to_quat",
+    "so3_exp",
+    "so3_log",
+]

@@ -1,0 +1,100 @@
+"""Shared fixtures: paths, a tiny demo capture, helpers to run Snakemake in a scratch copy."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = (ROOT / ".." / "shared" / "data").resolve()
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+
+TINY_DEMO = {
+    "seed": 3, "width": 96, "height": 72, "hfov_deg": 60.0, "sharp_frames": 10, "blurry_frames": 5,
+    "blur_samples": 8, "blur_min_px": 2.0, "blur_max_px": 6.0, "sharp_supersample": 1,
+    "shot_noise": 0.002, "read_noise": 0.002, "fps": 30.0, "crf": 12, "texture_px_per_m": 80.0,
+}
+
+
+def shared_data(name: str) -> Path:
+    path = SHARED_DATA / name
+    if not path.exists():
+        pytest.skip(f"shared test data {path} not present")
+    return path
+
+
+@pytest.fixture(scope="session")
+def tiny_demo(tmp_path_factory) -> Path:
+    """A tiny demo capture (96x72, 10 sharp / 5 blurry frames), rendered once per test session."""
+    from gsrealblur.capture.demo import DemoSettings, make_demo_capture
+
+    out = tmp_path_factory.mktemp("tiny_demo")
+    make_demo_capture(out, DemoSettings.from_config(TINY_DEMO), progress=False)
+    return out
+
+
+def make_workdir(tmp: Path, config_overrides: dict | None = None, scenes: list[tuple[str, str, str]] | None = None) -> Path:
+    """A scratch copy of the workflow (Snakefile, workflow/, config/) with a tiny demo config."""
+    work = tmp / "work"
+    work.mkdir()
+    shutil.copy(ROOT / "Snakefile", work / "Snakefile")
+    shutil.copytree(ROOT / "workflow", work / "workflow", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "config", work / "config")
+    config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    config["demo"] = dict(TINY_DEMO)
+    for key, value in (config_overrides or {}).items():
+        set_key(config, key, value)
+    (work / "config" / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    if scenes is not None:
+        write_sheet(work, scenes)
+    return work
+
+
+def write_sheet(work: Path, scenes: list[tuple[str, str, str]]) -> None:
+    lines = ["scene\tsharp\tblurry\tnotes"] + [f"{s}\t{a}\t{b}\t" for s, a, b in scenes]
+    (work / "config" / "scenes.tsv").write_text("\n".join(lines) + "\n")
+
+
+def set_key(config: dict, dotted: str, value) -> None:
+    node = config
+    *parents, last = dotted.split(".")
+    for p in parents:
+        node = node.setdefault(p, {})
+    node[last] = value
+
+
+def edit_config(work: Path, dotted: str, value) -> None:
+    path = work / "config" / "config.yaml"
+    config = yaml.safe_load(path.read_text())
+    set_key(config, dotted, value)
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+
+
+def run_snakemake(work: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.run([SNAKEMAKE, "--cores", "2", *args], cwd=work, capture_output=True, text=True, env=env)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"snakemake {' '.join(args)} failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
+    return proc
+
+
+def planned_jobs(work: Path, *args: str) -> dict[str, int]:
+    """Rule -> job count that `snakemake -n` would run (empty when nothing to do)."""
+    proc = run_snakemake(work, "-n", *args)
+    out = proc.stdout + proc.stderr
+    if "Job stats:" not in out:
+        return {}
+    table = out.split("Job stats:", 1)[1].splitlines()
+    jobs = {}
+    for line in table[3:]:
+        parts = line.split()
+        if len(parts) != 2 or parts[0] == "total":
+            break
+        jobs[parts[0]] = int(parts[1])
+    return jobs

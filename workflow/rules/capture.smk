@@ -1,0 +1,40 @@
+# Inputs: the synthetic demo capture and frame extraction.
+
+
+rule demo_capture:
+    """Render the embedded demo: a sharp (gimbal) and a blurry (handheld) video of a synthetic room."""
+    output:
+        sharp="results/demo/{demo}/sharp.mp4",
+        blurry="results/demo/{demo}/blurry.mp4",
+        ground_truth="results/demo/{demo}/ground_truth.parquet",
+    params:
+        settings=lambda w: demo_settings(w.demo),
+    log:
+        "results/logs/demo_capture/{demo}.log",
+    threads: 2
+    resources:
+        mem_mb=2000,
+        runtime=30,
+    script:
+        "../scripts/demo_capture.py"
+
+
+rule extract:
+    """Decode both captures of a scene into PNG frames + frames.parquet (sharpness, held-out split)."""
+    input:
+        sharp=lambda w: scene_input(w.scene, "sharp"),
+        blurry=lambda w: scene_input(w.scene, "blurry"),
+    output:
+        frames=directory("results/scenes/{scene}/frames"),
+        table="results/scenes/{scene}/frames.parquet",
+    params:
+        scene="{scene}",
+        settings=stable(config["extract"]),
+    log:
+        "results/logs/extract/{scene}.log",
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=60,
+    script:
+        "../scripts/extract.py"

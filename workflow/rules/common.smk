@@ -1,0 +1,35 @@
+# Start-up checks and helpers shared by all rules. Nothing here reads config inside a job:
+# every setting a rule uses reaches its script through `params:`.
+import json
+
+from gsrealblur.capture.demo import scene_seed
+from gsrealblur.config import DEMO_PATH, ConfigError, load_scene_sheet, validate_config
+
+_CONFIG_FILES = [str(f) for f in workflow.configfiles] or ["config/config.yaml"]
+try:
+    validate_config(config, workflow.source_path("../schemas/config.schema.yaml"), _CONFIG_FILES)
+    SHEET = load_scene_sheet(config["scenes"], workflow.source_path("../schemas/scenes.schema.yaml"))
+except ConfigError as exc:
+    raise WorkflowError(str(exc)) from None
+
+SCENES = SHEET.scene.tolist()
+
+
+wildcard_constraints:
+    scene=r"[A-Za-z0-9][A-Za-z0-9_-]*",
+    demo=r"[A-Za-z0-9][A-Za-z0-9_-]*",
+
+
+def stable(value):
+    """Params in canonical form (sorted keys), so reruns trigger only on real changes."""
+    return json.loads(json.dumps(value, sort_keys=True))
+
+
+def scene_input(scene, role):
+    return SHEET.loc[scene, role]
+
+
+def demo_settings(name):
+    settings = dict(config["demo"])
+    settings["seed"] = scene_seed(config["demo"]["seed"], name)
+    return stable(settings)

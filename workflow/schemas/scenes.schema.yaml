@@ -1,0 +1,20 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: one row of the scene sheet (config/scenes.tsv)
+type: object
+additionalProperties: false
+required: [scene, sharp, blurry]
+properties:
+  scene:
+    type: string
+    pattern: "^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
+    description: scene name (letters, digits, _ and -), used in output paths
+  sharp:
+    type: string
+    minLength: 1
+    description: gimbal (sharp) capture, a video file or a folder of images
+  blurry:
+    type: string
+    minLength: 1
+    description: handheld (blurry) capture, a video file or a folder of images
+  notes:
+    type: [string, "null"]
