@@ -42,7 +42,7 @@ def tiny_demo(tmp_path_factory) -> Path:
 def make_workdir(tmp: Path, config_overrides: dict | None = None, scenes: list[tuple[str, str, str]] | None = None) -> Path:
     """A scratch copy of the workflow (Snakefile, workflow/, config/) with a tiny demo config."""
     work = tmp / "work"
-    work.mkdir()
+    work.mkdir(parents=True)
     shutil.copy(ROOT / "Snakefile", work / "Snakefile")
     shutil.copytree(ROOT / "workflow", work / "workflow", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "config", work / "config")

@@ -69,14 +69,17 @@ GROUND_TRUTH_SCHEMA = pa.schema(
 )
 
 
-def write_table(df: pd.DataFrame, path: str | Path, schema: pa.Schema) -> None:
-    """Write ``df`` as Parquet with exactly ``schema``'s columns and types, atomically."""
+def write_table(df: pd.DataFrame, path: str | Path, schema: pa.Schema) -> pd.DataFrame:
+    """Write ``df`` as Parquet with exactly ``schema``'s columns and types, atomically.
+
+    Returns the table as a reader will see it (schema columns and dtypes)."""
     missing = [f.name for f in schema if f.name not in df.columns]
     if missing:
         raise TableSchemaError(f"cannot write {path}: columns {missing} missing from the table")
     table = pa.Table.from_pandas(df[[f.name for f in schema]], schema=schema, preserve_index=False)
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp)
+    return table.to_pandas()
 
 
 def read_table(path: str | Path, schema: pa.Schema) -> pd.DataFrame:

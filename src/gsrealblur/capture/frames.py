@@ -256,7 +256,7 @@ def extract_scene(scene: str, sharp: str | Path, blurry: str | Path, frames_dir:
         for role in ("sharp", "blurry"):
             if not (table.role == role).any():
                 raise CaptureError(f"scene '{scene}': no {role} frames kept from {sources[role].path}; lower extract.{role}.stride")
-    write_table(table, table_path, FRAMES_SCHEMA)  # after the frames are in place: the table marks completion
+    table = write_table(table, table_path, FRAMES_SCHEMA)  # after the frames are in place: the table marks completion
     n = table.role.value_counts()
     log.info("scene %s: %d sharp (%d held out), %d blurry frames", scene, n.get("sharp", 0), int(table.held_out.sum()), n.get("blurry", 0))
     return table

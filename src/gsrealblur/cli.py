@@ -1,0 +1,67 @@
+"""`gsrealblur <stage> ...`: run one stage by hand, without Snakemake.
+
+Settings come from a config file (default config/config.yaml), validated like the workflow's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+import yaml
+
+
+def _load_config(path: str) -> dict:
+    from .config import validate_config
+
+    config = yaml.safe_load(Path(path).read_text())
+    schema = Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
+    if schema.exists():
+        validate_config(config, schema, [path])
+    return config
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="gsrealblur", description=__doc__)
+    parser.add_argument("--config", default="config/config.yaml", help="config file (default: %(default)s)")
+    sub = parser.add_subparsers(dest="stage", required=True)
+
+    p = sub.add_parser("demo-capture", help="render the synthetic demo capture into a folder")
+    p.add_argument("out", help="output folder (sharp.mp4, blurry.mp4, ground_truth.parquet)")
+    p.add_argument("--seed", type=int, help="override demo.seed")
+
+    p = sub.add_parser("extract", help="extract frames of one scene")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--sharp", required=True, help="sharp capture: video file or image folder")
+    p.add_argument("--blurry", required=True, help="blurry capture: video file or image folder")
+    p.add_argument("--out", required=True, help="scene output folder (frames/ and frames.parquet go here)")
+
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from .capture.frames import CaptureError
+    from .config import ConfigError
+
+    try:
+        config = _load_config(args.config)
+        if args.stage == "demo-capture":
+            from .capture.demo import DemoSettings, make_demo_capture
+
+            settings = dict(config["demo"])
+            if args.seed is not None:
+                settings["seed"] = args.seed
+            make_demo_capture(args.out, DemoSettings.from_config(settings))
+        elif args.stage == "extract":
+            from .capture.frames import ExtractSettings, extract_scene
+
+            out = Path(args.out)
+            extract_scene(args.scene, args.sharp, args.blurry, out / "frames", out / "frames.parquet", ExtractSettings.from_config(config["extract"]))
+    except (CaptureError, ConfigError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

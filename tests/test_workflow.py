@@ -1,0 +1,72 @@
+"""End to end through Snakemake on a tiny demo: build, params discipline, DAG, bad scene isolation."""
+
+import pytest
+
+from conftest import edit_config, make_workdir, planned_jobs, run_snakemake, write_sheet
+
+pytestmark = pytest.mark.slow
+
+# (config key, new value, the rules that must rerun: that stage and everything downstream of it).
+PARAM_CHANGES = [
+    ("extract.held_out_every", 4, {"extract", "all"}),
+    ("extract.sharp.stride", 2, {"extract", "all"}),
+    ("demo.blur_max_px", 7.0, {"demo_capture", "extract", "all"}),
+]
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    work = make_workdir(tmp_path_factory.mktemp("wf"))
+    run_snakemake(work)
+    return work
+
+
+def test_demo_build_outputs(built):
+    import pandas as pd
+
+    frames = pd.read_parquet(built / "results/scenes/demo/frames.parquet")
+    assert set(frames.role) == {"sharp", "blurry"}
+    assert (built / "results/demo/demo/ground_truth.parquet").exists()
+    assert planned_jobs(built) == {}  # finished: nothing left to do
+
+
+@pytest.mark.parametrize("key, value, expected", PARAM_CHANGES)
+def test_changing_one_setting_reruns_exactly_that_stage_and_downstream(built, key, value, expected):
+    import yaml
+
+    path = built / "config" / "config.yaml"
+    original = path.read_text()
+    try:
+        edit_config(built, key, value)
+        assert set(planned_jobs(built)) == expected
+    finally:
+        path.write_text(original)
+    assert planned_jobs(built) == {}
+
+
+def test_dry_run_and_rulegraph(tmp_path):
+    work = make_workdir(tmp_path)
+    assert planned_jobs(work) == {"demo_capture": 1, "extract": 1, "all": 1}
+    graph = run_snakemake(work, "--rulegraph").stdout
+    assert graph.lstrip().startswith("digraph") and "demo_capture" in graph and "extract" in graph
+
+
+def test_a_broken_scene_does_not_stop_the_others(built, tmp_path):
+    bad = built / "broken.mp4"
+    bad.write_bytes(b"not a video at all" * 50)
+    sheet = built / "config" / "scenes.tsv"
+    original = sheet.read_text()
+    demo_frames = built / "results/scenes/demo/frames.parquet"
+    stamp = demo_frames.stat().st_mtime_ns
+    try:
+        write_sheet(built, [("demo", "results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4"), ("broken", "broken.mp4", "results/demo/demo/blurry.mp4")])
+        proc = run_snakemake(built, check=False)
+        out = proc.stdout + proc.stderr
+        assert proc.returncode != 0
+        assert "ERROR extract scene 'broken': broken.mp4: not a readable video" in out
+        assert not (built / "results/scenes/broken/frames.parquet").exists()
+        assert not (built / "results/scenes/broken/frames").exists()
+        assert demo_frames.stat().st_mtime_ns == stamp  # the good scene's outputs are untouched
+    finally:
+        sheet.write_text(original)
+        bad.unlink()
