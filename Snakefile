@@ -10,9 +10,11 @@ configfile: "config/config.yaml"
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/capture.smk"
+include: "workflow/rules/scene.smk"
 
 
 rule all:
     input:
-        expand("results/scenes/{scene}/frames.parquet", scene=SCENES),
+        expand("results/scenes/{scene}/poses_initial.parquet", scene=SCENES),
+        expand("results/scenes/{scene}/pose_accuracy.json", scene=DEMO_SCENES),
     default_target: True

@@ -35,3 +35,32 @@ extract:
     stride: 1
     max_frames: null
     sharpest_of: 1
+
+# Structure-from-motion of the sharp frames (rule reconstruct).
+reconstruct:
+  camera_model: SIMPLE_RADIAL   # one shared camera per video (SIMPLE_RADIAL, OPENCV, PINHOLE, ...)
+  max_num_features: 4096
+  max_image_size: -1            # SIFT on frames downsized to this side (-1: as extracted)
+  matching: auto                # auto | sequential | exhaustive
+  exhaustive_max_frames: 40     # auto: exhaustive matching up to this many frames
+  sequential_overlap: 10
+  quadratic_overlap: true
+  mapper: global                # global (GLOMAP) | incremental
+  fallback_share: 0.95          # global registers less -> try incremental too, keep the better model
+  min_registered_share: 0.8     # the scene fails below this share of sharp frames
+  min_covisible_points: 15      # frames sharing fewer 3D points are not connected
+  seed: 0
+  num_threads: 2
+
+# Localisation of the blurry frames in the fixed sharp model (rule estimate_pose).
+estimate_pose:
+  mode: register                # register into the sharp-only model
+  max_num_features: 4096
+  retrieval_top_k: 6            # sharp frames each blurry frame is matched against
+  ratio: 0.85                   # descriptor ratio test (nearest vs nearest other 3D point)
+  max_error_px: 6.0             # RANSAC threshold
+  min_inliers: 25
+  min_inlier_ratio: 0.2
+  min_registered_share: 0.3     # the scene fails when fewer blurry frames register
+  seed: 0
+  num_threads: 2

@@ -33,3 +33,30 @@ extract:
     stride: 10
     max_frames: 200
     sharpest_of: 1
+
+reconstruct:
+  camera_model: OPENCV          # phone main camera: radial + tangential
+  max_num_features: 8192
+  max_image_size: 3200
+  matching: auto
+  exhaustive_max_frames: 60
+  sequential_overlap: 15
+  quadratic_overlap: true
+  mapper: global
+  fallback_share: 0.95
+  min_registered_share: 0.8
+  min_covisible_points: 15
+  seed: 0
+  num_threads: 16
+
+estimate_pose:
+  mode: register
+  max_num_features: 8192
+  retrieval_top_k: 8
+  ratio: 0.85
+  max_error_px: 8.0
+  min_inliers: 40
+  min_inlier_ratio: 0.2
+  min_registered_share: 0.3
+  seed: 0
+  num_threads: 16

@@ -12,7 +12,15 @@ import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = (ROOT / ".." / "shared" / "data").resolve()
+def _find_shared_data() -> Path:
+    """../shared/data beside the checkout; $GSREALBLUR_SHARED_DATA or /work/shared/data for a clone elsewhere."""
+    for candidate in (os.environ.get("GSREALBLUR_SHARED_DATA"), ROOT / ".." / "shared" / "data", "/work/shared/data"):
+        if candidate and Path(candidate).is_dir():
+            return Path(candidate).resolve()
+    return (ROOT / ".." / "shared" / "data").resolve()
+
+
+SHARED_DATA = _find_shared_data()
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 
 TINY_DEMO = {

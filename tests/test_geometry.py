@@ -51,3 +51,38 @@ def test_look_at_is_a_proper_rotation():
     np.testing.assert_allclose(rot, np.eye(3), atol=1e-12)  # looking along +z with -y up: identity
     rot, _ = look_at(np.array([0.3, 0.2, 0]), np.array([-1.0, 0.5, 3]))
     assert np.linalg.det(rot) == pytest.approx(1.0)
+
+
+def test_umeyama_recovers_a_known_similarity_and_pose_transform():
+    from gsrealblur.geometry import Sim3, rotation_error_deg, umeyama
+
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(20, 3))
+    true = Sim3(2.5, so3_exp(np.array([0.3, -1.0, 0.5])), np.array([1.0, -2.0, 0.5]))
+    est = umeyama(pts, true.apply(pts))
+    assert est.scale == pytest.approx(2.5)
+    np.testing.assert_allclose(est.rotation, true.rotation, atol=1e-10)
+    np.testing.assert_allclose(est.translation, true.translation, atol=1e-10)
+    # a camera in frame A, moved into frame B, still sees the (moved) points at the same pixels
+    rot, t = look_at(np.array([0.0, 0, -5]), np.zeros(3))
+    rot_b, t_b = true.transform_pose(rot, t)
+    uv_a, _ = project(pts, rot, t, 100, 100, 50, 50)
+    uv_b, _ = project(true.apply(pts), rot_b, t_b, 100, 100, 50, 50)
+    np.testing.assert_allclose(uv_a, uv_b, atol=1e-9)
+    assert rotation_error_deg(so3_exp(np.array([0, 0, np.radians(3.0)])), np.eye(3)) == pytest.approx(3.0)
+
+
+def test_align_trajectory_recovers_similarity_from_a_straight_path():
+    """A straight camera path leaves Umeyama's rotation about the path free; orientations fix it."""
+    from gsrealblur.geometry import Sim3, align_trajectory, camera_center
+
+    true = Sim3(0.7, so3_exp(np.array([0.2, 0.4, -0.1])), np.array([3.0, 0.0, -1.0]))
+    rots, centres, rots_b, centres_b = [], [], [], []
+    for x in np.linspace(-1, 1, 15):
+        rot, t = look_at(np.array([x, 0.0, 0.0]), np.array([0.5 * x, 0.2, 5.0]))
+        rb, tb = true.transform_pose(rot, t)
+        rots.append(rot), centres.append(camera_center(rot, t)), rots_b.append(rb), centres_b.append(camera_center(rb, tb))
+    est = align_trajectory(np.array(centres), np.array(centres_b), np.array(rots), np.array(rots_b))
+    assert est.scale == pytest.approx(0.7)
+    np.testing.assert_allclose(est.rotation, true.rotation, atol=1e-10)
+    np.testing.assert_allclose(est.translation, true.translation, atol=1e-10)

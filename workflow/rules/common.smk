@@ -33,3 +33,12 @@ def demo_settings(name):
     settings = dict(config["demo"])
     settings["seed"] = scene_seed(config["demo"]["seed"], name)
     return stable(settings)
+
+
+def demo_ground_truth(scene):
+    """Ground truth of a scene whose captures are the demo's (rule demo_capture), else no input."""
+    match = DEMO_PATH.match(SHEET.loc[scene, "sharp"])
+    return f"results/demo/{match['name']}/ground_truth.parquet" if match else []
+
+
+DEMO_SCENES = [s for s in SCENES if demo_ground_truth(s)]

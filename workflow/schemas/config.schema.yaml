@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: gs-realblur workflow configuration
 type: object
 additionalProperties: false
-required: [scenes, demo, extract]
+required: [scenes, demo, extract, reconstruct, estimate_pose]
 properties:
   scenes:
     type: string
@@ -35,6 +35,37 @@ properties:
       held_out_every: {type: integer, minimum: 0}
       sharp: {$ref: "#/$defs/role"}
       blurry: {$ref: "#/$defs/role"}
+  reconstruct:
+    type: object
+    additionalProperties: false
+    properties:
+      camera_model: {enum: [SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, FULL_OPENCV, OPENCV_FISHEYE, SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE]}
+      max_num_features: {type: integer, minimum: 64}
+      max_image_size: {type: integer, minimum: -1}
+      matching: {enum: [auto, sequential, exhaustive]}
+      exhaustive_max_frames: {type: integer, minimum: 0}
+      sequential_overlap: {type: integer, minimum: 1}
+      quadratic_overlap: {type: boolean}
+      mapper: {enum: [global, incremental]}
+      fallback_share: {type: number, minimum: 0, maximum: 1}
+      min_registered_share: {type: number, minimum: 0, maximum: 1}
+      min_covisible_points: {type: integer, minimum: 1}
+      seed: {type: integer, minimum: 0}
+      num_threads: {type: integer, minimum: 1}
+  estimate_pose:
+    type: object
+    additionalProperties: false
+    properties:
+      mode: {enum: [register]}
+      max_num_features: {type: integer, minimum: 64}
+      retrieval_top_k: {type: integer, minimum: 1}
+      ratio: {type: number, exclusiveMinimum: 0, maximum: 1}
+      max_error_px: {type: number, exclusiveMinimum: 0}
+      min_inliers: {type: integer, minimum: 4}
+      min_inlier_ratio: {type: number, minimum: 0, maximum: 1}
+      min_registered_share: {type: number, minimum: 0, maximum: 1}
+      seed: {type: integer, minimum: 0}
+      num_threads: {type: integer, minimum: 1}
 $defs:
   role:
     type: object

@@ -23,3 +23,7 @@ __all__ = [
     "so3_exp",
     "so3_log",
 ]
+
+from .align import Sim3, align_trajectory, mean_spacing, rotation_error_deg, umeyama  # noqa: E402
+
+__all__ += ["Sim3", "align_trajectory", "mean_spacing", "rotation_error_deg", "umeyama"]

@@ -1,0 +1,1 @@
+"""Analyses: pose accuracy against ground truth, blur statistics, pose benchmark, plots."""

@@ -1,0 +1,223 @@
+"""Register blurry frames into the fixed sharp model (estimate_pose).
+
+The sharp model is only read: its poses, camera and 3D points never change. For each blurry frame:
+SIFT keypoints (same shared camera), 2D-3D matches against the descriptors of the 3D points' observations
+in the sharp frames that see the most of this frame (retrieval by nearest-descriptor votes over all sharp
+observations), a ratio test against the nearest *other* 3D point, then LO-RANSAC absolute pose with
+non-linear refinement (intrinsics fixed). Registered frames are undistorted to the model's PINHOLE
+camera for the later stages.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+import torch
+
+from ..io import atomic_dir, write_table
+from .model import NAN_POSE, POSES_INITIAL_SCHEMA, pose_of
+from .reconstruct import SfMSettings, extract_sift
+
+log = logging.getLogger(__name__)
+
+
+class RegistrationError(RuntimeError):
+    """Too few blurry frames of a scene registered; the message names the scene."""
+
+
+@dataclass(frozen=True)
+class RegisterSettings:
+    """Config key ``estimate_pose``."""
+
+    mode: str = "register"  # register (into the sharp-only model) | joint (not built yet)
+    max_num_features: int = 4096
+    retrieval_top_k: int = 6  # sharp frames to match each blurry frame against
+    ratio: float = 0.85  # nearest / nearest-other-3D-point descriptor distance
+    max_error_px: float = 6.0  # RANSAC reprojection threshold (blurred keypoints are less precise)
+    min_inliers: int = 25
+    min_inlier_ratio: float = 0.2
+    min_registered_share: float = 0.3  # the scene fails when fewer blurry frames register
+    seed: int = 0
+    num_threads: int = 2
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "RegisterSettings":
+        unknown = set(cfg) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise KeyError(f"unknown estimate_pose settings {sorted(unknown)}")
+        return cls(**cfg)
+
+
+def _normalised(desc: np.ndarray) -> torch.Tensor:
+    d = torch.from_numpy(np.asarray(desc, dtype=np.float32))
+    return d / d.norm(dim=1, keepdim=True).clamp(min=1e-6)
+
+
+@dataclass
+class ObservationBank:
+    """Descriptors of every observation of a 3D point in the registered sharp frames."""
+
+    descriptors: torch.Tensor  # (M, 128) L2-normalised
+    point3D_ids: np.ndarray  # (M,)
+    image_ids: np.ndarray  # (M,)
+    xyz: dict[int, np.ndarray]
+    names: dict[int, str]
+
+    @classmethod
+    def build(cls, rec: pycolmap.Reconstruction, database: Path) -> "ObservationBank":
+        db = pycolmap.Database.open(str(database))
+        descs, pids, iids = [], [], []
+        try:
+            for image_id in sorted(rec.reg_image_ids()):
+                image = rec.images[image_id]
+                db_image = db.read_image_with_name(image.name)
+                desc = np.asarray(db.read_descriptors(db_image.image_id).data)
+                for idx, p2d in enumerate(image.points2D):
+                    if p2d.has_point3D():
+                        descs.append(desc[idx])
+                        pids.append(p2d.point3D_id)
+                        iids.append(image_id)
+        finally:
+            db.close()
+        if not descs:
+            raise RegistrationError("the sharp model has no 3D points with descriptors")
+        return cls(
+            _normalised(np.stack(descs)), np.asarray(pids), np.asarray(iids),
+            {pid: p.xyz for pid, p in rec.points3D.items()}, {i: rec.images[i].name for i in rec.reg_image_ids()},
+        )
+
+
+def match_to_model(query: torch.Tensor, bank: ObservationBank, settings: RegisterSettings, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """2D-3D matches of a frame's descriptors: (query indices, 3D point ids, retrieved image ids)."""
+    # Retrieval: each query descriptor votes for the image of its nearest observation.
+    votes = np.zeros(int(bank.image_ids.max()) + 1, dtype=np.int64)
+    for s in range(0, len(query), chunk):
+        nearest = (query[s : s + chunk] @ bank.descriptors.T).argmax(dim=1).numpy()
+        np.add.at(votes, bank.image_ids[nearest], 1)
+    retrieved = [int(i) for i in np.argsort(-votes)[: settings.retrieval_top_k] if votes[i] > 0]
+    sel = np.flatnonzero(np.isin(bank.image_ids, retrieved))
+    local = bank.descriptors[sel]
+    local_pids = bank.point3D_ids[sel]
+    k = min(8, len(sel))
+    q_idx, p_ids, dists = [], [], []
+    for s in range(0, len(query), chunk):
+        sims, nn = (query[s : s + chunk] @ local.T).topk(k, dim=1)
+        dist = torch.sqrt((2 - 2 * sims).clamp(min=0)).numpy()
+        pid_nn = local_pids[nn.numpy()]
+        for r in range(len(dist)):
+            other = np.flatnonzero(pid_nn[r] != pid_nn[r, 0])
+            if other.size and dist[r, 0] > settings.ratio * dist[r, other[0]]:
+                continue
+            q_idx.append(s + r)
+            p_ids.append(pid_nn[r, 0])
+            dists.append(dist[r, 0])
+    if not q_idx:
+        return np.zeros(0, int), np.zeros(0, int), retrieved
+    # one 2D feature per 3D point: keep the closest
+    order = np.argsort(dists)
+    q_idx, p_ids = np.asarray(q_idx)[order], np.asarray(p_ids)[order]
+    _, first = np.unique(p_ids, return_index=True)
+    return q_idx[first], p_ids[first], retrieved
+
+
+def estimate_scene_poses(
+    scene: str, frames: pd.DataFrame, sfm_dir: str | Path, poses_path: str | Path, undistorted_dir: str | Path, settings: RegisterSettings,
+) -> pd.DataFrame:
+    """Register every blurry frame of ``frames`` into the model in ``sfm_dir``; write poses_initial.parquet."""
+    if settings.mode != "register":
+        raise NotImplementedError(f"estimate_pose.mode {settings.mode!r} is not available yet; use 'register'")
+    sfm_dir, undistorted_dir = Path(sfm_dir), Path(undistorted_dir)
+    rec = pycolmap.Reconstruction(str(sfm_dir / "sparse"))
+    (cam_id, camera), = rec.cameras.items()
+    blurry = frames[frames.role == "blurry"].sort_values("index")
+    image_dir = Path(blurry.path.iloc[0]).parent
+    names = [Path(p).name for p in blurry.path]
+    t0 = time.perf_counter()
+    bank = ObservationBank.build(rec, sfm_dir / "database.db")
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.ransac.max_error = settings.max_error_px
+    est.ransac.random_seed = settings.seed
+    est.ransac.min_inlier_ratio = 0.05
+    refine = pycolmap.AbsolutePoseRefinementOptions()
+    refine.refine_focal_length = False
+    refine.refine_extra_params = False
+    rows = []
+    with atomic_dir(undistorted_dir) as out_dir:
+        query_db = out_dir / ".blurry_features.db"
+        feat = SfMSettings(camera_model=camera.model_name, max_num_features=settings.max_num_features, num_threads=settings.num_threads)
+        extract_sift(query_db, image_dir, names, feat, camera_params=camera.params_to_string())
+        db = pycolmap.Database.open(str(query_db))
+        undistort_opts = pycolmap.UndistortCameraOptions()
+        try:
+            for (_, frame), name in zip(blurry.iterrows(), names):
+                row = {"scene": scene, "index": int(frame["index"]), "name": name, "num_keypoints": 0, "num_matches": 0,
+                       "num_inliers": 0, "inlier_ratio": 0.0, "reprojection_error": float("nan"), "retrieved": "", "undistorted_path": ""}
+                reason = ""
+                image = db.read_image_with_name(name)
+                kps = np.asarray(db.read_keypoints(image.image_id))
+                row["num_keypoints"] = len(kps)
+                pose = None
+                if len(kps) < settings.min_inliers:
+                    reason = f"too few features ({len(kps)}): frame too blurry or textureless"
+                else:
+                    desc = _normalised(np.asarray(db.read_descriptors(image.image_id).data))
+                    q_idx, pids, retrieved = match_to_model(desc, bank, settings)
+                    row["retrieved"] = " ".join(bank.names[i] for i in retrieved)
+                    row["num_matches"] = len(q_idx)
+                    if len(q_idx) < settings.min_inliers:
+                        reason = f"too few 2D-3D matches ({len(q_idx)} < {settings.min_inliers}): frame does not look like the sharp capture"
+                    else:
+                        pts2d = kps[q_idx, :2].astype(np.float64)
+                        pts3d = np.stack([bank.xyz[p] for p in pids]).astype(np.float64)
+                        result = pycolmap.estimate_and_refine_absolute_pose(pts2d, pts3d, camera, est, refine)
+                        if result is None:
+                            reason = "absolute pose RANSAC found no pose"
+                        else:
+                            mask = np.asarray(result["inlier_mask"], dtype=bool)
+                            n_in = int(mask.sum())
+                            ratio = n_in / len(q_idx)
+                            mat = np.asarray(result["cam_from_world"].matrix())
+                            cam_pts = pts3d[mask] @ mat[:, :3].T + mat[:, 3]
+                            proj = np.asarray(camera.img_from_cam(cam_pts))
+                            err = float(np.linalg.norm(proj - pts2d[mask], axis=1).mean())
+                            row.update(num_inliers=n_in, inlier_ratio=ratio, reprojection_error=err)
+                            if n_in < settings.min_inliers:
+                                reason = f"too few pose inliers ({n_in} < {settings.min_inliers})"
+                            elif ratio < settings.min_inlier_ratio:
+                                reason = f"inlier ratio {ratio:.2f} < {settings.min_inlier_ratio}: ambiguous matches"
+                            else:
+                                pose = result["cam_from_world"]
+                if pose is None:
+                    row.update(status="failed", reason=reason, **NAN_POSE)
+                else:
+                    row.update(status="registered", reason="", **pose_of(pose))
+                    bitmap = pycolmap.Bitmap.read(str(frame.path), True)
+                    und, _ = pycolmap.undistort_image(undistort_opts, bitmap, camera)
+                    target = out_dir / name
+                    und.write(str(target))
+                    row["undistorted_path"] = str(undistorted_dir / name)
+                rows.append(row)
+                log.info("blurry %s: %s %s (%d matches, %d inliers)", name, row["status"], reason, row["num_matches"], row["num_inliers"])
+        finally:
+            db.close()
+            query_db.unlink(missing_ok=True)
+        table = pd.DataFrame(rows)
+        n_ok = int((table.status == "registered").sum())
+        share = n_ok / max(1, len(table))
+        if share < settings.min_registered_share:
+            reasons = table.loc[table.status != "registered", "reason"].value_counts().head(3)
+            raise RegistrationError(
+                f"scene '{scene}': only {n_ok}/{len(table)} blurry frames registered ({100 * share:.0f}% < "
+                f"estimate_pose.min_registered_share = {100 * settings.min_registered_share:.0f}%); most common reasons: "
+                + "; ".join(f"{r} ({n})" for r, n in reasons.items())
+                + ". Check that both videos show the same scene and that the handheld path stays inside the gimbal path"
+            )
+    table = write_table(table, poses_path, POSES_INITIAL_SCHEMA)
+    log.info("scene %s: %d/%d blurry frames registered in %.1f s", scene, n_ok, len(table), time.perf_counter() - t0)
+    return table

@@ -1,0 +1,66 @@
+# Per-scene geometry: SfM of the sharp frames, localisation of the blurry frames, accuracy vs ground truth.
+
+
+rule reconstruct:
+    """SIFT + matching + GLOMAP (incremental fallback) on the sharp frames; undistort to PINHOLE."""
+    input:
+        frames="results/scenes/{scene}/frames.parquet",
+    output:
+        sfm=directory("results/scenes/{scene}/sfm"),
+        cameras="results/scenes/{scene}/cameras.parquet",
+        poses="results/scenes/{scene}/sharp_poses.parquet",
+    params:
+        scene="{scene}",
+        settings=stable(config["reconstruct"]),
+    log:
+        "results/logs/reconstruct/{scene}.log",
+    threads: config["reconstruct"]["num_threads"]
+    resources:
+        mem_mb=8000,
+        runtime=120,
+    script:
+        "../scripts/reconstruct.py"
+
+
+rule estimate_pose:
+    """Register every blurry frame into the fixed sharp model (2D-3D matches + absolute pose)."""
+    input:
+        frames="results/scenes/{scene}/frames.parquet",
+        sfm="results/scenes/{scene}/sfm",
+    output:
+        poses="results/scenes/{scene}/poses_initial.parquet",
+        undistorted=directory("results/scenes/{scene}/blurry_undistorted"),
+    params:
+        scene="{scene}",
+        settings=stable(config["estimate_pose"]),
+    log:
+        "results/logs/estimate_pose/{scene}.log",
+    threads: config["estimate_pose"]["num_threads"]
+    resources:
+        mem_mb=8000,
+        runtime=120,
+    script:
+        "../scripts/estimate_pose.py"
+
+
+rule pose_accuracy:
+    """Sharp and initial blurry pose errors against the ground truth of a synthetic (demo) scene."""
+    input:
+        ground_truth=lambda w: demo_ground_truth(w.scene),
+        frames="results/scenes/{scene}/frames.parquet",
+        sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
+        blurry_poses="results/scenes/{scene}/poses_initial.parquet",
+    output:
+        metrics="results/scenes/{scene}/pose_accuracy.json",
+        table="results/scenes/{scene}/pose_errors.parquet",
+        markdown="results/scenes/{scene}/pose_accuracy.md",
+    params:
+        scene="{scene}",
+    log:
+        "results/logs/pose_accuracy/{scene}.log",
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=10,
+    script:
+        "../scripts/pose_accuracy.py"
