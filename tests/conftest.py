@@ -29,6 +29,12 @@ TINY_DEMO = {
     "shot_noise": 0.002, "read_noise": 0.002, "fps": 30.0, "crf": 12, "texture_px_per_m": 80.0,
 }
 
+# Small enough for seconds, large enough that SfM reconstructs it (used by the SfM and workflow tests).
+SMALL_DEMO = {
+    **TINY_DEMO, "seed": 1, "width": 192, "height": 144, "sharp_frames": 24, "blurry_frames": 8,
+    "blur_samples": 24, "blur_min_px": 3.0, "blur_max_px": 10.0, "sharp_supersample": 2,
+}
+
 
 def shared_data(name: str) -> Path:
     path = SHARED_DATA / name
@@ -55,7 +61,7 @@ def make_workdir(tmp: Path, config_overrides: dict | None = None, scenes: list[t
     shutil.copytree(ROOT / "workflow", work / "workflow", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "config", work / "config")
     config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-    config["demo"] = dict(TINY_DEMO)
+    config["demo"] = dict(SMALL_DEMO)
     for key, value in (config_overrides or {}).items():
         set_key(config, key, value)
     (work / "config" / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))

@@ -7,10 +7,15 @@ from conftest import edit_config, make_workdir, planned_jobs, run_snakemake, wri
 pytestmark = pytest.mark.slow
 
 # (config key, new value, the rules that must rerun: that stage and everything downstream of it).
+POSE = {"estimate_pose", "pose_accuracy", "all"}
+SCENE = {"reconstruct"} | POSE
 PARAM_CHANGES = [
-    ("extract.held_out_every", 4, {"extract", "all"}),
-    ("extract.sharp.stride", 2, {"extract", "all"}),
-    ("demo.blur_max_px", 7.0, {"demo_capture", "extract", "all"}),
+    ("estimate_pose.ratio", 0.8, POSE),
+    ("reconstruct.sequential_overlap", 5, SCENE),
+    ("reconstruct.mapper", "incremental", SCENE),
+    ("extract.held_out_every", 4, {"extract"} | SCENE),
+    ("extract.sharp.stride", 2, {"extract"} | SCENE),
+    ("demo.blur_max_px", 7.0, {"demo_capture", "extract"} | SCENE),
 ]
 
 
@@ -24,9 +29,14 @@ def built(tmp_path_factory):
 def test_demo_build_outputs(built):
     import pandas as pd
 
+    import json
+
     frames = pd.read_parquet(built / "results/scenes/demo/frames.parquet")
     assert set(frames.role) == {"sharp", "blurry"}
     assert (built / "results/demo/demo/ground_truth.parquet").exists()
+    metrics = json.loads((built / "results/scenes/demo/pose_accuracy.json").read_text())
+    assert metrics["sharp"]["registered"] == metrics["sharp"]["total"]
+    assert metrics["blurry_initial"]["share"] >= 0.95
     assert planned_jobs(built) == {}  # finished: nothing left to do
 
 
@@ -46,7 +56,7 @@ def test_changing_one_setting_reruns_exactly_that_stage_and_downstream(built, ke
 
 def test_dry_run_and_rulegraph(tmp_path):
     work = make_workdir(tmp_path)
-    assert planned_jobs(work) == {"demo_capture": 1, "extract": 1, "all": 1}
+    assert planned_jobs(work) == {"demo_capture": 1, "extract": 1, "reconstruct": 1, "estimate_pose": 1, "pose_accuracy": 1, "all": 1}
     graph = run_snakemake(work, "--rulegraph").stdout
     assert graph.lstrip().startswith("digraph") and "demo_capture" in graph and "extract" in graph
 

@@ -1,0 +1,183 @@
+"""Reconstruction of the sharp frames and registration of the blurry frames (pycolmap)."""
+
+import hashlib
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pycolmap
+import pytest
+
+from conftest import SMALL_DEMO, shared_data
+from gsrealblur.analysis.pose_accuracy import pose_accuracy
+from gsrealblur.capture.demo import DemoSettings, make_demo_capture
+from gsrealblur.capture.frames import ExtractSettings, extract_scene
+from gsrealblur.io import read_table
+from gsrealblur.sfm import reconstruct as recon
+from gsrealblur.sfm.model import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA
+from gsrealblur.sfm.reconstruct import SfMError, SfMSettings, covisibility_components, keep_largest_component, reconstruct_scene
+from gsrealblur.sfm.register import RegisterSettings, RegistrationError, estimate_scene_poses
+
+pytestmark = pytest.mark.slow
+
+
+def digest_dir(folder: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(p.name.encode() + p.read_bytes())
+    return h.hexdigest()
+
+
+def run_reconstruct(root: Path, name: str, frames: pd.DataFrame, **settings) -> dict:
+    return reconstruct_scene(name, frames, root / "sfm", root / "cameras.parquet", root / "sharp_poses.parquet", SfMSettings(**settings))
+
+
+@pytest.fixture(scope="module")
+def demo_scene(tmp_path_factory):
+    """The small demo through extract -> reconstruct -> estimate_pose, with model digests around registration."""
+    root = tmp_path_factory.mktemp("sfm_demo")
+    gt = make_demo_capture(root / "capture", DemoSettings.from_config(SMALL_DEMO), progress=False)
+    frames = extract_scene("demo", root / "capture/sharp.mp4", root / "capture/blurry.mp4", root / "frames", root / "frames.parquet", ExtractSettings(), progress=False)
+    summary = run_reconstruct(root, "demo", frames)
+    before = digest_dir(root / "sfm" / "sparse"), digest_dir(root / "sfm" / "undistorted" / "sparse")
+    poses = estimate_scene_poses("demo", frames, root / "sfm", root / "poses_initial.parquet", root / "blurry_undistorted", RegisterSettings())
+    after = digest_dir(root / "sfm" / "sparse"), digest_dir(root / "sfm" / "undistorted" / "sparse")
+    return {"root": root, "gt": gt, "frames": frames, "summary": summary, "poses": poses, "digests": (before, after)}
+
+
+def test_demo_reconstruction_recovers_ground_truth_poses(demo_scene):
+    root = demo_scene["root"]
+    sharp = read_table(root / "sharp_poses.parquet", SHARP_POSES_SCHEMA)
+    assert sharp.registered.all() and len(sharp) == SMALL_DEMO["sharp_frames"]
+    assert demo_scene["summary"]["mapper"] == "global"
+    metrics, errors = pose_accuracy(demo_scene["gt"], demo_scene["frames"], sharp, demo_scene["poses"])
+    assert metrics["sharp"]["rotation_deg_median"] < 0.15
+    assert metrics["sharp"]["translation_spacing_median"] < 0.3
+    assert metrics["blurry_initial"]["share"] >= 0.95
+    assert metrics["blurry_initial"]["rotation_deg_median"] < 1.0
+    # the pose columns really are world-to-camera: a 3D point of the model reprojects onto its keypoint
+    rec = pycolmap.Reconstruction(str(root / "sfm" / "sparse"))
+    assert rec.compute_mean_reprojection_error() < 1.0
+
+
+def test_undistorted_pinhole_camera_and_frames(demo_scene):
+    root = demo_scene["root"]
+    cams = read_table(root / "cameras.parquet", CAMERAS_SCHEMA)
+    assert len(cams) == 1 and cams.model.iloc[0] == "PINHOLE" and cams.source_model.iloc[0] == "SIMPLE_RADIAL"
+    fx_true = SMALL_DEMO["width"] / 2 / np.tan(np.radians(SMALL_DEMO["hfov_deg"]) / 2)
+    assert cams.fx.iloc[0] == pytest.approx(fx_true, rel=0.03)
+    und = pycolmap.Reconstruction(str(root / "sfm" / "undistorted" / "sparse"))
+    assert all(c.model_name == "PINHOLE" for c in und.cameras.values())
+    w, h = int(cams.width.iloc[0]), int(cams.height.iloc[0])
+    sharp_img = cv2.imread(str(root / "sfm" / "undistorted" / "images" / "000001.png"))
+    assert sharp_img.shape[:2] == (h, w)
+    poses = demo_scene["poses"]
+    for p in poses[poses.status == "registered"].undistorted_path:
+        assert Path(p).exists() and cv2.imread(p).shape[:2] == (h, w)
+
+
+def test_registration_leaves_the_sharp_model_bit_identical(demo_scene):
+    before, after = demo_scene["digests"]
+    assert before == after
+
+
+def test_poses_initial_lists_every_blurry_frame(demo_scene):
+    poses = read_table(demo_scene["root"] / "poses_initial.parquet", POSES_INITIAL_SCHEMA)
+    assert poses["index"].tolist() == list(range(SMALL_DEMO["blurry_frames"]))
+    ok = poses[poses.status == "registered"]
+    assert (ok.num_inliers >= 25).all() and (ok.reprojection_error < 6).all() and (ok.reason == "").all()
+    assert np.allclose(np.linalg.norm(ok[["qw", "qx", "qy", "qz"]].to_numpy(), axis=1), 1.0)
+
+
+def test_blurry_frames_of_another_scene_fail_with_reasons(demo_scene, tmp_path):
+    """Frames of a different (real) scene: each recorded as failed with a reason; the scene error names the scene."""
+    frames = demo_scene["frames"]
+    other = tmp_path / "other"
+    other.mkdir()
+    w, h = SMALL_DEMO["width"], SMALL_DEMO["height"]
+    for i, f in enumerate(sorted(shared_data("et").glob("*.jpg"))[:5]):
+        cv2.imwrite(str(other / f"{i:06d}.png"), cv2.resize(cv2.imread(str(f)), (w, h), interpolation=cv2.INTER_AREA))
+    blurry = frames[frames.role == "blurry"].head(5).copy()
+    blurry["path"] = [str(other / f"{i:06d}.png") for i in range(5)]
+    mixed = pd.concat([frames[frames.role == "sharp"], blurry])
+    root = demo_scene["root"]
+    with pytest.raises(RegistrationError, match=r"scene 'demo': only 0/5 blurry frames registered"):
+        estimate_scene_poses("demo", mixed, root / "sfm", tmp_path / "p.parquet", tmp_path / "u", RegisterSettings())
+    table = estimate_scene_poses("demo", mixed, root / "sfm", tmp_path / "p.parquet", tmp_path / "u", RegisterSettings(min_registered_share=0.0))
+    assert (table.status == "failed").all() and table.reason.str.len().gt(0).all()
+
+
+def test_too_few_and_textureless_frames_give_scene_errors(tmp_path):
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(6):
+        cv2.imwrite(str(flat / f"{i:02d}.png"), np.full((120, 160, 3), 128, np.uint8) + rng.integers(0, 2, (120, 160, 3), dtype=np.uint8))
+    frames = extract_scene("flat", flat, flat, tmp_path / "f", tmp_path / "f.parquet", ExtractSettings(), progress=False)
+    with pytest.raises(SfMError, match=r"scene 'flat': .*(no model|registers 0/6)"):
+        run_reconstruct(tmp_path / "a", "flat", frames)
+    with pytest.raises(SfMError, match=r"scene 'few': only 2 sharp frames"):
+        run_reconstruct(tmp_path / "b", "few", frames[frames["index"].isin([0, 1]) | (frames.role == "blurry")])
+    assert not (tmp_path / "a" / "sfm").exists()  # nothing half-written
+
+
+@pytest.mark.parametrize("name, folder, downscale, min_registered, matching", [
+    ("kermit", "kermit", 1.0, 10, "auto"), ("et", "et", 1.0, 9, "auto"), ("lund", "lund/images", 1.5, 25, "sequential"),
+])
+def test_real_photographs(tmp_path, name, folder, downscale, min_registered, matching):
+    path = shared_data(folder)
+    frames = extract_scene(name, path, path, tmp_path / "frames", tmp_path / "frames.parquet", ExtractSettings(downscale=downscale), progress=False)
+    summary = run_reconstruct(tmp_path, name, frames, matching=matching)
+    assert summary["registered"] >= min_registered
+    assert summary["registered"] >= 0.9 * summary["frames"]
+    assert summary["mean_reprojection_error_px"] < 1.5
+    if name == "lund":  # the walk goes straight, then turns after frame 20
+        poses = read_table(tmp_path / "sharp_poses.parquet", SHARP_POSES_SCHEMA).dropna()
+        from gsrealblur.geometry import quat_to_rotmat
+        dirs = [quat_to_rotmat(q)[2] for q in poses[["qw", "qx", "qy", "qz"]].to_numpy()]
+        first, last = dirs[0], dirs[-1]
+        straight = np.degrees(np.arccos(np.clip(np.dot(dirs[0], dirs[min(15, len(dirs) - 1)]), -1, 1)))
+        turn = np.degrees(np.arccos(np.clip(np.dot(first, last), -1, 1)))
+        assert turn > straight + 20
+
+
+def test_incremental_fallback_when_global_fails(tmp_path, monkeypatch):
+    path = shared_data("kermit")
+    frames = extract_scene("k", path, path, tmp_path / "frames", tmp_path / "frames.parquet", ExtractSettings(), progress=False)
+    real = recon.run_mapper
+    monkeypatch.setattr(recon, "run_mapper", lambda kind, *a, **k: None if kind == "global" else real(kind, *a, **k))
+    summary = run_reconstruct(tmp_path, "k", frames)
+    assert summary["mapper"] == "incremental" and summary["fallback"]["global_share"] == 0.0
+    assert summary["registered"] >= 10
+
+
+def test_covisibility_components(tmp_path):
+    path = shared_data("kermit")
+    frames = extract_scene("k", path, path, tmp_path / "frames", tmp_path / "frames.parquet", ExtractSettings(), progress=False)
+    run_reconstruct(tmp_path, "k", frames, mapper="incremental")
+    rec = pycolmap.Reconstruction(str(tmp_path / "sfm" / "sparse"))
+    n = rec.num_reg_images()
+    assert len(covisibility_components(rec, 15)) == 1
+    assert len(covisibility_components(rec, 10**9)) == n  # nobody shares that many points
+    dropped = keep_largest_component(rec, 10**9)
+    assert len(dropped) == n - 1 and rec.num_reg_images() == 1
+
+
+def test_default_demo_meets_the_accuracy_targets(tmp_path):
+    """The shipped demo config: every sharp frame registered, median rotation error < 0.1 deg, >= 95% blurry."""
+    import yaml
+
+    from conftest import ROOT
+
+    config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    gt = make_demo_capture(tmp_path / "capture", DemoSettings.from_config(config["demo"]), progress=False)
+    frames = extract_scene("demo", tmp_path / "capture/sharp.mp4", tmp_path / "capture/blurry.mp4", tmp_path / "frames", tmp_path / "frames.parquet", ExtractSettings.from_config(config["extract"]), progress=False)
+    reconstruct_scene("demo", frames, tmp_path / "sfm", tmp_path / "cameras.parquet", tmp_path / "sharp_poses.parquet", SfMSettings.from_config(config["reconstruct"]))
+    poses = estimate_scene_poses("demo", frames, tmp_path / "sfm", tmp_path / "poses_initial.parquet", tmp_path / "bu", RegisterSettings.from_config(config["estimate_pose"]))
+    metrics, _ = pose_accuracy(gt, frames, read_table(tmp_path / "sharp_poses.parquet", SHARP_POSES_SCHEMA), poses)
+    assert metrics["sharp"]["registered"] == metrics["sharp"]["total"] == config["demo"]["sharp_frames"]
+    assert metrics["sharp"]["rotation_deg_median"] < 0.1
+    assert metrics["blurry_initial"]["share"] >= 0.95
