@@ -16,5 +16,6 @@ include: "workflow/rules/scene.smk"
 rule all:
     input:
         expand("results/scenes/{scene}/poses_initial.parquet", scene=SCENES),
+        expand("results/scenes/{scene}/3dgs/gate.json", scene=SCENES),
         expand("results/scenes/{scene}/pose_accuracy.json", scene=DEMO_SCENES),
     default_target: True

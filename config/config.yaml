@@ -64,3 +64,36 @@ estimate_pose:
   min_registered_share: 0.3     # the scene fails when fewer blurry frames register
   seed: 0
   num_threads: 2
+
+# 3D Gaussian Splatting on the undistorted sharp frames (rule train_3dgs). CPU-sized for the demo.
+train_3dgs:
+  max_steps: 800
+  sh_degree: 1                # the demo scene is view independent; paper: 3
+  sh_degree_interval: 300
+  init_opacity: 0.1
+  init_scale: 1.0
+  ssim_lambda: 0.2
+  means_lr: 1.6e-4            # x scene scale, decays to means_lr_final_factor x
+  means_lr_final_factor: 0.01
+  scales_lr: 5.0e-3
+  opacities_lr: 5.0e-2
+  quats_lr: 1.0e-3
+  sh0_lr: 2.5e-3
+  shN_lr: 1.25e-4
+  densify:
+    prune_opacity: 0.005
+    grow_grad2d: 0.0002
+    grow_scale3d: 0.01
+    prune_scale3d: 0.1
+    refine_start: 100
+    refine_stop: 560
+    refine_every: 100
+    reset_every: 0            # no opacity reset in a short run
+    max_gaussians: 200000
+  gate_psnr: 28.0             # the demo's own gate (the paper's 36 dB needs 30k steps)
+  eval_every: 200
+  checkpoint_every: 100
+  log_every: 50
+  seed: 0
+  num_threads: 2
+  backend: auto               # gsplat on CUDA when installed, else the project's torch rasterizer

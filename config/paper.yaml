@@ -60,3 +60,35 @@ estimate_pose:
   min_registered_share: 0.3
   seed: 0
   num_threads: 16
+
+train_3dgs:
+  max_steps: 30000
+  sh_degree: 3
+  sh_degree_interval: 1000
+  init_opacity: 0.1
+  init_scale: 1.0
+  ssim_lambda: 0.2
+  means_lr: 1.6e-4
+  means_lr_final_factor: 0.01
+  scales_lr: 5.0e-3
+  opacities_lr: 5.0e-2
+  quats_lr: 1.0e-3
+  sh0_lr: 2.5e-3
+  shN_lr: 1.25e-4
+  densify:
+    prune_opacity: 0.005
+    grow_grad2d: 0.0002
+    grow_scale3d: 0.01
+    prune_scale3d: 0.1
+    refine_start: 500
+    refine_stop: 15000
+    refine_every: 100
+    reset_every: 3000
+    max_gaussians: 6000000
+  gate_psnr: 36.0
+  eval_every: 5000
+  checkpoint_every: 2000
+  log_every: 500
+  seed: 0
+  num_threads: 16
+  backend: auto

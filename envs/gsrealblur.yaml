@@ -23,4 +23,5 @@ dependencies:
       - jsonschema>=4
       - tqdm>=4.66
       - matplotlib>=3.8
+      - scipy>=1.11
       - -e ..

@@ -64,3 +64,30 @@ rule pose_accuracy:
         runtime=10,
     script:
         "../scripts/pose_accuracy.py"
+
+
+rule train_3dgs:
+    """3DGS on the undistorted sharp frames; held-out PSNR/SSIM and the scene gate (pass/fail, recorded)."""
+    input:
+        sfm="results/scenes/{scene}/sfm",
+        sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
+    output:
+        ply="results/scenes/{scene}/3dgs/scene.ply",
+        holdout="results/scenes/{scene}/3dgs/holdout.parquet",
+        gate="results/scenes/{scene}/3dgs/gate.json",
+        train_log="results/scenes/{scene}/3dgs/train_log.parquet",
+        plot=report("results/scenes/{scene}/3dgs/training.png", caption="../report/training.rst", category="3DGS"),
+    params:
+        scene="{scene}",
+        settings=stable(config["train_3dgs"]),
+        # not an output: survives a killed job so that the rerun resumes
+        checkpoint="results/scenes/{scene}/3dgs_checkpoint.pt",
+    log:
+        "results/logs/train_3dgs/{scene}.log",
+    threads: config["train_3dgs"]["num_threads"]
+    resources:
+        mem_mb=16000,
+        runtime=720,
+        gpu=1,
+    script:
+        "../scripts/train_3dgs.py"

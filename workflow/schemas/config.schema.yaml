@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: gs-realblur workflow configuration
 type: object
 additionalProperties: false
-required: [scenes, demo, extract, reconstruct, estimate_pose]
+required: [scenes, demo, extract, reconstruct, estimate_pose, train_3dgs]
 properties:
   scenes:
     type: string
@@ -66,6 +66,43 @@ properties:
       min_registered_share: {type: number, minimum: 0, maximum: 1}
       seed: {type: integer, minimum: 0}
       num_threads: {type: integer, minimum: 1}
+  train_3dgs:
+    type: object
+    additionalProperties: false
+    properties:
+      max_steps: {type: integer, minimum: 1}
+      sh_degree: {type: integer, minimum: 0, maximum: 3}
+      sh_degree_interval: {type: integer, minimum: 1}
+      init_opacity: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+      init_scale: {type: number, exclusiveMinimum: 0}
+      ssim_lambda: {type: number, minimum: 0, maximum: 1}
+      means_lr: {type: number, minimum: 0}
+      means_lr_final_factor: {type: number, exclusiveMinimum: 0, maximum: 1}
+      scales_lr: {type: number, minimum: 0}
+      opacities_lr: {type: number, minimum: 0}
+      quats_lr: {type: number, minimum: 0}
+      sh0_lr: {type: number, minimum: 0}
+      shN_lr: {type: number, minimum: 0}
+      densify:
+        type: object
+        additionalProperties: false
+        properties:
+          prune_opacity: {type: number, minimum: 0, maximum: 1}
+          grow_grad2d: {type: number, minimum: 0}
+          grow_scale3d: {type: number, minimum: 0}
+          prune_scale3d: {type: number, minimum: 0}
+          refine_start: {type: integer, minimum: 0}
+          refine_stop: {type: integer, minimum: 0}
+          refine_every: {type: integer, minimum: 1}
+          reset_every: {type: integer, minimum: 0}
+          max_gaussians: {type: integer, minimum: 1}
+      gate_psnr: {type: number}
+      eval_every: {type: integer, minimum: 1}
+      checkpoint_every: {type: integer, minimum: 0}
+      log_every: {type: integer, minimum: 1}
+      seed: {type: integer, minimum: 0}
+      num_threads: {type: integer, minimum: 1}
+      backend: {enum: [auto, torch, gsplat]}
 $defs:
   role:
     type: object

@@ -1,0 +1,330 @@
+"""3DGS training on the undistorted sharp frames, held-out evaluation and the scene gate.
+
+One config object (:class:`TrainSettings`, config key ``train_3dgs``), one readable loop (after gsplat's
+``simple_trainer.py``): random training view per step, render, 0.8 L1 + 0.2 (1 - SSIM), per-parameter
+Adam, adaptive density control, SH degree raised on a schedule. Held-out frames (every n-th sharp
+frame, see extract) are never trained on; their PSNR/SSIM decide the scene gate. Renders happen in the
+SfM frame: no normalisation of the world, so poses and the PLY share COLMAP's coordinates.
+Images are sRGB in [0, 1]. A checkpoint is written every ``checkpoint_every`` steps; a rerun with the
+same settings resumes from it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pycolmap
+import torch
+
+from ..io import atomic_path, read_image, write_image, write_table
+from .gaussians import PARAM_NAMES, activated, init_from_points
+from .losses import photometric_loss, psnr, ssim
+from .ply import save_ply
+from .rasterize import rasterize
+from .strategy import DensifySettings, DensifyStrategy
+
+log = logging.getLogger(__name__)
+
+HOLDOUT_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("psnr", pa.float64()),
+        pa.field("ssim", pa.float64()),
+    ]
+)
+
+TRAIN_LOG_SCHEMA = pa.schema(
+    [
+        pa.field("step", pa.int32()),
+        pa.field("elapsed_s", pa.float64()),
+        pa.field("loss", pa.float64()),
+        pa.field("num_gaussians", pa.int32()),
+        pa.field("holdout_psnr", pa.float64()),  # null except at evaluation steps
+    ]
+)
+
+
+class TrainingError(RuntimeError):
+    """3DGS cannot be trained on a scene; the message names the scene and the cause."""
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Config key ``train_3dgs``."""
+
+    max_steps: int = 30000
+    sh_degree: int = 3
+    sh_degree_interval: int = 1000
+    init_opacity: float = 0.1
+    init_scale: float = 1.0
+    ssim_lambda: float = 0.2
+    means_lr: float = 1.6e-4  # x scene scale, decays exponentially to means_lr_final_factor x
+    means_lr_final_factor: float = 0.01
+    scales_lr: float = 5e-3
+    opacities_lr: float = 5e-2
+    quats_lr: float = 1e-3
+    sh0_lr: float = 2.5e-3
+    shN_lr: float = 2.5e-3 / 20
+    densify: DensifySettings = field(default_factory=DensifySettings)
+    gate_psnr: float = 36.0  # scenes whose mean held-out PSNR is below this are discarded
+    eval_every: int = 1000
+    checkpoint_every: int = 1000
+    log_every: int = 100
+    seed: int = 0
+    num_threads: int = 2
+    backend: str = "auto"  # auto | torch | gsplat
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "TrainSettings":
+        cfg = dict(cfg)
+        dens = DensifySettings(**cfg.pop("densify", {}))
+        unknown = set(cfg) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise KeyError(f"unknown train_3dgs settings {sorted(unknown)}")
+        return cls(densify=dens, **cfg)
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass
+class View:
+    name: str
+    index: int
+    image: torch.Tensor  # (H, W, 3) sRGB [0, 1]
+    viewmat: torch.Tensor  # (4, 4) world-to-camera
+    K: torch.Tensor  # (3, 3)
+
+
+@dataclass
+class SceneData:
+    train: list[View]
+    holdout: list[View]
+    points: np.ndarray
+    colors: np.ndarray
+    width: int
+    height: int
+    scene_scale: float
+
+
+def load_scene(sfm_dir: str | Path, sharp_poses: pd.DataFrame, scene: str) -> SceneData:
+    """Undistorted PINHOLE model + images; the held-out split from ``sharp_poses``."""
+    und = Path(sfm_dir) / "undistorted"
+    rec = pycolmap.Reconstruction(str(und / "sparse"))
+    held = dict(zip(sharp_poses.name, sharp_poses.held_out))
+    index = dict(zip(sharp_poses.name, sharp_poses["index"]))
+    train, holdout = [], []
+    for image_id in sorted(rec.reg_image_ids()):
+        img = rec.images[image_id]
+        cam = rec.cameras[img.camera_id]
+        cfw = img.cam_from_world() if callable(img.cam_from_world) else img.cam_from_world
+        viewmat = torch.eye(4)
+        viewmat[:3] = torch.from_numpy(np.asarray(cfw.matrix())).float()
+        K = torch.tensor([[cam.focal_length_x, 0, cam.principal_point_x], [0, cam.focal_length_y, cam.principal_point_y], [0, 0, 1]], dtype=torch.float32)
+        view = View(img.name, int(index.get(img.name, -1)), torch.from_numpy(read_image(und / "images" / img.name)), viewmat, K)
+        (holdout if held.get(img.name, False) else train).append(view)
+    if not train:
+        raise TrainingError(f"scene '{scene}': no registered training frames in {und}")
+    if not rec.points3D:
+        raise TrainingError(f"scene '{scene}': the SfM model has no 3D points to initialise from")
+    pts = np.array([p.xyz for p in rec.points3D.values()])
+    cols = np.array([p.color for p in rec.points3D.values()], dtype=np.float32) / 255.0
+    centres = torch.stack([-(v.viewmat[:3, :3].T @ v.viewmat[:3, 3]) for v in train])
+    scale = float((centres - centres.mean(0)).norm(dim=1).max()) * 1.1
+    h, w = train[0].image.shape[:2]
+    return SceneData(train, holdout, pts, cols, w, h, max(scale, 1e-6))
+
+
+class Trainer:
+    def __init__(self, data: SceneData, settings: TrainSettings, scene: str):
+        self.data, self.s, self.scene = data, settings, scene
+        torch.manual_seed(settings.seed)
+        self.params = init_from_points(data.points, data.colors, settings.sh_degree, settings.init_opacity, settings.init_scale)
+        lrs = {"means": settings.means_lr * data.scene_scale, "quats": settings.quats_lr, "scales": settings.scales_lr,
+               "opacities": settings.opacities_lr, "sh0": settings.sh0_lr, "shN": settings.shN_lr}
+        self.base_lr = lrs
+        self.optimizers = {k: torch.optim.Adam([self.params[k]], lr=lrs[k], eps=1e-15) for k in PARAM_NAMES}
+        self.strategy = DensifyStrategy(settings.densify, data.scene_scale)
+        self.generator = torch.Generator().manual_seed(settings.seed)
+        self.order: list[int] = []
+        self.step = 0
+        self.log_rows: list[dict] = []
+        self.elapsed = 0.0
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {
+            "digest": self.s.digest(), "step": self.step, "elapsed": self.elapsed,
+            "params": {k: v.detach() for k, v in self.params.items()},
+            "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+            "strategy": self.strategy.state_dict(), "generator": self.generator.get_state(),
+            "torch_rng": torch.get_rng_state(), "order": torch.tensor(self.order, dtype=torch.long),
+            "log": {k: torch.tensor([r[k] if r[k] is not None else float("nan") for r in self.log_rows], dtype=torch.float64) for k in TRAIN_LOG_SCHEMA.names},
+        }
+
+    def save_checkpoint(self, path: Path) -> None:
+        with atomic_path(path) as tmp:
+            torch.save(self.state_dict(), tmp)
+
+    def load_checkpoint(self, path: Path) -> bool:
+        """Resume from ``path`` when it holds a checkpoint of these settings; False otherwise."""
+        if not path.exists():
+            return False
+        try:
+            state = torch.load(path, weights_only=True)
+        except Exception as exc:  # a truncated checkpoint: start over
+            log.warning("ignoring unreadable checkpoint %s (%s)", path, exc)
+            return False
+        if state.get("digest") != self.s.digest():
+            log.info("checkpoint %s was written with other settings; starting over", path)
+            return False
+        for k in PARAM_NAMES:
+            self.params[k] = torch.nn.Parameter(state["params"][k].clone())
+            self.optimizers[k] = torch.optim.Adam([self.params[k]], lr=self.base_lr[k], eps=1e-15)
+            self.optimizers[k].load_state_dict(state["optimizers"][k])
+        self.strategy.load_state_dict(state["strategy"])
+        self.generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        self.order = state["order"].tolist()
+        self.step, self.elapsed = int(state["step"]), float(state["elapsed"])
+        cols = state["log"]
+        self.log_rows = [
+            {k: (None if k == "holdout_psnr" and np.isnan(cols[k][i].item()) else (int(cols[k][i]) if k in ("step", "num_gaussians") else float(cols[k][i]))) for k in TRAIN_LOG_SCHEMA.names}
+            for i in range(len(cols["step"]))
+        ]
+        log.info("resumed %s from step %d", self.scene, self.step)
+        return True
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, view: View, sh_degree: int | None = None) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        p = activated(self.params)
+        deg = self.s.sh_degree if sh_degree is None else sh_degree
+        colors, alphas, meta = rasterize(
+            p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], view.viewmat[None], view.K[None],
+            self.data.width, self.data.height, sh_degree=deg, backend=self.s.backend,
+        )
+        return colors[0], alphas[0], meta
+
+    @torch.no_grad()
+    def evaluate(self) -> pd.DataFrame:
+        rows = []
+        for view in self.data.holdout:
+            render, _, _ = self.render(view)
+            a = render.clamp(0, 1).permute(2, 0, 1)[None]
+            b = view.image.permute(2, 0, 1)[None]
+            rows.append({"scene": self.scene, "index": view.index, "name": view.name, "psnr": float(psnr(a, b)), "ssim": float(ssim(a, b))})
+        return pd.DataFrame(rows, columns=HOLDOUT_SCHEMA.names)
+
+    # ------------------------------------------------------------------ training
+    def next_view(self) -> View:
+        if not self.order:
+            self.order = torch.randperm(len(self.data.train), generator=self.generator).tolist()
+        return self.data.train[self.order.pop()]
+
+    def train(self, checkpoint: Path | None = None) -> None:
+        s = self.s
+        gamma = s.means_lr_final_factor ** (1.0 / max(1, s.max_steps))
+        t_last, loss_acc, n_acc = time.perf_counter(), 0.0, 0
+        start_step = self.step
+        while self.step < s.max_steps:
+            t0 = time.perf_counter()
+            step = self.step
+            view = self.next_view()
+            sh_deg = min(step // max(1, s.sh_degree_interval), s.sh_degree)
+            render, _, meta = self.render(view, sh_deg)
+            self.strategy.step_pre_backward(meta)
+            loss = photometric_loss(render.permute(2, 0, 1)[None], view.image.permute(2, 0, 1)[None], s.ssim_lambda)
+            if not torch.isfinite(loss):
+                raise TrainingError(f"scene '{self.scene}': loss became {loss.item()} at step {step}; lower the learning rates")
+            loss.backward()
+            for k, opt in self.optimizers.items():
+                if k == "means":
+                    opt.param_groups[0]["lr"] = self.base_lr["means"] * gamma**step
+                opt.step()
+                opt.zero_grad(set_to_none=True)
+            self.strategy.step_post_backward(self.params, self.optimizers, meta, step + 1)
+            self.step += 1
+            self.elapsed += time.perf_counter() - t0
+            loss_acc, n_acc = loss_acc + float(loss), n_acc + 1
+            row = {"step": self.step, "elapsed_s": self.elapsed, "loss": float(loss), "num_gaussians": int(self.params["means"].shape[0]), "holdout_psnr": None}
+            if self.step % s.eval_every == 0 or self.step == s.max_steps:
+                if self.data.holdout:
+                    row["holdout_psnr"] = float(self.evaluate().psnr.mean())
+            self.log_rows.append(row)
+            if self.step % s.log_every == 0 or row["holdout_psnr"] is not None:
+                rate = n_acc / max(1e-9, time.perf_counter() - t_last)
+                extra = f", held-out PSNR {row['holdout_psnr']:.2f} dB" if row["holdout_psnr"] is not None else ""
+                log.info("step %d/%d  %.2f steps/s  loss %.4f  %d Gaussians%s", self.step, s.max_steps, rate, loss_acc / n_acc, row["num_gaussians"], extra)
+                t_last, loss_acc, n_acc = time.perf_counter(), 0.0, 0
+            if checkpoint is not None and s.checkpoint_every > 0 and self.step % s.checkpoint_every == 0 and self.step < s.max_steps:
+                self.save_checkpoint(checkpoint)
+        log.info("trained %s: %d steps (%d this run) in %.0f s of training", self.scene, self.step, self.step - start_step, self.elapsed)
+
+
+def _plot_training(log_table: pd.DataFrame, path: Path, gate: float, scene: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax1 = plt.subplots(figsize=(6, 3.5))
+    ax1.plot(log_table.elapsed_s, log_table.loss.rolling(20, min_periods=1).mean(), color="tab:blue", lw=1)
+    ax1.set_xlabel("training wall time (s)")
+    ax1.set_ylabel("loss", color="tab:blue")
+    ev = log_table.dropna(subset=["holdout_psnr"])
+    ax2 = ax1.twinx()
+    ax2.plot(ev.elapsed_s, ev.holdout_psnr, "o-", color="tab:red")
+    ax2.axhline(gate, color="tab:red", ls="--", lw=0.8)
+    ax2.set_ylabel("held-out PSNR (dB)", color="tab:red")
+    ax1.set_title(f"3DGS training: {scene}")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+
+
+def train_scene(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, out_dir: str | Path, checkpoint: str | Path, settings: TrainSettings) -> dict:
+    """Train, evaluate and gate one scene. Writes scene.ply, holdout.parquet, gate.json, train_log.parquet,
+    training.png and holdout.png into ``out_dir``; returns the gate record. A failed gate is a result, not
+    an error: later stages skip the scene and the report says why."""
+    torch.set_num_threads(settings.num_threads)
+    out_dir, checkpoint = Path(out_dir), Path(checkpoint)
+    data = load_scene(sfm_dir, sharp_poses, scene)
+    log.info("scene %s: %d training / %d held-out views at %dx%d, %d SfM points, scene scale %.3f", scene, len(data.train), len(data.holdout), data.width, data.height, len(data.points), data.scene_scale)
+    trainer = Trainer(data, settings, scene)
+    trainer.load_checkpoint(checkpoint)
+    trainer.train(checkpoint)
+    holdout = trainer.evaluate()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_ply(out_dir / "scene.ply", trainer.params)
+    write_table(holdout, out_dir / "holdout.parquet", HOLDOUT_SCHEMA)
+    log_table = write_table(pd.DataFrame(trainer.log_rows, columns=TRAIN_LOG_SCHEMA.names), out_dir / "train_log.parquet", TRAIN_LOG_SCHEMA)
+    _plot_training(log_table, out_dir / "training.png", settings.gate_psnr, scene)
+    with torch.no_grad():
+        tiles = []
+        for view in data.holdout[:4]:
+            render = trainer.render(view)[0].clamp(0, 1)
+            tiles.append(torch.cat([view.image, render], dim=1))
+        if tiles:
+            write_image(out_dir / "holdout.png", torch.cat(tiles, dim=0).numpy())
+    mean_psnr = float(holdout.psnr.mean()) if len(holdout) else float("nan")
+    passed = bool(len(holdout) and mean_psnr >= settings.gate_psnr)
+    reason = "" if passed else (f"mean held-out PSNR {mean_psnr:.2f} dB < gate {settings.gate_psnr} dB" if len(holdout) else "no registered held-out frames to evaluate")
+    gate = {"scene": scene, "passed": passed, "mean_holdout_psnr": mean_psnr, "mean_holdout_ssim": float(holdout.ssim.mean()) if len(holdout) else float("nan"),
+            "gate_psnr": settings.gate_psnr, "reason": reason, "num_gaussians": int(trainer.params["means"].shape[0]),
+            "steps": trainer.step, "training_s": trainer.elapsed, "train_views": len(data.train), "holdout_views": len(data.holdout)}
+    with atomic_path(out_dir / "gate.json") as tmp:
+        tmp.write_text(json.dumps(gate, indent=2))
+    checkpoint.unlink(missing_ok=True)
+    log.info("scene %s gate: %s (held-out PSNR %.2f dB, gate %.1f)", scene, "passed" if passed else "FAILED", mean_psnr, settings.gate_psnr)
+    return gate
