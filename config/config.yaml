@@ -97,3 +97,39 @@ train_3dgs:
   seed: 0
   num_threads: 2
   backend: auto               # gsplat on CUDA when installed, else the project's torch rasterizer
+
+# Blur-aware pose refinement of the blurry frames in the frozen 3DGS model (rule refine_bpr).
+refine_bpr:
+  alpha: 0.1                    # L = (1 - alpha) |S_4 - B_4|_1 + alpha |c - c0|_2
+  appearance: true              # ablation switches
+  centroid: true
+  iterations: 25
+  lr_rotation: 3.0e-4           # radians
+  lr_translation: 2.0e-4        # x scene scale
+  lr_final_factor: 0.1
+  downsample: 4
+  appearance_render_scale: 0.25 # render the appearance term directly at 1/4 (1.0: full, then downsample)
+  kernel_render_scale: 0.25     # the kernel shares the 1/4 appearance render (0.5: half resolution, 2.2x slower)
+  kernel_size: 41               # at full resolution (odd)
+  kernel_lambda: 1000.0         # for intensities in [0, 255]
+  kernel_threshold: 0.05
+  min_coverage: 0.9
+  divergence_factor: 3.0
+  seed: 0
+  num_threads: 2
+  backend: auto
+
+# Sharp counterparts at the refined poses (rule render).
+render:
+  backend: auto
+  num_threads: 2
+
+# Pose-error benchmark on GS-Blur-style synthetic blur (rule pose_benchmark).
+pose_benchmark:
+  views: 3                      # held-out views used
+  blurs_per_view: 2
+  samples: 121                  # renders per synthetic blurry frame (GS-Blur)
+  translation_factor: 0.5       # x mean spacing of consecutive sharp cameras
+  rotation_range: 0.0094248     # 0.003 pi rad per axis
+  noise: 0.0
+  seed: 0

@@ -92,3 +92,36 @@ train_3dgs:
   seed: 0
   num_threads: 16
   backend: auto
+
+refine_bpr:
+  alpha: 0.1
+  appearance: true
+  centroid: true
+  iterations: 200
+  lr_rotation: 3.0e-4
+  lr_translation: 2.0e-4
+  lr_final_factor: 0.1
+  downsample: 4
+  appearance_render_scale: 0.25
+  kernel_render_scale: 0.5
+  kernel_size: 101
+  kernel_lambda: 1000.0
+  kernel_threshold: 0.05
+  min_coverage: 0.9
+  divergence_factor: 3.0
+  seed: 0
+  num_threads: 16
+  backend: auto
+
+render:
+  backend: auto
+  num_threads: 16
+
+pose_benchmark:
+  views: 50
+  blurs_per_view: 2
+  samples: 121
+  translation_factor: 0.5
+  rotation_range: 0.0094248
+  noise: 0.0
+  seed: 0

@@ -112,3 +112,31 @@ def planned_jobs(work: Path, *args: str) -> dict[str, int]:
             break
         jobs[parts[0]] = int(parts[1])
     return jobs
+
+
+def digest_dir(folder: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(p.name.encode() + p.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="session")
+def demo_scene(tmp_path_factory):
+    """The small demo through extract -> reconstruct -> estimate_pose, with model digests around registration."""
+    from gsrealblur.capture.demo import DemoSettings, make_demo_capture
+    from gsrealblur.capture.frames import ExtractSettings, extract_scene
+    from gsrealblur.sfm.reconstruct import SfMSettings, reconstruct_scene
+    from gsrealblur.sfm.register import RegisterSettings, estimate_scene_poses
+
+    root = tmp_path_factory.mktemp("sfm_demo")
+    gt = make_demo_capture(root / "capture", DemoSettings.from_config(SMALL_DEMO), progress=False)
+    frames = extract_scene("demo", root / "capture/sharp.mp4", root / "capture/blurry.mp4", root / "frames", root / "frames.parquet", ExtractSettings(), progress=False)
+    summary = reconstruct_scene("demo", frames, root / "sfm", root / "cameras.parquet", root / "sharp_poses.parquet", SfMSettings())
+    before = digest_dir(root / "sfm" / "sparse"), digest_dir(root / "sfm" / "undistorted" / "sparse")
+    poses = estimate_scene_poses("demo", frames, root / "sfm", root / "poses_initial.parquet", root / "blurry_undistorted", RegisterSettings())
+    after = digest_dir(root / "sfm" / "sparse"), digest_dir(root / "sfm" / "undistorted" / "sparse")
+    return {"root": root, "gt": gt, "frames": frames, "summary": summary, "poses": poses, "digests": (before, after)}

@@ -23,29 +23,8 @@ from gsrealblur.sfm.register import RegisterSettings, RegistrationError, estimat
 pytestmark = pytest.mark.slow
 
 
-def digest_dir(folder: Path) -> str:
-    h = hashlib.sha256()
-    for p in sorted(folder.rglob("*")):
-        if p.is_file():
-            h.update(p.name.encode() + p.read_bytes())
-    return h.hexdigest()
-
-
 def run_reconstruct(root: Path, name: str, frames: pd.DataFrame, **settings) -> dict:
     return reconstruct_scene(name, frames, root / "sfm", root / "cameras.parquet", root / "sharp_poses.parquet", SfMSettings(**settings))
-
-
-@pytest.fixture(scope="module")
-def demo_scene(tmp_path_factory):
-    """The small demo through extract -> reconstruct -> estimate_pose, with model digests around registration."""
-    root = tmp_path_factory.mktemp("sfm_demo")
-    gt = make_demo_capture(root / "capture", DemoSettings.from_config(SMALL_DEMO), progress=False)
-    frames = extract_scene("demo", root / "capture/sharp.mp4", root / "capture/blurry.mp4", root / "frames", root / "frames.parquet", ExtractSettings(), progress=False)
-    summary = run_reconstruct(root, "demo", frames)
-    before = digest_dir(root / "sfm" / "sparse"), digest_dir(root / "sfm" / "undistorted" / "sparse")
-    poses = estimate_scene_poses("demo", frames, root / "sfm", root / "poses_initial.parquet", root / "blurry_undistorted", RegisterSettings())
-    after = digest_dir(root / "sfm" / "sparse"), digest_dir(root / "sfm" / "undistorted" / "sparse")
-    return {"root": root, "gt": gt, "frames": frames, "summary": summary, "poses": poses, "digests": (before, after)}
 
 
 def test_demo_reconstruction_recovers_ground_truth_poses(demo_scene):

@@ -91,3 +91,26 @@ rule train_3dgs:
         gpu=1,
     script:
         "../scripts/train_3dgs.py"
+
+
+rule bpr_accuracy:
+    """Blurry-frame pose errors before and after BPR against a synthetic scene's exact ground truth."""
+    input:
+        ground_truth=lambda w: demo_ground_truth(w.scene),
+        frames="results/scenes/{scene}/frames.parquet",
+        sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
+        blurry_poses="results/scenes/{scene}/poses_initial.parquet",
+        refined="results/scenes/{scene}/poses_refined.parquet",
+    output:
+        metrics="results/scenes/{scene}/bpr_accuracy.json",
+        markdown="results/scenes/{scene}/bpr_accuracy.md",
+    params:
+        scene="{scene}",
+    log:
+        "results/logs/bpr_accuracy/{scene}.log",
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=10,
+    script:
+        "../scripts/bpr_accuracy.py"

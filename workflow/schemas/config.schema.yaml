@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: gs-realblur workflow configuration
 type: object
 additionalProperties: false
-required: [scenes, demo, extract, reconstruct, estimate_pose, train_3dgs]
+required: [scenes, demo, extract, reconstruct, estimate_pose, train_3dgs, refine_bpr, render, pose_benchmark]
 properties:
   scenes:
     type: string
@@ -103,6 +103,45 @@ properties:
       seed: {type: integer, minimum: 0}
       num_threads: {type: integer, minimum: 1}
       backend: {enum: [auto, torch, gsplat]}
+  refine_bpr:
+    type: object
+    additionalProperties: false
+    properties:
+      alpha: {type: number, minimum: 0, maximum: 1}
+      appearance: {type: boolean}
+      centroid: {type: boolean}
+      iterations: {type: integer, minimum: 0}
+      lr_rotation: {type: number, minimum: 0}
+      lr_translation: {type: number, minimum: 0}
+      lr_final_factor: {type: number, exclusiveMinimum: 0, maximum: 1}
+      downsample: {type: integer, minimum: 1}
+      appearance_render_scale: {type: number, exclusiveMinimum: 0, maximum: 1}
+      kernel_render_scale: {type: number, exclusiveMinimum: 0, maximum: 1}
+      kernel_size: {type: integer, minimum: 3}
+      kernel_lambda: {type: number, minimum: 0}
+      kernel_threshold: {type: number, minimum: 0, maximum: 1}
+      min_coverage: {type: number, minimum: 0, maximum: 1}
+      divergence_factor: {type: number, exclusiveMinimum: 1}
+      seed: {type: integer, minimum: 0}
+      num_threads: {type: integer, minimum: 1}
+      backend: {enum: [auto, torch, gsplat]}
+  render:
+    type: object
+    additionalProperties: false
+    properties:
+      backend: {enum: [auto, torch, gsplat]}
+      num_threads: {type: integer, minimum: 1}
+  pose_benchmark:
+    type: object
+    additionalProperties: false
+    properties:
+      views: {type: integer, minimum: 1}
+      blurs_per_view: {type: integer, minimum: 1}
+      samples: {type: integer, minimum: 2}
+      translation_factor: {type: number, minimum: 0}
+      rotation_range: {type: number, minimum: 0}
+      noise: {type: number, minimum: 0}
+      seed: {type: integer, minimum: 0}
 $defs:
   role:
     type: object

@@ -104,3 +104,49 @@ def metrics_markdown(scene: str, metrics: dict) -> str:
         lines.append(f"| {label} | {m['registered']}/{m['total']} | {m['rotation_deg_median']:.3f} | {m['rotation_deg_max']:.3f} | {m['translation_spacing_median']:.3f} | {m['translation_spacing_max']:.3f} |")
     lines += ["", f"Mean spacing of consecutive sharp cameras: {metrics['mean_sharp_spacing']:.4f} scene units. Alignment: {metrics['alignment']['method']}."]
     return "\n".join(lines) + "\n"
+
+
+def with_mean_exposure_poses(gt: pd.DataFrame) -> pd.DataFrame:
+    """Ground truth with every blurry frame's pose replaced by the mean pose of its exposure trajectory
+    (chordal mean rotation, mean camera centre): the pose a blur kernel's centroid points to."""
+    from ..geometry import rotmat_to_quat
+
+    out = gt.copy()
+    for i, row in out[out.role == "blurry"].iterrows():
+        traj = np.array([list(p) for p in row.trajectory])
+        rots = quat_to_rotmat(traj[:, :4])
+        centres = np.stack([camera_center(r, t) for r, t in zip(rots, traj[:, 4:])])
+        u, _, vt = np.linalg.svd(rots.sum(0))
+        rot = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
+        t = -rot @ centres.mean(0)
+        q = rotmat_to_quat(rot)
+        out.loc[i, ["qw", "qx", "qy", "qz", "tx", "ty", "tz"]] = [*q, *t]
+    return out
+
+
+def refinement_accuracy(gt: pd.DataFrame, frames: pd.DataFrame, sharp_poses: pd.DataFrame, initial: pd.DataFrame, refined: pd.DataFrame) -> dict:
+    """Errors of the same blurry frames before and after BPR (frames refined without flags only)."""
+    ok = refined[refined.status == "refined"]
+    keep = set(ok["index"])
+    before = initial[initial["index"].isin(keep)]
+    after = ok.assign(status="registered")
+    out = {"frames": len(keep), "flagged": int((refined.status == "flagged").sum())}
+    for ref, table in (("midpoint", gt), ("mean", with_mean_exposure_poses(gt))):
+        m_before, _ = pose_accuracy(table, frames, sharp_poses, before)
+        m_after, _ = pose_accuracy(table, frames, sharp_poses, after)
+        entry = {"initial": m_before["blurry_initial"], "refined": m_after["blurry_initial"]}
+        for key in ("rotation_deg_median", "translation_spacing_median", "rotation_deg_mean", "translation_spacing_mean"):
+            a, b = entry["initial"].get(key), entry["refined"].get(key)
+            entry[f"reduction_{key}"] = (1 - b / a) if a else float("nan")
+        out[ref] = entry
+    return out
+
+
+def refinement_markdown(scene: str, m: dict) -> str:
+    lines = [f"# BPR accuracy against ground truth: {scene}", "", f"{m['frames']} refined frames ({m['flagged']} flagged frames excluded).", "",
+             "| reference | poses | rot. median (deg) | rot. mean (deg) | transl. median (spacings) | transl. mean (spacings) |", "|---|---|---|---|---|---|"]
+    for ref, label in (("midpoint", "mid-exposure pose (t = 0.5)"), ("mean", "mean exposure pose")):
+        for key in ("initial", "refined"):
+            r = m[ref][key]
+            lines.append(f"| {label} | {key} | {r['rotation_deg_median']:.3f} | {r['rotation_deg_mean']:.3f} | {r['translation_spacing_median']:.3f} | {r['translation_spacing_mean']:.3f} |")
+    return "\n".join(lines) + "\n"

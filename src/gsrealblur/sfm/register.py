@@ -126,6 +126,76 @@ def match_to_model(query: torch.Tensor, bank: ObservationBank, settings: Registe
     return q_idx[first], p_ids[first], retrieved
 
 
+def register_frames(image_dir: Path, names: list[str], rec: pycolmap.Reconstruction, bank: ObservationBank, camera: pycolmap.Camera,
+                    settings: RegisterSettings, work_dir: Path) -> list[dict]:
+    """Register images ``names`` (in ``image_dir``, taken with ``camera``) against the fixed model.
+
+    Returns one dict per image: status, reason, match statistics and, when registered, the pose columns
+    and ``cam_from_world`` (a pycolmap Rigid3d). The model is only read."""
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.ransac.max_error = settings.max_error_px
+    est.ransac.random_seed = settings.seed
+    est.ransac.min_inlier_ratio = 0.05
+    refine = pycolmap.AbsolutePoseRefinementOptions()
+    refine.refine_focal_length = False
+    refine.refine_extra_params = False
+    query_db = work_dir / ".query_features.db"
+    query_db.unlink(missing_ok=True)
+    feat = SfMSettings(camera_model=camera.model_name, max_num_features=settings.max_num_features, num_threads=settings.num_threads)
+    extract_sift(query_db, image_dir, names, feat, camera_params=camera.params_to_string())
+    db = pycolmap.Database.open(str(query_db))
+    rows = []
+    try:
+        for name in names:
+            row = {"name": name, "num_keypoints": 0, "num_matches": 0, "num_inliers": 0, "inlier_ratio": 0.0,
+                   "reprojection_error": float("nan"), "retrieved": "", "cam_from_world": None}
+            reason = ""
+            image = db.read_image_with_name(name)
+            kps = np.asarray(db.read_keypoints(image.image_id))
+            row["num_keypoints"] = len(kps)
+            pose = None
+            if len(kps) < settings.min_inliers:
+                reason = f"too few features ({len(kps)}): frame too blurry or textureless"
+            else:
+                desc = _normalised(np.asarray(db.read_descriptors(image.image_id).data))
+                q_idx, pids, retrieved = match_to_model(desc, bank, settings)
+                row["retrieved"] = " ".join(bank.names[i] for i in retrieved)
+                row["num_matches"] = len(q_idx)
+                if len(q_idx) < settings.min_inliers:
+                    reason = f"too few 2D-3D matches ({len(q_idx)} < {settings.min_inliers}): frame does not look like the sharp capture"
+                else:
+                    pts2d = kps[q_idx, :2].astype(np.float64)
+                    pts3d = np.stack([bank.xyz[p] for p in pids]).astype(np.float64)
+                    result = pycolmap.estimate_and_refine_absolute_pose(pts2d, pts3d, camera, est, refine)
+                    if result is None:
+                        reason = "absolute pose RANSAC found no pose"
+                    else:
+                        mask = np.asarray(result["inlier_mask"], dtype=bool)
+                        n_in = int(mask.sum())
+                        ratio = n_in / len(q_idx)
+                        mat = np.asarray(result["cam_from_world"].matrix())
+                        cam_pts = pts3d[mask] @ mat[:, :3].T + mat[:, 3]
+                        proj = np.asarray(camera.img_from_cam(cam_pts))
+                        err = float(np.linalg.norm(proj - pts2d[mask], axis=1).mean())
+                        row.update(num_inliers=n_in, inlier_ratio=ratio, reprojection_error=err)
+                        if n_in < settings.min_inliers:
+                            reason = f"too few pose inliers ({n_in} < {settings.min_inliers})"
+                        elif ratio < settings.min_inlier_ratio:
+                            reason = f"inlier ratio {ratio:.2f} < {settings.min_inlier_ratio}: ambiguous matches"
+                        else:
+                            pose = result["cam_from_world"]
+            if pose is None:
+                row.update(status="failed", reason=reason, **NAN_POSE)
+            else:
+                row.update(status="registered", reason="", cam_from_world=pose, **pose_of(pose))
+            rows.append(row)
+            log.info("frame %s: %s %s (%d matches, %d inliers)", name, row["status"], reason, row["num_matches"], row["num_inliers"])
+    finally:
+        db.close()
+        query_db.unlink(missing_ok=True)
+    return rows
+
+
 def estimate_scene_poses(
     scene: str, frames: pd.DataFrame, sfm_dir: str | Path, poses_path: str | Path, undistorted_dir: str | Path, settings: RegisterSettings,
 ) -> pd.DataFrame:
@@ -140,73 +210,19 @@ def estimate_scene_poses(
     names = [Path(p).name for p in blurry.path]
     t0 = time.perf_counter()
     bank = ObservationBank.build(rec, sfm_dir / "database.db")
-    est = pycolmap.AbsolutePoseEstimationOptions()
-    est.ransac.max_error = settings.max_error_px
-    est.ransac.random_seed = settings.seed
-    est.ransac.min_inlier_ratio = 0.05
-    refine = pycolmap.AbsolutePoseRefinementOptions()
-    refine.refine_focal_length = False
-    refine.refine_extra_params = False
+    undistort_opts = pycolmap.UndistortCameraOptions()
     rows = []
     with atomic_dir(undistorted_dir) as out_dir:
-        query_db = out_dir / ".blurry_features.db"
-        feat = SfMSettings(camera_model=camera.model_name, max_num_features=settings.max_num_features, num_threads=settings.num_threads)
-        extract_sift(query_db, image_dir, names, feat, camera_params=camera.params_to_string())
-        db = pycolmap.Database.open(str(query_db))
-        undistort_opts = pycolmap.UndistortCameraOptions()
-        try:
-            for (_, frame), name in zip(blurry.iterrows(), names):
-                row = {"scene": scene, "index": int(frame["index"]), "name": name, "num_keypoints": 0, "num_matches": 0,
-                       "num_inliers": 0, "inlier_ratio": 0.0, "reprojection_error": float("nan"), "retrieved": "", "undistorted_path": ""}
-                reason = ""
-                image = db.read_image_with_name(name)
-                kps = np.asarray(db.read_keypoints(image.image_id))
-                row["num_keypoints"] = len(kps)
-                pose = None
-                if len(kps) < settings.min_inliers:
-                    reason = f"too few features ({len(kps)}): frame too blurry or textureless"
-                else:
-                    desc = _normalised(np.asarray(db.read_descriptors(image.image_id).data))
-                    q_idx, pids, retrieved = match_to_model(desc, bank, settings)
-                    row["retrieved"] = " ".join(bank.names[i] for i in retrieved)
-                    row["num_matches"] = len(q_idx)
-                    if len(q_idx) < settings.min_inliers:
-                        reason = f"too few 2D-3D matches ({len(q_idx)} < {settings.min_inliers}): frame does not look like the sharp capture"
-                    else:
-                        pts2d = kps[q_idx, :2].astype(np.float64)
-                        pts3d = np.stack([bank.xyz[p] for p in pids]).astype(np.float64)
-                        result = pycolmap.estimate_and_refine_absolute_pose(pts2d, pts3d, camera, est, refine)
-                        if result is None:
-                            reason = "absolute pose RANSAC found no pose"
-                        else:
-                            mask = np.asarray(result["inlier_mask"], dtype=bool)
-                            n_in = int(mask.sum())
-                            ratio = n_in / len(q_idx)
-                            mat = np.asarray(result["cam_from_world"].matrix())
-                            cam_pts = pts3d[mask] @ mat[:, :3].T + mat[:, 3]
-                            proj = np.asarray(camera.img_from_cam(cam_pts))
-                            err = float(np.linalg.norm(proj - pts2d[mask], axis=1).mean())
-                            row.update(num_inliers=n_in, inlier_ratio=ratio, reprojection_error=err)
-                            if n_in < settings.min_inliers:
-                                reason = f"too few pose inliers ({n_in} < {settings.min_inliers})"
-                            elif ratio < settings.min_inlier_ratio:
-                                reason = f"inlier ratio {ratio:.2f} < {settings.min_inlier_ratio}: ambiguous matches"
-                            else:
-                                pose = result["cam_from_world"]
-                if pose is None:
-                    row.update(status="failed", reason=reason, **NAN_POSE)
-                else:
-                    row.update(status="registered", reason="", **pose_of(pose))
-                    bitmap = pycolmap.Bitmap.read(str(frame.path), True)
-                    und, _ = pycolmap.undistort_image(undistort_opts, bitmap, camera)
-                    target = out_dir / name
-                    und.write(str(target))
-                    row["undistorted_path"] = str(undistorted_dir / name)
-                rows.append(row)
-                log.info("blurry %s: %s %s (%d matches, %d inliers)", name, row["status"], reason, row["num_matches"], row["num_inliers"])
-        finally:
-            db.close()
-            query_db.unlink(missing_ok=True)
+        results = register_frames(image_dir, names, rec, bank, camera, settings, out_dir)
+        for (_, frame), res in zip(blurry.iterrows(), results):
+            pose = res.pop("cam_from_world")
+            row = {"scene": scene, "index": int(frame["index"]), **res, "undistorted_path": ""}
+            if pose is not None:
+                bitmap = pycolmap.Bitmap.read(str(frame.path), True)
+                und, _ = pycolmap.undistort_image(undistort_opts, bitmap, camera)
+                und.write(str(out_dir / res["name"]))
+                row["undistorted_path"] = str(undistorted_dir / res["name"])
+            rows.append(row)
         table = pd.DataFrame(rows)
         n_ok = int((table.status == "registered").sum())
         share = n_ok / max(1, len(table))

@@ -211,7 +211,7 @@ class Trainer:
         deg = self.s.sh_degree if sh_degree is None else sh_degree
         colors, alphas, meta = rasterize(
             p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], view.viewmat[None], view.K[None],
-            self.data.width, self.data.height, sh_degree=deg, backend=self.s.backend,
+            self.data.width, self.data.height, sh_degree=deg, backend=self.s.backend, tile_size=8,  # measured ~20% faster than 16 on CPU
         )
         return colors[0], alphas[0], meta
 
@@ -255,8 +255,9 @@ class Trainer:
             self.strategy.step_post_backward(self.params, self.optimizers, meta, step + 1)
             self.step += 1
             self.elapsed += time.perf_counter() - t0
-            loss_acc, n_acc = loss_acc + float(loss), n_acc + 1
-            row = {"step": self.step, "elapsed_s": self.elapsed, "loss": float(loss), "num_gaussians": int(self.params["means"].shape[0]), "holdout_psnr": None}
+            loss_value = loss.item()
+            loss_acc, n_acc = loss_acc + loss_value, n_acc + 1
+            row = {"step": self.step, "elapsed_s": self.elapsed, "loss": loss_value, "num_gaussians": int(self.params["means"].shape[0]), "holdout_psnr": None}
             if self.step % s.eval_every == 0 or self.step == s.max_steps:
                 if self.data.holdout:
                     row["holdout_psnr"] = float(self.evaluate().psnr.mean())

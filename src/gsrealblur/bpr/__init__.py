@@ -1,0 +1,1 @@
+"""Blur-aware Pose Refinement (BPR): blur-kernel estimation, its centroid, and the pose-refinement loop."""

@@ -1,0 +1,330 @@
+"""Blur-aware Pose Refinement of one scene's blurry frames inside its frozen 3DGS model.
+
+For each registered blurry frame with initial world-to-camera pose (R0, T0), optimise omega, dT with
+``R = exp(omega) R0`` and ``T = T0 + dT`` (the paper's update) to minimise
+
+    L = (1 - alpha) |S_4 - B_4|_1 + alpha |c - c0|_2
+
+S is the render at the pose, B the (undistorted) blurry frame, _4 an area downsampling by 4, c the
+intensity centroid of the blur kernel estimated between S and B (``bpr.kernel``) and c0 the kernel
+window's centre, in full-resolution pixels. Either term can be switched off (the ablation). Renders are
+made only at the resolution each term needs: the appearance term renders at ``appearance_render_scale``
+(0.25 = directly at the downsampled size; 1.0 = full resolution, then area-downsampled) and the kernel
+at ``kernel_render_scale``. Adam with an exponential learning-rate decay; the best pose seen is kept;
+NaN/Inf or a loss that grows past ``divergence_factor`` x the initial one stops the frame and flags it;
+frames whose render covers less than ``min_coverage`` of the image are flagged and not refined.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import torch
+import torch.nn.functional as F
+
+from ..geometry import quat_to_rotmat, rotation_error_deg, rotmat_to_quat
+from ..geometry.lie import so3_exp_torch
+from ..io import read_image, write_table
+from ..splat.gaussians import activated
+from ..splat.ply import load_ply
+from ..splat.rasterize import rasterize
+from .kernel import centroid, estimate_kernel, geometric_centre, kernel_stats
+
+log = logging.getLogger(__name__)
+
+_POSE = [pa.field(c, pa.float64()) for c in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")]
+_POSE0 = [pa.field(c + "_init", pa.float64()) for c in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")]
+
+# One row per blurry frame. status: refined | skipped (not registered, scene gate failed) | flagged.
+POSES_REFINED_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("status", pa.string()),
+        pa.field("flags", pa.string()),  # space-separated: not_registered scene_gate_failed low_coverage nan diverged
+        *_POSE,
+        *_POSE0,
+        pa.field("delta_rotation_deg", pa.float64()),
+        pa.field("delta_translation", pa.float64()),  # scene units
+        pa.field("loss_initial", pa.float64()),
+        pa.field("loss_final", pa.float64()),
+        pa.field("centroid_offset_initial_px", pa.float64()),
+        pa.field("centroid_offset_final_px", pa.float64()),
+        pa.field("coverage", pa.float64()),
+        pa.field("iterations", pa.int32()),
+        pa.field("seconds", pa.float64()),
+        pa.field("kernel_magnitude_px", pa.float64()),
+        pa.field("kernel_orientation_deg", pa.float64()),
+        pa.field("loss_trace", pa.list_(pa.float64())),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class BPRSettings:
+    """Config key ``refine_bpr``."""
+
+    alpha: float = 0.1  # weight of the centroid term
+    appearance: bool = True  # include the appearance term (ablation switch)
+    centroid: bool = True  # include the centroid term (ablation switch)
+    iterations: int = 60
+    lr_rotation: float = 3e-4  # radians
+    lr_translation: float = 2e-4  # x scene scale
+    lr_final_factor: float = 0.1
+    downsample: int = 4
+    appearance_render_scale: float = 0.25  # < 1: render at 1 / downsample directly; 1: render full, then downsample
+    kernel_render_scale: float = 0.5  # rounded to 1 / integer
+    kernel_size: int = 41  # at full resolution (odd); scaled with kernel_render_scale
+    kernel_lambda: float = 1e3  # for intensities in [0, 255]
+    kernel_threshold: float = 0.05
+    min_coverage: float = 0.9
+    divergence_factor: float = 3.0
+    seed: int = 0
+    num_threads: int = 2
+    backend: str = "auto"
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "BPRSettings":
+        unknown = set(cfg) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise KeyError(f"unknown refine_bpr settings {sorted(unknown)}")
+        return cls(**cfg)
+
+
+@dataclass
+class Camera:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def K(self, scale: float = 1.0) -> torch.Tensor:
+        return torch.tensor([[self.fx * scale, 0, self.cx * scale], [0, self.fy * scale, self.cy * scale], [0, 0, 1.0]], dtype=torch.float32)
+
+    def size(self, scale: float = 1.0) -> tuple[int, int]:
+        return max(1, int(round(self.width * scale))), max(1, int(round(self.height * scale)))
+
+
+def area_downsample(img: torch.Tensor, factor: int) -> torch.Tensor:
+    """(H, W, C) -> (H // f, W // f, C) by averaging f x f blocks (the trailing rows/columns are dropped)."""
+    if factor == 1:
+        return img
+    h, w = (img.shape[0] // factor) * factor, (img.shape[1] // factor) * factor
+    return F.avg_pool2d(img[:h, :w].permute(2, 0, 1)[None], factor)[0].permute(1, 2, 0)
+
+
+class FrozenScene:
+    """Trained Gaussians (no gradients) and the PINHOLE camera they were trained with."""
+
+    def __init__(self, ply: str | Path, camera: Camera, backend: str = "auto"):
+        raw = load_ply(ply)
+        self.sh_degree = int(round((raw["shN"].shape[1] + 1) ** 0.5)) - 1
+        self.params = {k: v for k, v in activated(raw).items()}
+        self.camera = camera
+        self.backend = backend
+
+    def visible_from(self, viewmat: torch.Tensor, margin: float = 0.25) -> "FrozenScene":
+        """A view of this scene restricted to Gaussians in front of the camera whose centres project
+        within the image enlarged by ``margin`` on each side (same result for poses near ``viewmat``)."""
+        cam = viewmat[:3, :3] @ self.params["means"].T + viewmat[:3, 3:4]
+        z = cam[2]
+        u = self.camera.fx * cam[0] / z.clamp(min=1e-6) + self.camera.cx
+        v = self.camera.fy * cam[1] / z.clamp(min=1e-6) + self.camera.cy
+        mw, mh = margin * self.camera.width, margin * self.camera.height
+        keep = (z > 0.01) & (u > -mw) & (u < self.camera.width + mw) & (v > -mh) & (v < self.camera.height + mh)
+        sub = object.__new__(FrozenScene)
+        sub.sh_degree, sub.camera, sub.backend = self.sh_degree, self.camera, self.backend
+        sub.params = {k: val[keep] for k, val in self.params.items()}
+        return sub
+
+    def render(self, viewmat: torch.Tensor, scale: float = 1.0, size: tuple[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """sRGB render (H, W, 3) and coverage alpha (H, W) of the camera with intrinsics scaled by ``scale``.
+
+        ``size`` (w, h) defaults to the scaled image size. Scaling K by s maps full-resolution pixel edges
+        onto the scaled grid's edges, which is exactly the grid of an s = 1/n area downsampling."""
+        w, h = size if size is not None else self.camera.size(scale)
+        p = self.params
+        K = self.camera.K(scale)
+        colors, alphas, _ = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], viewmat[None], K[None], w, h,
+                                      sh_degree=self.sh_degree, backend=self.backend, tile_size=8)  # 8 px tiles: faster at BPR's low resolutions
+        return colors[0].clamp(0, 1), alphas[0, ..., 0]
+
+
+def _viewmat(rot: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    top = torch.cat([rot, t[:, None]], dim=1)
+    return torch.cat([top, torch.tensor([[0.0, 0, 0, 1]], dtype=rot.dtype)], dim=0)
+
+
+class FrameObjective:
+    """The BPR loss of one blurry frame as a function of (omega, dT)."""
+
+    def __init__(self, scene: FrozenScene, blurry: torch.Tensor, rot0: torch.Tensor, t0: torch.Tensor, s: BPRSettings):
+        self.s, self.rot0, self.t0 = s, rot0, t0
+        self.scene = scene.visible_from(_viewmat(rot0, t0))  # the pose moves little: render only what it sees
+        cam = scene.camera
+        # Each term compares the blurry frame area-downsampled by an integer factor n (cropped to a multiple
+        # of n) with a render of the camera with K / n on exactly that grid, or a full render downsampled.
+        self.blurry_app = area_downsample(blurry, s.downsample)
+        self.app_scale = 1.0 / s.downsample if s.appearance_render_scale < 1.0 else 1.0
+        k_factor = max(1, int(round(1.0 / s.kernel_render_scale)))
+        self.k_scale = 1.0 / k_factor
+        self.blurry_k = area_downsample(blurry, k_factor)
+        self.sizes = {self.app_scale: (self.blurry_app.shape[1], self.blurry_app.shape[0]) if self.app_scale < 1.0 else None,
+                      self.k_scale: (self.blurry_k.shape[1], self.blurry_k.shape[0]) if self.k_scale < 1.0 else None}
+        size = int(round(s.kernel_size * self.k_scale))
+        self.kernel_size = size + 1 - size % 2
+        self.use_app = s.appearance and (s.alpha < 1.0 or not s.centroid)
+        self.use_centroid = s.centroid and (s.alpha > 0.0 or not s.appearance)
+
+    def pose(self, omega: torch.Tensor, dt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return so3_exp_torch(omega) @ self.rot0, self.t0 + dt
+
+    def __call__(self, omega: torch.Tensor, dt: torch.Tensor) -> dict:
+        rot, t = self.pose(omega, dt)
+        vm = _viewmat(rot, t)
+        out = {}
+        renders: dict[float, tuple[torch.Tensor, torch.Tensor]] = {}
+
+        def render_at(scale: float):  # one render per distinct resolution
+            if scale not in renders:
+                renders[scale] = self.scene.render(vm, scale, self.sizes.get(scale))
+            return renders[scale]
+
+        if self.use_app:
+            render, alpha = render_at(self.app_scale)
+            if self.app_scale == 1.0:
+                render, alpha = area_downsample(render, self.s.downsample), area_downsample(alpha[..., None], self.s.downsample)[..., 0]
+            h, w = min(render.shape[0], self.blurry_app.shape[0]), min(render.shape[1], self.blurry_app.shape[1])
+            out["appearance"] = (render[:h, :w] - self.blurry_app[:h, :w]).abs().mean()
+            out["coverage"] = float((alpha > 0.5).float().mean())
+        if self.use_centroid:
+            render_k, alpha_k = render_at(self.k_scale)
+            kernel = estimate_kernel(render_k, self.blurry_k, self.kernel_size, self.s.kernel_lambda, self.s.kernel_threshold)
+            offset = (centroid(kernel) - geometric_centre(kernel)) / self.k_scale  # full-resolution pixels
+            out["centroid"] = offset.norm()
+            out["kernel"] = kernel
+            out.setdefault("coverage", float((alpha_k > 0.5).float().mean()))
+        if self.use_app and self.use_centroid:
+            out["loss"] = (1 - self.s.alpha) * out["appearance"] + self.s.alpha * out["centroid"]
+        else:
+            out["loss"] = out["appearance"] if self.use_app else out["centroid"]
+        return out
+
+
+def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) -> dict:
+    """Optimise one frame; returns the best pose and its diagnostics."""
+    g = torch.Generator().manual_seed(s.seed)
+    omega = (torch.randn(3, generator=g) * 1e-6).requires_grad_()  # not exactly zero (see NOTES: NaNs)
+    dt = torch.zeros(3, requires_grad=True)
+    opt = torch.optim.Adam([{"params": [omega], "lr": s.lr_rotation}, {"params": [dt], "lr": s.lr_translation * scene_scale}], eps=1e-15)
+    gamma = s.lr_final_factor ** (1.0 / max(1, s.iterations))
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
+    flags: list[str] = []
+    trace: list[float] = []
+    with torch.no_grad():
+        first = objective(torch.zeros(3), torch.zeros(3))
+    init_loss = float(first["loss"])
+    result = {"loss_initial": init_loss, "coverage": first["coverage"], "centroid_initial": float(first.get("centroid", float("nan")))}
+    best = (init_loss, torch.zeros(3), torch.zeros(3), first)
+    if first["coverage"] < s.min_coverage:
+        flags.append("low_coverage")
+        return {**result, "omega": best[1], "dt": best[2], "loss_final": init_loss, "centroid_final": result["centroid_initial"], "flags": flags, "iterations": 0, "trace": trace, "kernel": first.get("kernel")}
+    it = 0
+    for it in range(1, s.iterations + 1):
+        opt.zero_grad(set_to_none=True)
+        out = objective(omega, dt)
+        loss = out["loss"]
+        if not torch.isfinite(loss):
+            flags.append("nan")
+            break
+        loss.backward()
+        if not (torch.isfinite(omega.grad).all() and torch.isfinite(dt.grad).all()):
+            flags.append("nan")
+            break
+        value = loss.item()
+        trace.append(value)
+        if value < best[0]:
+            best = (value, omega.detach().clone(), dt.detach().clone(), out)
+        if value > s.divergence_factor * init_loss:
+            flags.append("diverged")
+            break
+        opt.step()
+        sched.step()
+    # evaluate the best pose once more (the stored one was before its step)
+    with torch.no_grad():
+        final = objective(best[1], best[2])
+    return {**result, "omega": best[1], "dt": best[2], "loss_final": float(final["loss"]), "centroid_final": float(final.get("centroid", float("nan"))),
+            "flags": flags, "iterations": it, "trace": trace, "kernel": final.get("kernel")}
+
+
+def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, gate: dict, scene_scale: float, settings: BPRSettings,
+                 out_path: str | Path, render_hook=None) -> pd.DataFrame:
+    """Refine every registered blurry frame; write poses_refined.parquet (every frame, with status/flags).
+
+    ``render_hook(index, objective)`` may wrap a frame's objective (a test hook to poison renders)."""
+    torch.set_num_threads(settings.num_threads)
+    cam = cameras.iloc[0]
+    camera = Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy))
+    frozen = FrozenScene(ply, camera, settings.backend) if gate.get("passed") else None
+    rows = []
+    t_scene = time.perf_counter()
+    todo = poses_initial.sort_values("index")
+    n_reg = int((todo.status == "registered").sum())
+    done = 0
+    for _, fr in todo.iterrows():
+        q0 = np.array([fr.qw, fr.qx, fr.qy, fr.qz])
+        t0 = np.array([fr.tx, fr.ty, fr.tz])
+        row = {"scene": scene, "index": int(fr["index"]), "name": fr["name"], **{f"{k}_init": v for k, v in zip(("qw", "qx", "qy", "qz", "tx", "ty", "tz"), [*q0, *t0])},
+               "delta_rotation_deg": float("nan"), "delta_translation": float("nan"), "loss_initial": float("nan"), "loss_final": float("nan"),
+               "centroid_offset_initial_px": float("nan"), "centroid_offset_final_px": float("nan"), "coverage": float("nan"), "iterations": 0,
+               "seconds": 0.0, "kernel_magnitude_px": float("nan"), "kernel_orientation_deg": float("nan"), "loss_trace": []}
+        if fr.status != "registered":
+            rows.append({**row, "status": "skipped", "flags": "not_registered", **dict(zip(("qw", "qx", "qy", "qz", "tx", "ty", "tz"), [np.nan] * 7))})
+            continue
+        if frozen is None:
+            rows.append({**row, "status": "skipped", "flags": "scene_gate_failed", **dict(zip(("qw", "qx", "qy", "qz", "tx", "ty", "tz"), [*q0, *t0]))})
+            continue
+        t_frame = time.perf_counter()
+        blurry = torch.from_numpy(read_image(fr.undistorted_path))
+        rot0 = torch.from_numpy(quat_to_rotmat(q0)).float()
+        objective = FrameObjective(frozen, blurry, rot0, torch.from_numpy(t0).float(), settings)
+        if render_hook is not None:
+            objective = render_hook(int(fr["index"]), objective)
+        res = refine_frame(objective, settings, scene_scale)
+        rot, t = objective.pose(res["omega"], res["dt"])
+        rot, t = rot.detach().double().numpy(), t.detach().double().numpy()
+        stats = kernel_stats(res["kernel"]) if res.get("kernel") is not None else {}
+        q = rotmat_to_quat(rot)
+        flags = res["flags"]
+        row.update(status="flagged" if flags else "refined", flags=" ".join(flags), qw=q[0], qx=q[1], qy=q[2], qz=q[3], tx=t[0], ty=t[1], tz=t[2],
+                   delta_rotation_deg=rotation_error_deg(rot, quat_to_rotmat(q0)), delta_translation=float(np.linalg.norm(t - t0)),
+                   loss_initial=res["loss_initial"], loss_final=res["loss_final"], centroid_offset_initial_px=res["centroid_initial"],
+                   centroid_offset_final_px=res["centroid_final"], coverage=res["coverage"], iterations=res["iterations"],
+                   seconds=time.perf_counter() - t_frame, kernel_magnitude_px=stats.get("magnitude_px", float("nan")),
+                   kernel_orientation_deg=stats.get("orientation_deg", float("nan")), loss_trace=res["trace"])
+        rows.append(row)
+        done += 1
+        log.info("frame %s: %s loss %.4f -> %.4f, centroid %.2f -> %.2f px, dR %.3f deg, %d it, %.1f s (%d/%d)", fr["name"], row["status"] + (f" [{row['flags']}]" if flags else ""),
+                 row["loss_initial"], row["loss_final"], row["centroid_offset_initial_px"], row["centroid_offset_final_px"], row["delta_rotation_deg"], row["iterations"], row["seconds"], done, n_reg)
+    table = write_table(pd.DataFrame(rows), out_path, POSES_REFINED_SCHEMA)
+    secs = table.loc[table.status != "skipped", "seconds"]
+    log.info("scene %s: %d refined, %d flagged, %d skipped in %.0f s (%.1f s per frame)", scene, (table.status == "refined").sum(), (table.status == "flagged").sum(),
+             (table.status == "skipped").sum(), time.perf_counter() - t_scene, secs.mean() if len(secs) else 0.0)
+    return table
+
+
+def scene_scale_from_poses(sharp_poses: pd.DataFrame) -> float:
+    """1.1 x the largest distance of a registered sharp camera from their mean (the 3DGS scene scale)."""
+    ok = sharp_poses[sharp_poses.registered]
+    rots = quat_to_rotmat(ok[["qw", "qx", "qy", "qz"]].to_numpy())
+    centres = np.stack([-r.T @ t for r, t in zip(rots, ok[["tx", "ty", "tz"]].to_numpy())])
+    return float(np.linalg.norm(centres - centres.mean(0), axis=1).max() * 1.1)

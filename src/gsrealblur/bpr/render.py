@@ -1,0 +1,73 @@
+"""Render the sharp counterpart of every refined blurry frame at full resolution, with its coverage map
+and an inspection image (red = blurry frame, cyan = render: aligned content looks grey, misalignment
+shows colour fringes)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import torch
+
+from ..geometry import quat_to_rotmat
+from ..io import atomic_dir, read_image, write_image, write_table
+from .refine import Camera, FrozenScene, _viewmat
+
+log = logging.getLogger(__name__)
+
+RENDERS_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("pose_status", pa.string()),  # refine_bpr's status: refined | flagged
+        pa.field("flags", pa.string()),
+        pa.field("blurry_path", pa.string()),  # the undistorted blurry frame
+        pa.field("sharp_path", pa.string()),  # the render (sRGB PNG)
+        pa.field("alpha_path", pa.string()),  # coverage, 8-bit PNG
+        pa.field("inspect_path", pa.string()),  # anaglyph
+        pa.field("coverage", pa.float64()),  # share of pixels with alpha > 0.5
+    ]
+)
+
+
+def anaglyph(blurry: np.ndarray, render: np.ndarray) -> np.ndarray:
+    """Red channel from the blurry frame's grey, green and blue from the render's grey."""
+    g = lambda x: 0.299 * x[..., 0] + 0.587 * x[..., 1] + 0.114 * x[..., 2]  # noqa: E731
+    return np.stack([g(blurry), g(render), g(render)], axis=-1)
+
+
+def render_scene(scene: str, refined: pd.DataFrame, poses_initial: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, out_dir: str | Path, table_path: str | Path, backend: str = "auto", num_threads: int = 2) -> pd.DataFrame:
+    torch.set_num_threads(num_threads)
+    out_dir = Path(out_dir)
+    cam = cameras.iloc[0]
+    frozen = None
+    paths = dict(zip(poses_initial["index"], poses_initial.undistorted_path))
+    rows = []
+    with atomic_dir(out_dir) as tmp:
+        for sub in ("sharp", "alpha", "inspect"):
+            (tmp / sub).mkdir()
+        for _, fr in refined.sort_values("index").iterrows():
+            if fr.status == "skipped":
+                continue
+            if frozen is None:
+                frozen = FrozenScene(ply, Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)), backend)
+            rot = torch.from_numpy(quat_to_rotmat([fr.qw, fr.qx, fr.qy, fr.qz])).float()
+            t = torch.tensor([fr.tx, fr.ty, fr.tz], dtype=torch.float32)
+            with torch.no_grad():
+                render, alpha = frozen.render(_viewmat(rot, t))
+            render, alpha = render.numpy(), alpha.numpy()
+            blurry = read_image(paths[fr["index"]])
+            name = fr["name"]
+            write_image(tmp / "sharp" / name, render)
+            write_image(tmp / "alpha" / name, alpha)
+            write_image(tmp / "inspect" / name, anaglyph(blurry, render))
+            rows.append({"scene": scene, "index": int(fr["index"]), "name": name, "pose_status": fr.status, "flags": fr.flags, "blurry_path": paths[fr["index"]],
+                         "sharp_path": str(out_dir / "sharp" / name), "alpha_path": str(out_dir / "alpha" / name),
+                         "inspect_path": str(out_dir / "inspect" / name), "coverage": float((alpha > 0.5).mean())})
+    table = write_table(pd.DataFrame(rows, columns=RENDERS_SCHEMA.names), table_path, RENDERS_SCHEMA)
+    log.info("scene %s: rendered %d sharp counterparts", scene, len(table))
+    return table

@@ -1,0 +1,112 @@
+"""BPR on a synthetic Gaussian scene with known poses: it reduces the pose error, guards against NaNs."""
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from conftest import shared_data
+from gsrealblur.bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, _viewmat, refine_frame, refine_scene
+from gsrealblur.geometry import rotation_error_deg, rotmat_to_quat, so3_exp
+from gsrealblur.io import linear_to_srgb, read_image, srgb_to_linear, write_image
+from gsrealblur.splat.ply import save_ply
+from gsrealblur.splat.sh import rgb_to_sh0
+
+W, H, F_PX = 96, 72, 80.0
+
+
+@pytest.fixture(scope="module")
+def plane_scene(tmp_path_factory):
+    """A textured plane of Gaussians at z = 3 (colours from a real photo) and its camera."""
+    photo = read_image(sorted(shared_data("kermit").glob("*.jpg"))[0])
+    nx, ny = 48, 36
+    xs, ys = np.meshgrid(np.linspace(-1.4, 1.4, nx), np.linspace(-1.05, 1.05, ny))
+    cols = photo[(np.linspace(0, 479, ny)).astype(int)][:, (np.linspace(0, 639, nx)).astype(int)].reshape(-1, 3)
+    n = nx * ny
+    z = 3.0 + 0.3 * np.sin(xs * 2).reshape(-1)  # a gentle relief: parallax for translation
+    params = {"means": torch.tensor(np.stack([xs.reshape(-1), ys.reshape(-1), z], -1), dtype=torch.float32),
+              "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1), "scales": torch.full((n, 3), float(np.log(0.045))),
+              "opacities": torch.full((n,), 3.0), "sh0": rgb_to_sh0(torch.tensor(cols, dtype=torch.float32))[:, None], "shN": torch.zeros(n, 0, 3)}
+    path = tmp_path_factory.mktemp("plane") / "scene.ply"
+    save_ply(path, params)
+    return path, Camera(W, H, F_PX, F_PX, W / 2, H / 2)
+
+
+def blurry_frame(scene, rot_mid, t_mid, extent, samples=16):
+    acc = torch.zeros(H, W, 3)
+    for s in np.linspace(-0.5, 0.5, samples):
+        r = so3_exp(np.array([0.0, s * extent, 0.0])) @ rot_mid
+        img, _ = scene.render(_viewmat(torch.tensor(r, dtype=torch.float32), torch.tensor(t_mid, dtype=torch.float32)))
+        acc += torch.from_numpy(srgb_to_linear(img.numpy()).astype(np.float32))
+    return torch.from_numpy(linear_to_srgb((acc / samples).numpy()).astype(np.float32))
+
+
+def misalignment_px(ply_means, rot, t, rot_gt, t_gt):
+    """Mean image displacement (px) of the scene's Gaussians between a pose and the true pose."""
+    def proj(r, tt):
+        c = ply_means @ r.T + tt
+        return F_PX * c[:, :2] / c[:, 2:3]
+    return float(np.linalg.norm(proj(rot, t) - proj(rot_gt, t_gt), axis=1).mean())
+
+
+def settings(**kw):
+    base = dict(iterations=40, lr_rotation=1e-3, lr_translation=1e-3, kernel_size=21, kernel_render_scale=1.0, min_coverage=0.5)
+    return BPRSettings(**{**base, **kw})
+
+
+@pytest.mark.parametrize("variant", [{}, {"centroid": False}, {"appearance": False}])
+def test_refinement_lowers_its_loss_and_both_terms_fix_the_pose(plane_scene, variant):
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    rot_gt, t_gt = np.eye(3), np.zeros(3)
+    blurry = blurry_frame(scene, rot_gt, t_gt, extent=np.radians(4.0))  # ~5.6 px of horizontal blur
+    rot0 = so3_exp(np.radians([0.4, -0.6, 0.1]))
+    t0 = np.array([0.015, -0.01, 0.0])
+    s = settings(**variant)
+    obj = FrameObjective(scene, blurry, torch.tensor(rot0, dtype=torch.float32), torch.tensor(t0, dtype=torch.float32), s)
+    out = refine_frame(obj, s, scene_scale=1.0)
+    rot, t = obj.pose(out["omega"], out["dt"])
+    means = scene.params["means"].double().numpy()
+    err0 = misalignment_px(means, rot0, t0, rot_gt, t_gt)
+    err1 = misalignment_px(means, rot.detach().double().numpy(), t.detach().double().numpy(), rot_gt, t_gt)
+    assert out["loss_final"] < out["loss_initial"]
+    assert not out["flags"]
+    if not variant:  # the full loss: the misalignment at least halves
+        assert err1 < 0.5 * err0, (err0, err1)
+
+
+def test_poisoned_render_is_flagged_and_the_rest_refined(plane_scene, tmp_path):
+    """A NaN render (test hook) in one frame: that frame keeps its best pose and is flagged; the others refine."""
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    rows = []
+    for i in range(2):
+        path = tmp_path / f"{i:06d}.png"
+        write_image(path, blurry_frame(scene, np.eye(3), np.zeros(3), np.radians(3.0), samples=8).numpy())
+        q = rotmat_to_quat(so3_exp(np.radians([0.3, -0.4, 0.0])))
+        rows.append({"index": i, "name": path.name, "status": "registered", "qw": q[0], "qx": q[1], "qy": q[2], "qz": q[3], "tx": 0.01, "ty": 0.0, "tz": 0.0, "undistorted_path": str(path)})
+    rows.append({"index": 2, "name": "000002.png", "status": "failed", **{k: np.nan for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")}, "undistorted_path": ""})
+    cams = pd.DataFrame([{"width": W, "height": H, "fx": F_PX, "fy": F_PX, "cx": W / 2, "cy": H / 2}])
+
+    def poison(index, objective):
+        if index != 1:
+            return objective
+        calls = {"n": 0}
+
+        def poisoned(omega, dt):
+            out = objective(omega, dt)
+            calls["n"] += 1
+            if calls["n"] > 3:
+                out["loss"] = out["loss"] * float("nan")
+            return out
+
+        poisoned.pose = objective.pose
+        return poisoned
+
+    table = refine_scene("plane", pd.DataFrame(rows), cams, ply, {"passed": True}, 1.0, settings(iterations=20), tmp_path / "refined.parquet", render_hook=poison)
+    by = table.set_index("index")
+    assert by.loc[0, "status"] == "refined" and by.loc[0, "loss_final"] < by.loc[0, "loss_initial"]
+    assert by.loc[1, "status"] == "flagged" and "nan" in by.loc[1, "flags"] and np.isfinite(by.loc[1, ["qw", "tx"]].astype(float)).all()
+    assert by.loc[2, "status"] == "skipped" and by.loc[2, "flags"] == "not_registered"
+    gated = refine_scene("plane", pd.DataFrame(rows), cams, ply, {"passed": False}, 1.0, settings(iterations=5), tmp_path / "gated.parquet")
+    assert (gated.status == "skipped").all() and set(gated["flags"]) == {"scene_gate_failed", "not_registered"}

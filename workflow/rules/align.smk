@@ -1,0 +1,78 @@
+# Alignment of the blurry frames: blur-aware pose refinement and the sharp renders at the refined poses.
+
+
+rule refine_bpr:
+    """Blur-aware pose refinement of every registered blurry frame in the frozen 3DGS model."""
+    input:
+        poses="results/scenes/{scene}/poses_initial.parquet",
+        undistorted="results/scenes/{scene}/blurry_undistorted",
+        cameras="results/scenes/{scene}/cameras.parquet",
+        sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
+        ply="results/scenes/{scene}/3dgs/scene.ply",
+        gate="results/scenes/{scene}/3dgs/gate.json",
+    output:
+        poses="results/scenes/{scene}/poses_refined.parquet",
+    params:
+        scene="{scene}",
+        settings=stable(config["refine_bpr"]),
+    log:
+        "results/logs/refine_bpr/{scene}.log",
+    threads: config["refine_bpr"]["num_threads"]
+    resources:
+        mem_mb=8000,
+        runtime=240,
+        gpu=1,
+    script:
+        "../scripts/refine_bpr.py"
+
+
+rule render:
+    """Sharp counterpart, coverage and an inspection anaglyph for every refined frame."""
+    input:
+        refined="results/scenes/{scene}/poses_refined.parquet",
+        poses="results/scenes/{scene}/poses_initial.parquet",
+        cameras="results/scenes/{scene}/cameras.parquet",
+        ply="results/scenes/{scene}/3dgs/scene.ply",
+    output:
+        renders=directory("results/scenes/{scene}/render"),
+        table="results/scenes/{scene}/renders.parquet",
+    params:
+        scene="{scene}",
+        settings=stable(config["render"]),
+    log:
+        "results/logs/render/{scene}.log",
+    threads: config["render"]["num_threads"]
+    resources:
+        mem_mb=8000,
+        runtime=60,
+        gpu=1,
+    script:
+        "../scripts/render.py"
+
+
+rule pose_benchmark:
+    """The loss-term ablation on synthetic GS-Blur-style blur: none / appearance / centroid / both."""
+    input:
+        sfm="results/scenes/{scene}/sfm",
+        sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
+        cameras="results/scenes/{scene}/cameras.parquet",
+        ply="results/scenes/{scene}/3dgs/scene.ply",
+    output:
+        table="results/scenes/{scene}/pose_benchmark/errors.parquet",
+        summary="results/scenes/{scene}/pose_benchmark/summary.parquet",
+        markdown="results/scenes/{scene}/pose_benchmark/summary.md",
+    params:
+        scene="{scene}",
+        settings=stable(config["pose_benchmark"]),
+        bpr=stable(config["refine_bpr"]),
+        register=stable(config["estimate_pose"]),
+        work="results/scenes/{scene}/pose_benchmark/work",
+    log:
+        "results/logs/pose_benchmark/{scene}.log",
+    threads: config["refine_bpr"]["num_threads"]
+    resources:
+        mem_mb=8000,
+        runtime=240,
+        gpu=1,
+    script:
+        "../scripts/pose_benchmark.py"

@@ -1,0 +1,27 @@
+"""Rule pose_benchmark: pose errors of synthetic blurry frames under the four refinement variants."""
+import shutil
+from pathlib import Path
+
+from gsrealblur.analysis.pose_benchmark import BENCH_SCHEMA, BenchmarkSettings, run_pose_benchmark, summary_markdown, summary_table
+from gsrealblur.bpr.refine import BPRSettings, scene_scale_from_poses
+from gsrealblur.io import read_table, write_table
+from gsrealblur.logs import script_logging
+from gsrealblur.sfm.model import CAMERAS_SCHEMA, SHARP_POSES_SCHEMA
+from gsrealblur.sfm.register import RegisterSettings
+
+with script_logging(snakemake.log[0], f"pose_benchmark scene '{snakemake.params.scene}'"):
+    import torch
+
+    torch.set_num_threads(snakemake.threads)
+    sharp = read_table(snakemake.input.sharp_poses, SHARP_POSES_SCHEMA)
+    work = Path(snakemake.params.work)
+    bench = run_pose_benchmark(
+        snakemake.params.scene, snakemake.input.sfm, sharp, read_table(snakemake.input.cameras, CAMERAS_SCHEMA), snakemake.input.ply,
+        BPRSettings.from_config(snakemake.params.bpr), RegisterSettings.from_config(snakemake.params.register),
+        BenchmarkSettings.from_config(snakemake.params.settings), work, scene_scale_from_poses(sharp),
+    )
+    write_table(bench, snakemake.output.table, BENCH_SCHEMA)
+    summary = summary_table(bench)
+    summary.to_parquet(snakemake.output.summary, index=False)
+    Path(snakemake.output.markdown).write_text(summary_markdown(snakemake.params.scene, summary))
+    shutil.rmtree(work, ignore_errors=True)
