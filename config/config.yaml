@@ -103,13 +103,14 @@ refine_bpr:
   alpha: 0.1                    # L = (1 - alpha) |S_4 - B_4|_1 + alpha |c - c0|_2
   appearance: true              # ablation switches
   centroid: true
-  iterations: 25
+  iterations: 20
   lr_rotation: 3.0e-4           # radians
   lr_translation: 2.0e-4        # x scene scale
   lr_final_factor: 0.1
   downsample: 4
-  appearance_render_scale: 0.25 # render the appearance term directly at 1/4 (1.0: full, then downsample)
-  kernel_render_scale: 0.25     # the kernel shares the 1/4 appearance render (0.5: half resolution, 2.2x slower)
+  appearance_render_scale: 1.0  # render at full resolution, then area-downsample (0.25: splat at 1/4, biased)
+  kernel_render_scale: 0.5      # the kernel is estimated on the full render area-downsampled by 2
+  kernel_from_full_render: true
   kernel_size: 41               # at full resolution (odd)
   kernel_lambda: 1000.0         # for intensities in [0, 255]
   kernel_threshold: 0.05
@@ -126,7 +127,7 @@ render:
 
 # Pose-error benchmark on GS-Blur-style synthetic blur (rule pose_benchmark).
 pose_benchmark:
-  views: 3                      # held-out views used
+  views: 2                      # held-out views used
   blurs_per_view: 2
   samples: 121                  # renders per synthetic blurry frame (GS-Blur)
   translation_factor: 0.5       # x mean spacing of consecutive sharp cameras

@@ -102,8 +102,9 @@ refine_bpr:
   lr_translation: 2.0e-4
   lr_final_factor: 0.1
   downsample: 4
-  appearance_render_scale: 0.25
+  appearance_render_scale: 1.0
   kernel_render_scale: 0.5
+  kernel_from_full_render: true
   kernel_size: 101
   kernel_lambda: 1000.0
   kernel_threshold: 0.05

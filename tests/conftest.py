@@ -35,6 +35,13 @@ SMALL_DEMO = {
     "blur_samples": 24, "blur_min_px": 3.0, "blur_max_px": 10.0, "sharp_supersample": 2,
 }
 
+# Settings that keep a whole workflow build of SMALL_DEMO to about a minute (the stages still run for real).
+FAST_WORKFLOW = {
+    "train_3dgs.max_steps": 30, "train_3dgs.eval_every": 30, "train_3dgs.checkpoint_every": 10, "train_3dgs.gate_psnr": 10.0,
+    "train_3dgs.densify.refine_start": 10, "train_3dgs.densify.refine_stop": 25, "train_3dgs.densify.refine_every": 10,
+    "refine_bpr.iterations": 3, "pose_benchmark.views": 1, "pose_benchmark.blurs_per_view": 1, "pose_benchmark.samples": 8,
+}
+
 
 def shared_data(name: str) -> Path:
     path = SHARED_DATA / name
@@ -62,7 +69,7 @@ def make_workdir(tmp: Path, config_overrides: dict | None = None, scenes: list[t
     shutil.copytree(ROOT / "config", work / "config")
     config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     config["demo"] = dict(SMALL_DEMO)
-    for key, value in (config_overrides or {}).items():
+    for key, value in {**FAST_WORKFLOW, **(config_overrides or {})}.items():
         set_key(config, key, value)
     (work / "config" / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     if scenes is not None:

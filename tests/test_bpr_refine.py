@@ -71,8 +71,21 @@ def test_refinement_lowers_its_loss_and_both_terms_fix_the_pose(plane_scene, var
     err1 = misalignment_px(means, rot.detach().double().numpy(), t.detach().double().numpy(), rot_gt, t_gt)
     assert out["loss_final"] < out["loss_initial"]
     assert not out["flags"]
-    if not variant:  # the full loss: the misalignment at least halves
-        assert err1 < 0.5 * err0, (err0, err1)
+    assert err1 < 0.5 * err0, (err0, err1)  # each term alone and both together at least halve the misalignment
+
+
+def test_direct_low_resolution_splatting_is_biased(plane_scene):
+    """Why the appearance term renders at full resolution and downsamples: splatting at 1/4 directly does
+    not reproduce the area-downsampled image even at the true pose, and its optimum moves away."""
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    sharp = blurry_frame(scene, np.eye(3), np.zeros(3), extent=0.0, samples=1)
+    losses = {}
+    for scale in (1.0, 0.25):
+        s = settings(centroid=False, appearance_render_scale=scale)
+        with torch.no_grad():
+            losses[scale] = float(FrameObjective(scene, sharp, torch.eye(3), torch.zeros(3), s)(torch.zeros(3), torch.zeros(3))["loss"])
+    assert losses[1.0] < 1e-3 < losses[0.25]
 
 
 def test_poisoned_render_is_flagged_and_the_rest_refined(plane_scene, tmp_path):

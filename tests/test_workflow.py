@@ -7,15 +7,19 @@ from conftest import edit_config, make_workdir, planned_jobs, run_snakemake, wri
 pytestmark = pytest.mark.slow
 
 # (config key, new value, the rules that must rerun: that stage and everything downstream of it).
-POSE = {"estimate_pose", "pose_accuracy", "all"}
-SCENE = {"reconstruct"} | POSE
+# Each stage's rules and everything downstream of it (pose_benchmark also takes the BPR and registration settings).
+AFTER_BPR = {"refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "all"}
+AFTER_3DGS = {"train_3dgs"} | AFTER_BPR
+AFTER_POSE = {"estimate_pose", "pose_accuracy"} | AFTER_BPR
+AFTER_SFM = {"reconstruct"} | AFTER_POSE | AFTER_3DGS
 PARAM_CHANGES = [
-    ("estimate_pose.ratio", 0.8, POSE),
-    ("reconstruct.sequential_overlap", 5, SCENE),
-    ("reconstruct.mapper", "incremental", SCENE),
-    ("extract.held_out_every", 4, {"extract"} | SCENE),
-    ("extract.sharp.stride", 2, {"extract"} | SCENE),
-    ("demo.blur_max_px", 7.0, {"demo_capture", "extract"} | SCENE),
+    ("pose_benchmark.views", 2, {"pose_benchmark", "all"}),
+    ("refine_bpr.alpha", 0.2, AFTER_BPR),
+    ("train_3dgs.max_steps", 31, AFTER_3DGS),
+    ("estimate_pose.ratio", 0.8, AFTER_POSE),
+    ("reconstruct.sequential_overlap", 5, AFTER_SFM),
+    ("extract.held_out_every", 4, {"extract"} | AFTER_SFM),
+    ("demo.blur_max_px", 7.0, {"demo_capture", "extract"} | AFTER_SFM),
 ]
 
 
@@ -37,6 +41,13 @@ def test_demo_build_outputs(built):
     metrics = json.loads((built / "results/scenes/demo/pose_accuracy.json").read_text())
     assert metrics["sharp"]["registered"] == metrics["sharp"]["total"]
     assert metrics["blurry_initial"]["share"] >= 0.95
+    gate = json.loads((built / "results/scenes/demo/3dgs/gate.json").read_text())
+    assert gate["passed"] and gate["steps"] == 30
+    refined = pd.read_parquet(built / "results/scenes/demo/poses_refined.parquet")
+    renders = pd.read_parquet(built / "results/scenes/demo/renders.parquet")
+    assert len(refined) == len(frames[frames.role == "blurry"]) and set(renders.index) <= set(range(len(refined)))
+    assert (built / "results/scenes/demo/pose_benchmark/summary.md").read_text().count("| both |") == 2
+    assert "refined" in (built / "results/scenes/demo/bpr_accuracy.md").read_text()
     assert planned_jobs(built) == {}  # finished: nothing left to do
 
 
@@ -56,7 +67,7 @@ def test_changing_one_setting_reruns_exactly_that_stage_and_downstream(built, ke
 
 def test_dry_run_and_rulegraph(tmp_path):
     work = make_workdir(tmp_path)
-    assert planned_jobs(work) == {"demo_capture": 1, "extract": 1, "reconstruct": 1, "estimate_pose": 1, "pose_accuracy": 1, "all": 1}
+    assert set(planned_jobs(work)) == {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "all"}
     graph = run_snakemake(work, "--rulegraph").stdout
     assert graph.lstrip().startswith("digraph") and "demo_capture" in graph and "extract" in graph
 

@@ -117,6 +117,7 @@ properties:
       downsample: {type: integer, minimum: 1}
       appearance_render_scale: {type: number, exclusiveMinimum: 0, maximum: 1}
       kernel_render_scale: {type: number, exclusiveMinimum: 0, maximum: 1}
+      kernel_from_full_render: {type: boolean}
       kernel_size: {type: integer, minimum: 3}
       kernel_lambda: {type: number, minimum: 0}
       kernel_threshold: {type: number, minimum: 0, maximum: 1}

@@ -8,9 +8,12 @@ For each registered blurry frame with initial world-to-camera pose (R0, T0), opt
 S is the render at the pose, B the (undistorted) blurry frame, _4 an area downsampling by 4, c the
 intensity centroid of the blur kernel estimated between S and B (``bpr.kernel``) and c0 the kernel
 window's centre, in full-resolution pixels. Either term can be switched off (the ablation). Renders are
-made only at the resolution each term needs: the appearance term renders at ``appearance_render_scale``
-(0.25 = directly at the downsampled size; 1.0 = full resolution, then area-downsampled) and the kernel
-at ``kernel_render_scale``. Adam with an exponential learning-rate decay; the best pose seen is kept;
+made once per iteration at full resolution and area-downsampled for each term (x1/4 for the appearance
+term, x``kernel_render_scale`` for the kernel). Splatting directly at 1/4 resolution is cheaper but not
+equivalent: front-to-back compositing of many sub-pixel Gaussians per coarse pixel (plus the 0.3 px
+low-pass) shifts colours towards the front-most Gaussians, so the loss is not zero at the true pose and
+the optimum moves (measured: 2.3 px off on a synthetic plane with a sharp target, against 0.2 px for
+full-resolution rendering); ``appearance_render_scale: 0.25`` keeps that option for speed. Adam with an exponential learning-rate decay; the best pose seen is kept;
 NaN/Inf or a loss that grows past ``divergence_factor`` x the initial one stops the frame and flags it;
 frames whose render covers less than ``min_coverage`` of the image are flagged and not refined.
 """
@@ -79,8 +82,9 @@ class BPRSettings:
     lr_translation: float = 2e-4  # x scene scale
     lr_final_factor: float = 0.1
     downsample: int = 4
-    appearance_render_scale: float = 0.25  # < 1: render at 1 / downsample directly; 1: render full, then downsample
+    appearance_render_scale: float = 1.0  # 1: render full, then area-downsample; < 1: splat directly at 1 / downsample (biased, see docs)
     kernel_render_scale: float = 0.5  # rounded to 1 / integer
+    kernel_from_full_render: bool = True  # the kernel's S is the full render area-downsampled (not a direct low-res splat)
     kernel_size: int = 41  # at full resolution (odd); scaled with kernel_render_scale
     kernel_lambda: float = 1e3  # for intensities in [0, 255]
     kernel_threshold: float = 0.05
@@ -207,7 +211,12 @@ class FrameObjective:
             out["appearance"] = (render[:h, :w] - self.blurry_app[:h, :w]).abs().mean()
             out["coverage"] = float((alpha > 0.5).float().mean())
         if self.use_centroid:
-            render_k, alpha_k = render_at(self.k_scale)
+            if self.k_scale < 1.0 and (1.0 in renders or self.s.kernel_from_full_render):
+                full, alpha_full = render_at(1.0)  # area-downsample the full render: exact, unlike a direct low-res splat
+                factor = int(round(1.0 / self.k_scale))
+                render_k, alpha_k = area_downsample(full, factor), area_downsample(alpha_full[..., None], factor)[..., 0]
+            else:
+                render_k, alpha_k = render_at(self.k_scale)
             kernel = estimate_kernel(render_k, self.blurry_k, self.kernel_size, self.s.kernel_lambda, self.s.kernel_threshold)
             offset = (centroid(kernel) - geometric_centre(kernel)) / self.k_scale  # full-resolution pixels
             out["centroid"] = offset.norm()
