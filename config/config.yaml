@@ -103,7 +103,7 @@ refine_bpr:
   alpha: 0.1                    # L = (1 - alpha) |S_4 - B_4|_1 + alpha |c - c0|_2
   appearance: true              # ablation switches
   centroid: true
-  iterations: 20
+  iterations: 15
   lr_rotation: 3.0e-4           # radians
   lr_translation: 2.0e-4        # x scene scale
   lr_final_factor: 0.1
@@ -127,7 +127,7 @@ render:
 
 # Pose-error benchmark on GS-Blur-style synthetic blur (rule pose_benchmark).
 pose_benchmark:
-  views: 2                      # held-out views used
+  views: 1                      # held-out views used (CPU-sized; paper.yaml uses 50)
   blurs_per_view: 2
   samples: 121                  # renders per synthetic blurry frame (GS-Blur)
   translation_factor: 0.5       # x mean spacing of consecutive sharp cameras
