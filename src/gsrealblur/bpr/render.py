@@ -65,7 +65,7 @@ def render_scene(scene: str, refined: pd.DataFrame, poses_initial: pd.DataFrame,
             write_image(tmp / "sharp" / name, render)
             write_image(tmp / "alpha" / name, alpha)
             write_image(tmp / "inspect" / name, anaglyph(blurry, render))
-            rows.append({"scene": scene, "index": int(fr["index"]), "name": name, "pose_status": fr.status, "flags": fr.flags, "blurry_path": paths[fr["index"]],
+            rows.append({"scene": scene, "index": int(fr["index"]), "name": name, "pose_status": fr.status, "flags": fr["flags"], "blurry_path": paths[fr["index"]],
                          "sharp_path": str(out_dir / "sharp" / name), "alpha_path": str(out_dir / "alpha" / name),
                          "inspect_path": str(out_dir / "inspect" / name), "coverage": float((alpha > 0.5).mean())})
     table = write_table(pd.DataFrame(rows, columns=RENDERS_SCHEMA.names), table_path, RENDERS_SCHEMA)
