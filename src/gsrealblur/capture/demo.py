@@ -291,7 +291,7 @@ def _bezier(ctrl: np.ndarray, ts: np.ndarray) -> np.ndarray:
     return basis @ ctrl
 
 
-def exposure_trajectory(mid: tuple[np.ndarray, np.ndarray], n_samples: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def exposure_trajectory(n_samples: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Unit-scale camera shake during one exposure around the mid pose.
 
     Returns the 6-vector offsets (n, 6) [rotation 3-vector (rad) | camera-centre shift (m)] with offset
@@ -299,8 +299,7 @@ def exposure_trajectory(mid: tuple[np.ndarray, np.ndarray], n_samples: int, rng:
     """
     order = int(rng.integers(1, 4))  # Bézier order 1-3: straight, curved, S-shaped shake
     ctrl = rng.normal(0, 1, (order + 1, 6))
-    ctrl[:, :3] *= 1.0  # rotation (dominant for handheld shake)
-    ctrl[:, 3:] *= 0.05  # metres per radian-scale unit: small translation
+    ctrl[:, 3:] *= 0.05  # translation small against rotation (which dominates handheld shake)
     ts = (np.arange(n_samples) + 0.5) / n_samples
     path = _bezier(ctrl, ts) - _bezier(ctrl, np.array([0.5]))
     return path, ts
@@ -424,7 +423,7 @@ def make_demo_capture(out_dir: str | Path, settings: DemoSettings, progress: boo
         writer = _VideoWriter(tmp, settings)
         mids = handheld_path(settings.blurry_frames, rng)
         for i, mid in enumerate(tqdm(mids, desc="demo blurry frames", disable=not progress, mininterval=5)):
-            unit, _ = exposure_trajectory(mid, settings.blur_samples, rng)
+            unit, _ = exposure_trajectory(settings.blur_samples, rng)
             target = rng.uniform(settings.blur_min_px, settings.blur_max_px)
             pts = _grid_points(scene, mid, K, W, H)
             scale = 0.01
@@ -434,7 +433,7 @@ def make_demo_capture(out_dir: str | Path, settings: DemoSettings, progress: boo
             poses = [apply_offset(mid, scale * o) for o in unit]
             blur = _blur_length(pts, poses, K)
             acc = torch.zeros(H, W, 3)
-            for k, (rot, t) in enumerate(poses):
+            for rot, t in poses:
                 acc += render(scene, rot, t, K, W, H, tuple(rng.uniform(0.0, 1.0, 2))).rgb
             img = (acc / len(poses)).numpy()
             writer.write(_to_uint8_srgb(_add_noise(img, settings, noise_rng)))
