@@ -18,6 +18,14 @@ class ConfigError(ValueError):
     """The configuration or the scene sheet is invalid; the message names the file and the key/row."""
 
 
+def settings_from_config(cls, cfg: dict, key: str, **extra):
+    """Build the settings dataclass ``cls`` from config section ``key``; unknown keys raise KeyError."""
+    unknown = set(cfg) - set(cls.__dataclass_fields__)
+    if unknown:
+        raise KeyError(f"unknown {key} settings {sorted(unknown)}")
+    return cls(**cfg, **extra)
+
+
 def _key_path(error) -> str:
     parts = [str(p) for p in error.absolute_path]
     return ".".join(parts) if parts else "(top level)"

@@ -24,7 +24,9 @@ class TableSchemaError(ValueError):
     """A Parquet table does not carry the columns or types its schema promises."""
 
 
-POSE_FIELDS = [pa.field(c, pa.float64()) for c in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")]
+POSE_COLUMNS = ("qw", "qx", "qy", "qz", "tx", "ty", "tz")
+NAN_POSE = {c: float("nan") for c in POSE_COLUMNS}
+POSE_FIELDS = [pa.field(c, pa.float64()) for c in POSE_COLUMNS]
 INTRINSIC_FIELDS = [
     pa.field("width", pa.int32()),
     pa.field("height", pa.int32()),

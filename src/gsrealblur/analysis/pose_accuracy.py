@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from ..geometry import align_trajectory, camera_center, mean_spacing, quat_to_rotmat, rotation_error_deg, umeyama
+from ..geometry import align_trajectory, camera_center, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, umeyama
 
 POSE_ERRORS_SCHEMA = pa.schema(
     [
@@ -116,8 +116,7 @@ def with_mean_exposure_poses(gt: pd.DataFrame) -> pd.DataFrame:
         traj = np.array([list(p) for p in row.trajectory])
         rots = quat_to_rotmat(traj[:, :4])
         centres = np.stack([camera_center(r, t) for r, t in zip(rots, traj[:, 4:])])
-        u, _, vt = np.linalg.svd(rots.sum(0))
-        rot = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
+        rot = mean_rotation(rots)
         t = -rot @ centres.mean(0)
         q = rotmat_to_quat(rot)
         out.loc[i, ["qw", "qx", "qy", "qz", "tx", "ty", "tz"]] = [*q, *t]

@@ -24,7 +24,7 @@ import pycolmap
 import torch
 
 from ..bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, _viewmat, refine_frame
-from ..geometry import camera_center, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp, so3_log
+from ..geometry import camera_center, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
 from ..io import linear_to_srgb, read_image, srgb_to_linear, write_image
 from ..sfm.register import ObservationBank, RegisterSettings, register_frames
 
@@ -92,9 +92,7 @@ def offset_pose(rot0: np.ndarray, t0: np.ndarray, off: np.ndarray) -> tuple[np.n
 
 def mean_pose(poses: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
     """Chordal mean rotation and mean camera centre."""
-    m = sum(r for r, _ in poses)
-    u, _, vt = np.linalg.svd(m)
-    rot = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
+    rot = mean_rotation(r for r, _ in poses)
     centre = np.mean([camera_center(r, t) for r, t in poses], axis=0)
     return rot, -rot @ centre
 

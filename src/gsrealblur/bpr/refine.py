@@ -31,9 +31,10 @@ import pyarrow as pa
 import torch
 import torch.nn.functional as F
 
+from ..config import settings_from_config
 from ..geometry import quat_to_rotmat, rotation_error_deg, rotmat_to_quat
 from ..geometry.lie import so3_exp_torch
-from ..io import read_image, write_table
+from ..io import NAN_POSE, POSE_COLUMNS, POSE_FIELDS, read_image, write_table
 from ..splat.gaussians import activated
 from ..splat.ply import load_ply
 from ..splat.rasterize import rasterize
@@ -41,8 +42,7 @@ from .kernel import centroid, estimate_kernel, geometric_centre, kernel_stats
 
 log = logging.getLogger(__name__)
 
-_POSE = [pa.field(c, pa.float64()) for c in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")]
-_POSE0 = [pa.field(c + "_init", pa.float64()) for c in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")]
+_POSE0 = [pa.field(c + "_init", pa.float64()) for c in POSE_COLUMNS]
 
 # One row per blurry frame. status: refined | skipped (not registered, scene gate failed) | flagged.
 POSES_REFINED_SCHEMA = pa.schema(
@@ -52,7 +52,7 @@ POSES_REFINED_SCHEMA = pa.schema(
         pa.field("name", pa.string()),
         pa.field("status", pa.string()),
         pa.field("flags", pa.string()),  # space-separated: not_registered scene_gate_failed low_coverage nan diverged
-        *_POSE,
+        *POSE_FIELDS,
         *_POSE0,
         pa.field("delta_rotation_deg", pa.float64()),
         pa.field("delta_translation", pa.float64()),  # scene units
@@ -96,10 +96,7 @@ class BPRSettings:
 
     @classmethod
     def from_config(cls, cfg: dict) -> "BPRSettings":
-        unknown = set(cfg) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise KeyError(f"unknown refine_bpr settings {sorted(unknown)}")
-        return cls(**cfg)
+        return settings_from_config(cls, cfg, "refine_bpr")
 
 
 @dataclass
@@ -292,15 +289,15 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
     for _, fr in todo.iterrows():
         q0 = np.array([fr.qw, fr.qx, fr.qy, fr.qz])
         t0 = np.array([fr.tx, fr.ty, fr.tz])
-        row = {"scene": scene, "index": int(fr["index"]), "name": fr["name"], **{f"{k}_init": v for k, v in zip(("qw", "qx", "qy", "qz", "tx", "ty", "tz"), [*q0, *t0])},
+        row = {"scene": scene, "index": int(fr["index"]), "name": fr["name"], **{f"{k}_init": v for k, v in zip(POSE_COLUMNS, [*q0, *t0])},
                "delta_rotation_deg": float("nan"), "delta_translation": float("nan"), "loss_initial": float("nan"), "loss_final": float("nan"),
                "centroid_offset_initial_px": float("nan"), "centroid_offset_final_px": float("nan"), "coverage": float("nan"), "iterations": 0,
                "seconds": 0.0, "kernel_magnitude_px": float("nan"), "kernel_orientation_deg": float("nan"), "loss_trace": []}
         if fr.status != "registered":
-            rows.append({**row, "status": "skipped", "flags": "not_registered", **dict(zip(("qw", "qx", "qy", "qz", "tx", "ty", "tz"), [np.nan] * 7))})
+            rows.append({**row, "status": "skipped", "flags": "not_registered", **NAN_POSE})
             continue
         if frozen is None:
-            rows.append({**row, "status": "skipped", "flags": "scene_gate_failed", **dict(zip(("qw", "qx", "qy", "qz", "tx", "ty", "tz"), [*q0, *t0]))})
+            rows.append({**row, "status": "skipped", "flags": "scene_gate_failed", **dict(zip(POSE_COLUMNS, [*q0, *t0]))})
             continue
         t_frame = time.perf_counter()
         blurry = torch.from_numpy(read_image(fr.undistorted_path))

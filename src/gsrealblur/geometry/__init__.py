@@ -24,6 +24,6 @@ __all__ = [
     "so3_log",
 ]
 
-from .align import Sim3, align_trajectory, mean_spacing, rotation_error_deg, umeyama  # noqa: E402
+from .align import Sim3, align_trajectory, mean_rotation, mean_spacing, rotation_error_deg, umeyama  # noqa: E402
 
-__all__ += ["Sim3", "align_trajectory", "mean_spacing", "rotation_error_deg", "umeyama"]
+__all__ += ["Sim3", "align_trajectory", "mean_rotation", "mean_spacing", "rotation_error_deg", "umeyama"]

@@ -56,6 +56,12 @@ def mean_spacing(centres: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(centres, axis=0), axis=1).mean())
 
 
+def mean_rotation(rotations) -> np.ndarray:
+    """Chordal L2 mean of rotation matrices: the rotation nearest (Frobenius) to their sum."""
+    u, _, vt = np.linalg.svd(sum(np.asarray(r) for r in rotations))
+    return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+
+
 def align_trajectory(centres_src: np.ndarray, centres_dst: np.ndarray, rots_src: np.ndarray, rots_dst: np.ndarray) -> Sim3:
     """Similarity from frame A (src) to frame B (dst) using camera orientations and centres.
 
@@ -64,9 +70,7 @@ def align_trajectory(centres_src: np.ndarray, centres_dst: np.ndarray, rots_src:
     poorly determined); scale and translation then follow from the centres in least squares.
     Poses are world-to-camera rotations (N, 3, 3); centres (N, 3).
     """
-    m = sum(rd.T @ rs for rs, rd in zip(rots_src, rots_dst))
-    u, _, vt = np.linalg.svd(m)
-    rot = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    rot = mean_rotation(rd.T @ rs for rs, rd in zip(rots_src, rots_dst))
     xs = np.asarray(centres_src) - np.mean(centres_src, 0)
     xd = np.asarray(centres_dst) - np.mean(centres_dst, 0)
     scale = float(((xs @ rot.T) * xd).sum() / (xs**2).sum())

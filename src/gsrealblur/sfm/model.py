@@ -7,6 +7,7 @@ import pyarrow as pa
 import pycolmap
 
 from ..geometry import rotmat_to_quat
+from ..io import NAN_POSE, POSE_FIELDS  # noqa: F401  (NAN_POSE re-exported for sfm)
 
 CAMERAS_SCHEMA = pa.schema(
     [
@@ -25,7 +26,6 @@ CAMERAS_SCHEMA = pa.schema(
     ]
 )
 
-_POSE = [pa.field(c, pa.float64()) for c in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")]
 
 # One row per sharp frame (registered or not). reason is "" when registered.
 SHARP_POSES_SCHEMA = pa.schema(
@@ -36,7 +36,7 @@ SHARP_POSES_SCHEMA = pa.schema(
         pa.field("held_out", pa.bool_()),
         pa.field("registered", pa.bool_()),
         pa.field("reason", pa.string()),
-        *_POSE,
+        *POSE_FIELDS,
         pa.field("num_points3D", pa.int32()),
         pa.field("reprojection_error", pa.float64()),  # mean over the frame's observations, px
     ]
@@ -55,7 +55,7 @@ POSES_INITIAL_SCHEMA = pa.schema(
         pa.field("num_inliers", pa.int32()),
         pa.field("inlier_ratio", pa.float64()),
         pa.field("reprojection_error", pa.float64()),  # mean over inliers, px
-        *_POSE,
+        *POSE_FIELDS,
         pa.field("retrieved", pa.string()),  # the sharp frames matched against, space separated
         pa.field("undistorted_path", pa.string()),  # PINHOLE-undistorted blurry frame ("" if failed)
     ]
@@ -70,7 +70,6 @@ def pose_of(rigid: pycolmap.Rigid3d) -> dict[str, float]:
     return {"qw": q[0], "qx": q[1], "qy": q[2], "qz": q[3], "tx": t[0], "ty": t[1], "tz": t[2]}
 
 
-NAN_POSE = {k: float("nan") for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")}
 
 
 def cam_from_world(image: pycolmap.Image) -> pycolmap.Rigid3d:

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from ..config import settings_from_config
 from ..io import atomic_dir, write_table
 from .model import CAMERAS_SCHEMA, NAN_POSE, SHARP_POSES_SCHEMA, cam_from_world, image_reprojection_errors, pose_of
 
@@ -49,11 +50,7 @@ class SfMSettings:
 
     @classmethod
     def from_config(cls, cfg: dict) -> "SfMSettings":
-        known = set(cls.__dataclass_fields__)
-        unknown = set(cfg) - known
-        if unknown:
-            raise KeyError(f"unknown reconstruct settings {sorted(unknown)}")
-        return cls(**cfg)
+        return settings_from_config(cls, cfg, "reconstruct")
 
 
 def _camera_mode():

@@ -20,6 +20,7 @@ import pandas as pd
 import pycolmap
 import torch
 
+from ..config import settings_from_config
 from ..io import atomic_dir, write_table
 from .model import NAN_POSE, POSES_INITIAL_SCHEMA, pose_of
 from .reconstruct import SfMSettings, extract_sift
@@ -48,10 +49,7 @@ class RegisterSettings:
 
     @classmethod
     def from_config(cls, cfg: dict) -> "RegisterSettings":
-        unknown = set(cfg) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise KeyError(f"unknown estimate_pose settings {sorted(unknown)}")
-        return cls(**cfg)
+        return settings_from_config(cls, cfg, "estimate_pose")
 
 
 def _normalised(desc: np.ndarray) -> torch.Tensor:

@@ -24,6 +24,7 @@ import pyarrow as pa
 import pycolmap
 import torch
 
+from ..config import settings_from_config
 from ..io import atomic_path, read_image, write_image, write_table
 from .gaussians import PARAM_NAMES, activated, init_from_points
 from .losses import photometric_loss, psnr, ssim
@@ -87,11 +88,8 @@ class TrainSettings:
     @classmethod
     def from_config(cls, cfg: dict) -> "TrainSettings":
         cfg = dict(cfg)
-        dens = DensifySettings(**cfg.pop("densify", {}))
-        unknown = set(cfg) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise KeyError(f"unknown train_3dgs settings {sorted(unknown)}")
-        return cls(densify=dens, **cfg)
+        dens = settings_from_config(DensifySettings, cfg.pop("densify", {}), "train_3dgs.densify")
+        return settings_from_config(cls, cfg, "train_3dgs", densify=dens)
 
     def digest(self) -> str:
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
