@@ -1,4 +1,5 @@
-"""Benchmark: forward + backward time and peak memory of the torch rasterizer against the number of
+"""Benchmark: forward + backward time and peak memory of the CPU rasterizer (native C++ composite and the pure-torch
+fused composite) against the number of
 Gaussians and the resolution, with a straightforward tile-loop renderer as the reference in the same run.
 
 Writes results/bench/raster.json and raster.md. Each configuration runs in its own process so that the
@@ -106,11 +107,12 @@ def main() -> None:
         n, w, h, impl, rep = args.one
         print(json.dumps(run_one(int(n), int(w), int(h), impl, int(rep))))
         return
-    configs = [(1000, 160, 120, "naive"), (3000, 160, 120, "naive"), (1000, 160, 120, "fused"), (3000, 160, 120, "fused"), (3000, 160, 120, "autograd"),
-               (10000, 320, 240, "fused"), (30000, 320, 240, "fused"), (100000, 320, 240, "fused"),
-               (30000, 160, 120, "fused"), (30000, 640, 480, "fused"), (100000, 640, 480, "fused")]
+    small = [(n, 160, 120, impl) for impl in ("naive", "fused", "native") for n in (1000, 3000)]
+    sweep = [(n, w, h, "native") for n, w, h in ((10000, 160, 120), (30000, 160, 120), (10000, 320, 240), (30000, 320, 240),
+                                                  (100000, 320, 240), (30000, 640, 480), (100000, 640, 480))]
+    configs = small + [(3000, 160, 120, "autograd"), (30000, 320, 240, "fused"), (100000, 640, 480, "fused")] + sweep
     if args.quick:
-        configs = configs[:4]
+        configs = small
     rows = []
     for n, w, h, impl in configs:
         rep = 2 if impl == "naive" or n >= 100000 else 3
@@ -122,11 +124,12 @@ def main() -> None:
         rows.append(row)
         print(f"{impl:8s} {n:6d} Gaussians {w}x{h}: forward {row['forward_s']:.3f} s, backward {row['backward_s']:.3f} s, peak {row['peak_rss_mb']:.0f} MB", flush=True)
     ratios = {}
-    for n in (1000, 3000):
-        ref = next((r for r in rows if r["impl"] == "naive" and r["gaussians"] == n), None)
-        new = next((r for r in rows if r["impl"] == "fused" and r["gaussians"] == n and r["width"] == 160), None)
-        if ref and new:
-            ratios[f"{n}@160x120"] = (ref["forward_s"] + ref["backward_s"]) / (new["forward_s"] + new["backward_s"])
+    for impl in ("native", "fused"):
+        for n in (1000, 3000):
+            ref = next((r for r in rows if r["impl"] == "naive" and r["gaussians"] == n), None)
+            new = next((r for r in rows if r["impl"] == impl and r["gaussians"] == n and r["width"] == 160), None)
+            if ref and new:
+                ratios[f"{impl} {n}@160x120"] = (ref["forward_s"] + ref["backward_s"]) / (new["forward_s"] + new["backward_s"])
     result = {"benchmark": "raster", "threads": int(os.environ.get("BENCH_THREADS", "2")), "machine": platform.platform(), "cpus": os.cpu_count(),
               "rows": rows, "speedup_vs_naive_tile_loop": ratios}
     out_dir = ROOT / "results" / "bench"
@@ -134,7 +137,7 @@ def main() -> None:
     (out_dir / "raster.json").write_text(json.dumps(result, indent=2))
     lines = ["| impl | Gaussians | size | forward (s) | backward (s) | peak RSS (MB) |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['impl']} | {r['gaussians']} | {r['width']}x{r['height']} | {r['forward_s']:.3f} | {r['backward_s']:.3f} | {r['peak_rss_mb']:.0f} |" for r in rows]
-    lines += ["", "Speed-up of the fused torch rasterizer over the naive tile loop (forward + backward): " + ", ".join(f"{k}: {v:.1f}x" for k, v in ratios.items())]
+    lines += ["", "Speed-up over the naive tile loop (forward + backward): " + ", ".join(f"{k}: {v:.1f}x" for k, v in ratios.items())]
     (out_dir / "raster.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

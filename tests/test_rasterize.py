@@ -10,6 +10,10 @@ from gsrealblur.splat.rasterize import quat_scale_to_covar, rasterize
 from gsrealblur.splat.sh import eval_sh, rgb_to_sh0
 
 
+# Every composite passes the same tests: the native C++ kernel, and the pure-torch fused and autograd paths.
+COMPOSITES = ["native", "fused", "autograd"]
+
+
 def camera(W, H, f, dtype=torch.float64):
     K = torch.tensor([[f, 0, W / 2], [0, f, H / 2], [0, 0, 1]], dtype=dtype)[None]
     return torch.eye(4, dtype=dtype)[None], K
@@ -20,7 +24,7 @@ def one(mean, scale, opacity, color, dtype=torch.float64, quat=(1.0, 0, 0, 0)):
     return t([mean]), t([quat]), t([scale]), t([opacity]), t([color])
 
 
-@pytest.mark.parametrize("composite", ["fused", "autograd"])
+@pytest.mark.parametrize("composite", COMPOSITES)
 def test_single_gaussian_matches_the_analytic_projection(composite):
     W, H, f = 48, 40, 60.0
     V, K = camera(W, H, f)
@@ -42,38 +46,40 @@ def test_single_gaussian_matches_the_analytic_projection(composite):
     np.testing.assert_allclose(meta["means2d"][0, 0].detach().numpy(), [u0, v0], atol=1e-10)
 
 
-def test_two_gaussians_composite_in_depth_order_whatever_the_input_order():
+@pytest.mark.parametrize("composite", COMPOSITES)
+def test_two_gaussians_composite_in_depth_order_whatever_the_input_order(composite):
     W, H, f = 32, 32, 40.0
     V, K = camera(W, H, f)
     near = one((0, 0, 3.0), (0.3, 0.3, 0.3), 0.7, (1.0, 0, 0))
     far = one((0, 0, 6.0), (0.6, 0.6, 0.6), 0.9, (0, 1.0, 0))
     both = [torch.cat([a, b]) for a, b in zip(near, far)]
     swapped = [torch.cat([b, a]) for a, b in zip(near, far)]
-    img1, alpha1, _ = rasterize(*both, V, K, W, H)
-    img2, alpha2, _ = rasterize(*swapped, V, K, W, H)
+    img1, alpha1, _ = rasterize(*both, V, K, W, H, composite=composite)
+    img2, alpha2, _ = rasterize(*swapped, V, K, W, H, composite=composite)
     torch.testing.assert_close(img1, img2)
     c = img1[0, 16, 16]  # pixel centre (16.5, 16.5) is half a pixel from both centres
-    a_near = float(rasterize(*near, V, K, W, H)[1][0, 16, 16, 0])
-    a_far = float(rasterize(*far, V, K, W, H)[1][0, 16, 16, 0])
+    a_near = float(rasterize(*near, V, K, W, H, composite=composite)[1][0, 16, 16, 0])
+    a_far = float(rasterize(*far, V, K, W, H, composite=composite)[1][0, 16, 16, 0])
     assert c[0].item() == pytest.approx(a_near)
     assert c[1].item() == pytest.approx((1 - a_near) * a_far)
     assert alpha1[0, 16, 16, 0].item() == pytest.approx(1 - (1 - a_near) * (1 - a_far))
 
 
-def test_background_expected_depth_and_transmittance_cutoff():
+@pytest.mark.parametrize("composite", COMPOSITES)
+def test_background_expected_depth_and_transmittance_cutoff(composite):
     W, H, f = 16, 16, 20.0
     V, K = camera(W, H, f)
     g = one((0, 0, 5.0), (1.0, 1.0, 1.0), 0.5, (0.2, 0.4, 0.6))
     bg = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
-    img, alpha, _ = rasterize(*g, V, K, W, H, backgrounds=bg, render_mode="RGB+ED")
+    img, alpha, _ = rasterize(*g, V, K, W, H, composite=composite, backgrounds=bg, render_mode="RGB+ED")
     a = alpha[0, 8, 8, 0]
     torch.testing.assert_close(img[0, 8, 8, :3], a * torch.tensor([0.2, 0.4, 0.6], dtype=torch.float64) + (1 - a) * bg[0])
     assert img[0, 8, 8, 3].item() == pytest.approx(5.0)  # expected depth of a single Gaussian is its depth
     # three nearly opaque layers at one place: compositing stops before transmittance would reach 1e-4
     layer = one((0, 0, 5.0), (1.0, 1.0, 1.0), 0.999, (1.0, 1.0, 1.0))
-    a = float(rasterize(*layer, V, K, W, H)[1][0, 8, 8, 0])
+    a = float(rasterize(*layer, V, K, W, H, composite=composite)[1][0, 8, 8, 0])
     assert (1 - a) ** 3 < 1e-4 < (1 - a) ** 2
-    _, alpha, _ = rasterize(*[torch.cat([x] * 3) for x in layer], V, K, W, H)
+    _, alpha, _ = rasterize(*[torch.cat([x] * 3) for x in layer], V, K, W, H, composite=composite)
     assert alpha[0, 8, 8, 0].item() == pytest.approx(1 - (1 - a) ** 2)  # the third layer is not composited
 
 
@@ -99,7 +105,7 @@ def random_scene(n, seed=0, dtype=torch.float64):
     return means, quats, scales, opac, colors
 
 
-@pytest.mark.parametrize("composite", ["fused", "autograd"])
+@pytest.mark.parametrize("composite", COMPOSITES)
 def test_gradients_match_finite_differences(composite):
     """Large, soft Gaussians on a tiny image: no alpha cut-off nearby, so the render is smooth."""
     W, H, f = 10, 8, 8.0
@@ -116,20 +122,38 @@ def test_gradients_match_finite_differences(composite):
     assert torch.autograd.gradcheck(loss, (*params, V.clone().requires_grad_()), eps=1e-6, atol=1e-6, rtol=1e-4)
 
 
-def test_fused_and_autograd_composites_agree_on_a_busy_scene():
+def test_native_and_fused_composites_agree_with_autograd_on_a_busy_scene():
     W, H, f = 64, 48, 50.0
     V, K = camera(W, H, f)
     base = random_scene(400, seed=3)
     base = (base[0], base[1], base[2] * 0.2, base[3], base[4])
     out = {}
-    for mode in ("fused", "autograd"):
+    for mode in COMPOSITES:
         params = [p.clone().requires_grad_() for p in base]
         img, alpha, _ = rasterize(*params, V, K, W, H, composite=mode, chunk_elements=20000)
         (img.square().sum() + alpha.sum()).backward()
         out[mode] = (img.detach(), [p.grad for p in params])
-    torch.testing.assert_close(out["fused"][0], out["autograd"][0])
-    for a, b in zip(out["fused"][1], out["autograd"][1]):
-        torch.testing.assert_close(a, b)
+    for mode in ("native", "fused"):
+        torch.testing.assert_close(out[mode][0], out["autograd"][0])
+        for a, b in zip(out[mode][1], out["autograd"][1]):
+            torch.testing.assert_close(a, b)
+
+
+def test_native_kernel_is_built_and_chosen_by_default():
+    """make test builds the kernel; if it cannot be built here the fallback must be deliberate."""
+    import os
+
+    from gsrealblur.splat.native import native_available
+
+    if os.environ.get("GSREALBLUR_NATIVE") == "0":
+        pytest.skip("native kernel disabled by GSREALBLUR_NATIVE=0")
+    assert native_available()
+    W, H, f = 32, 24, 30.0
+    V, K = camera(W, H, f, torch.float32)
+    scene = random_scene(50, seed=5, dtype=torch.float32)
+    img_auto = rasterize(*scene, V, K, W, H)[0]
+    torch.testing.assert_close(img_auto, rasterize(*scene, V, K, W, H, composite="native")[0], rtol=0, atol=0)
+    torch.testing.assert_close(img_auto, rasterize(*scene, V, K, W, H, composite="fused")[0], rtol=1e-5, atol=1e-6)
 
 
 def test_chunking_does_not_change_the_image():

@@ -156,7 +156,7 @@ class FrozenScene:
         p = self.params
         K = self.camera.K(scale)
         colors, alphas, _ = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], viewmat[None], K[None], w, h,
-                                      sh_degree=self.sh_degree, backend=self.backend, tile_size=8)  # 8 px tiles: faster at BPR's low resolutions
+                                      sh_degree=self.sh_degree, backend=self.backend)
         return colors[0].clamp(0, 1), alphas[0, ..., 0]
 
 

@@ -23,6 +23,7 @@ from typing import Literal
 import torch
 from torch.utils.checkpoint import checkpoint
 
+from .native import NativeComposite, native_available
 from .sh import eval_sh
 
 ALPHA_MIN = 1.0 / 255.0
@@ -228,6 +229,15 @@ def _rasterize_torch(means, quats, scales, opacities, colors, viewmats, Ks, widt
     n_tiles = C * tiles_x * tiles_y
     flat_ids, tile_counts, tiles_per_gauss = _tile_lists(means2d.detach(), radii, depths.detach(), tile_size, tiles_x, tiles_y)
 
+    if composite == "native":
+        starts = torch.cumsum(tile_counts, 0) - tile_counts
+        color_img, alpha_img = NativeComposite.apply(
+            means2d.reshape(C * N, 2), conics.reshape(C * N, 3), (opac * valid).reshape(C * N), col.reshape(C * N, D),
+            flat_ids.contiguous(), starts.contiguous(), tile_counts.contiguous(), C, height, width, tile_size,
+        )
+        return _finish(color_img, alpha_img[..., None], backgrounds, render_mode, means2d, radii, depths, conics, opac,
+                       tiles_per_gauss, width, height, C, tile_size, tile_counts, tiles_x, tiles_y)
+
     # Flattened per-Gaussian data with one inert entry (opacity 0) at index C*N for padding.
     def with_dummy(x):
         return torch.cat([x.reshape(C * N, *x.shape[2:]), torch.zeros(1, *x.shape[2:], dtype=x.dtype, device=device)], 0)
@@ -278,8 +288,13 @@ def _rasterize_torch(means, quats, scales, opacities, colors, viewmats, Ks, widt
         x = x.reshape(C, tiles_y, tiles_x, tile_size, tile_size, -1).permute(0, 1, 3, 2, 4, 5)
         return x.reshape(C, tiles_y * tile_size, tiles_x * tile_size, -1)[:, :height, :width]
 
-    render_colors = to_image(canvas_c)
-    render_alphas = to_image(canvas_a[..., None])
+    return _finish(to_image(canvas_c), to_image(canvas_a[..., None]), backgrounds, render_mode, means2d, radii, depths,
+                   conics, opac, tiles_per_gauss, width, height, C, tile_size, tile_counts, tiles_x, tiles_y)
+
+
+def _finish(render_colors, render_alphas, backgrounds, render_mode, means2d, radii, depths, conics, opac,
+            tiles_per_gauss, width, height, C, tile_size, tile_counts, tiles_x, tiles_y):
+    """Expected depth, background and the meta dict shared by every composite."""
     if render_mode in ("RGB+ED", "ED"):
         depth = render_colors[..., -1:] / render_alphas.clamp(min=1e-10)
         render_colors = torch.cat([render_colors[..., :-1], depth], dim=-1)
@@ -319,28 +334,32 @@ def rasterize(
     eps2d: float = 0.3,
     sh_degree: int | None = None,
     packed: bool = False,
-    tile_size: int = 16,
+    tile_size: int | None = None,
     backgrounds: torch.Tensor | None = None,
     render_mode: Literal["RGB", "ED", "RGB+ED", "D", "RGB+D"] = "RGB",
     rasterize_mode: Literal["classic", "antialiased"] = "classic",
     backend: Literal["auto", "torch", "gsplat"] = "auto",
     chunk_elements: int = 1 << 22,
-    composite: Literal["fused", "autograd"] = "fused",
+    composite: Literal["auto", "native", "fused", "autograd"] = "auto",
     **kwargs,
 ):
     """Render Gaussians into C cameras; same call and returns as ``gsplat.rasterization``.
 
     Returns ``(colors (C, H, W, D), alphas (C, H, W, 1), meta)``. ``backend``: ``torch`` (this module),
     ``gsplat`` (CUDA) or ``auto`` (gsplat when CUDA and gsplat are available and the tensors are on CUDA).
+    ``tile_size`` defaults to 16 (gsplat, native) or 8 (torch composites), the faster choice for each.
     ``render_mode`` "RGB+ED"/"ED" appends/returns the expected depth (accumulated depth / alpha).
-    ``composite`` (torch backend): ``fused`` (hand-written backward, the fast path) or ``autograd`` (plain
-    autograd ops with checkpointing, the reference); both give the same values and gradients.
+    ``composite`` (torch backend): ``native`` (the compiled C++ kernel of :mod:`gsrealblur.splat.native`,
+    CPU tensors only), ``fused`` (pure torch, hand-written backward), ``autograd`` (plain autograd ops with
+    checkpointing, the reference) or ``auto`` (native on CPU when the kernel builds, else fused); all give
+    the same values and gradients.
     """
     if backend == "auto":
         backend = "gsplat" if means.is_cuda and gsplat_available() else "torch"
     if backend == "gsplat":
         import gsplat
 
+        tile_size = tile_size or 16
         return gsplat.rasterization(
             means, quats, scales, opacities, colors, viewmats, Ks, width, height, near_plane=near_plane,
             far_plane=far_plane, eps2d=eps2d, sh_degree=sh_degree, packed=packed, tile_size=tile_size,
@@ -348,6 +367,12 @@ def rasterize(
         )
     if backend != "torch":
         raise ValueError(f"backend must be auto, torch or gsplat, not {backend!r}")
+    if composite == "auto":
+        composite = "native" if not means.is_cuda and native_available() else "fused"
+    if composite not in ("native", "fused", "autograd"):
+        raise ValueError(f"composite must be auto, native, fused or autograd, not {composite!r}")
+    if tile_size is None:  # measured on 2 CPU cores: 16 px tiles suit the native kernel, 8 px the torch composites
+        tile_size = 16 if composite == "native" else 8
     if render_mode not in ("RGB", "ED", "RGB+ED", "D", "RGB+D"):
         raise ValueError(f"render_mode {render_mode!r} not supported by the torch backend")
     return _rasterize_torch(means, quats, scales, opacities, colors, viewmats, Ks, int(width), int(height), near_plane,

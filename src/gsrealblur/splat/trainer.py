@@ -209,7 +209,7 @@ class Trainer:
         deg = self.s.sh_degree if sh_degree is None else sh_degree
         colors, alphas, meta = rasterize(
             p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], view.viewmat[None], view.K[None],
-            self.data.width, self.data.height, sh_degree=deg, backend=self.s.backend, tile_size=8,  # measured ~20% faster than 16 on CPU
+            self.data.width, self.data.height, sh_degree=deg, backend=self.s.backend,
         )
         return colors[0], alphas[0], meta
 
