@@ -12,12 +12,13 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/capture.smk"
 include: "workflow/rules/scene.smk"
 include: "workflow/rules/align.smk"
+include: "workflow/rules/curate.smk"
 
 
 rule all:
     input:
         expand("results/scenes/{scene}/poses_initial.parquet", scene=SCENES),
-        expand("results/scenes/{scene}/renders.parquet", scene=SCENES),
+        "results/dataset",
         expand("results/scenes/{scene}/pose_benchmark/summary.md", scene=DEMO_SCENES),
         expand("results/scenes/{scene}/bpr_accuracy.md", scene=DEMO_SCENES),
         expand("results/scenes/{scene}/pose_accuracy.json", scene=DEMO_SCENES),

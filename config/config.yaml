@@ -67,9 +67,9 @@ estimate_pose:
 
 # 3D Gaussian Splatting on the undistorted sharp frames (rule train_3dgs). CPU-sized for the demo.
 train_3dgs:
-  max_steps: 800
+  max_steps: 3000             # ~5 min on 2 cores with the native CPU rasterizer
   sh_degree: 1                # the demo scene is view independent; paper: 3
-  sh_degree_interval: 300
+  sh_degree_interval: 1000
   init_opacity: 0.1
   init_scale: 1.0
   ssim_lambda: 0.2
@@ -86,13 +86,13 @@ train_3dgs:
     grow_scale3d: 0.01
     prune_scale3d: 0.1
     refine_start: 100
-    refine_stop: 560
+    refine_stop: 1500
     refine_every: 100
     reset_every: 0            # no opacity reset in a short run
     max_gaussians: 200000
   gate_psnr: 28.0             # the demo's own gate (the paper's 36 dB needs 30k steps)
-  eval_every: 200
-  checkpoint_every: 100
+  eval_every: 500
+  checkpoint_every: 250
   log_every: 50
   seed: 0
   num_threads: 2
@@ -124,6 +124,42 @@ refine_bpr:
 render:
   backend: auto
   num_threads: 2
+
+# Image quality and reliability indicators of every pair (rule score).
+score:
+  scorer: auto                  # auto (musiq when weights is set, else piqe) | musiq | piqe
+  weights: null                 # local pyiqa MUSIQ KonIQ checkpoint (never downloaded), e.g. models/musiq_koniq.pth
+  hole_alpha: 0.5               # render pixels with coverage below this are holes
+  kernel_size: 31               # blur-kernel window for the blur magnitude / orientation (px)
+  kernel_lambda: 1000.0
+  num_threads: 2
+
+# Keep or reject every pair (rule filter); a null threshold turns that gate off.
+# Manual decisions: config/reviews/<scene>.tsv (written by `snakemake review --config scene=NAME`).
+filter:
+  scene_gate: true              # drop every pair of a scene whose 3DGS gate failed
+  musiq_min: 63.0               # the paper's image gate (MUSIQ, 0-100, higher is better)
+  piqe_max: 50.0                # weights-free fallback (PIQE, 0-100, lower is better; > 50 is "poor")
+  max_hole_share: 0.02
+  max_camera_distance: 3.0      # x mean sharp-camera spacing to the nearest training camera
+  max_centroid_offset_px: 2.0   # residual blur-kernel centroid offset after BPR
+  min_lowfreq_psnr: null        # PSNR (dB) of the x4-downsampled render vs blurry frame
+  hole_alpha: 0.5
+  patches:
+    size: 128                   # paper trains on 256 crops; the demo frames are 320x240
+    stride: 96
+    max_hole_share: 0.0
+
+# The dataset folder (rule pack): results/dataset/manifest.parquet, README.md, train/ and test/.
+pack:
+  test_scenes: []               # scenes forming the test split (split by scene)
+  test_share: 0.25              # with no test_scenes: the last 25% of each scene's frames (the one-scene demo)
+  write_patches: true
+  contact_sheet_pairs: 6
+
+# Review page (snakemake review --config scene=NAME): served on 127.0.0.1 only.
+review:
+  port: 8765
 
 # Pose-error benchmark on GS-Blur-style synthetic blur (rule pose_benchmark).
 pose_benchmark:

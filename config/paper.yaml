@@ -126,3 +126,34 @@ pose_benchmark:
   rotation_range: 0.0094248
   noise: 0.0
   seed: 0
+
+score:
+  scorer: musiq
+  weights: models/musiq_koniq_ckpt-e95806b9.pth   # pyiqa's KonIQ MUSIQ checkpoint, downloaded once by hand
+  hole_alpha: 0.5
+  kernel_size: 101
+  kernel_lambda: 1000.0
+  num_threads: 16
+
+filter:
+  scene_gate: true
+  musiq_min: 63.0
+  piqe_max: 50.0
+  max_hole_share: 0.02
+  max_camera_distance: 3.0
+  max_centroid_offset_px: 2.0
+  min_lowfreq_psnr: null
+  hole_alpha: 0.5
+  patches:
+    size: 256
+    stride: 256
+    max_hole_share: 0.0
+
+pack:
+  test_scenes: []       # name the held-out test scenes here
+  test_share: 0.0
+  write_patches: true
+  contact_sheet_pairs: 8
+
+review:
+  port: 8765

@@ -8,11 +8,16 @@ pytestmark = pytest.mark.slow
 
 # (config key, new value, the rules that must rerun: that stage and everything downstream of it).
 # Each stage's rules and everything downstream of it (pose_benchmark also takes the BPR and registration settings).
-AFTER_BPR = {"refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "all"}
+AFTER_SCORE = {"score", "filter", "pack", "all"}
+AFTER_BPR = {"refine_bpr", "render", "bpr_accuracy", "pose_benchmark"} | AFTER_SCORE
 AFTER_3DGS = {"train_3dgs"} | AFTER_BPR
 AFTER_POSE = {"estimate_pose", "pose_accuracy"} | AFTER_BPR
 AFTER_SFM = {"reconstruct"} | AFTER_POSE | AFTER_3DGS
 PARAM_CHANGES = [
+    ("pack.test_share", 0.5, {"pack", "all"}),
+    ("filter.max_hole_share", 0.5, {"filter", "pack", "all"}),
+    ("filter.patches.size", 64, {"filter", "pack", "all"}),
+    ("score.hole_alpha", 0.3, AFTER_SCORE),
     ("pose_benchmark.views", 2, {"pose_benchmark", "all"}),
     ("refine_bpr.alpha", 0.2, AFTER_BPR),
     ("train_3dgs.max_steps", 31, AFTER_3DGS),
@@ -52,6 +57,17 @@ def test_demo_build_outputs(built):
     assert list(bench.columns) == ["scene", "view", "variant", "reference", "rotation_error_deg", "translation_error", "translation_error_spacing", "blur_px"]
     assert (built / "results/scenes/demo/pose_benchmark/summary.md").read_text().startswith("# Pose benchmark: demo")
     assert "refined" in (built / "results/scenes/demo/bpr_accuracy.md").read_text()
+    # curated and packed: one manifest row per blurry frame, every one with its verdict
+    import pyarrow.parquet as pq
+
+    from gsrealblur.curate.pack import MANIFEST_SCHEMA
+
+    manifest = pq.read_table(built / "results/dataset/manifest.parquet")
+    assert manifest.schema.equals(MANIFEST_SCHEMA)
+    pairs = manifest.to_pandas().query("kind == 'pair'")
+    assert len(pairs) == len(refined) and ((pairs.reasons != "") | pairs.kept).all()
+    assert (built / "results/dataset/README.md").read_text().startswith("# gs-realblur dataset")
+    assert (built / "results/report/contact_sheet.png").exists()
     assert planned_jobs(built) == {}  # finished: nothing left to do
 
 
@@ -69,9 +85,27 @@ def test_changing_one_setting_reruns_exactly_that_stage_and_downstream(built, ke
     assert planned_jobs(built) == {}
 
 
+def test_editing_a_review_file_reruns_only_filter_and_pack(built):
+    path = built / "config" / "reviews" / "demo.tsv"
+    try:
+        path.write_text("name\tdecision\tnote\ttime\n000001.png\treject\tghosting\t\n")
+        assert set(planned_jobs(built)) == {"filter", "pack", "all"}
+        run_snakemake(built)
+        import pandas as pd
+
+        pairs = pd.read_parquet(built / "results/scenes/demo/pairs.parquet").set_index("name")
+        assert pairs.loc["000001.png", "review"] == "reject" and "rejected_in_review" in pairs.loc["000001.png", "reasons"]
+        path.write_text(path.read_text() + "000002.png\taccept\t\t\n")
+        assert set(planned_jobs(built)) == {"filter", "pack", "all"}
+    finally:
+        path.unlink(missing_ok=True)
+    assert set(planned_jobs(built)) <= {"filter", "pack", "all"}  # removing the file changes filter's input set
+    run_snakemake(built)
+
+
 def test_dry_run_and_rulegraph(tmp_path):
     work = make_workdir(tmp_path)
-    assert set(planned_jobs(work)) == {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "all"}
+    assert set(planned_jobs(work)) == {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "score", "filter", "pack", "all"}
     graph = run_snakemake(work, "--rulegraph").stdout
     assert graph.lstrip().startswith("digraph") and "demo_capture" in graph and "extract" in graph
 

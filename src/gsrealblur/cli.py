@@ -38,6 +38,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--blurry", required=True, help="blurry capture: video file or image folder")
     p.add_argument("--out", required=True, help="scene output folder (frames/ and frames.parquet go here)")
 
+    p = sub.add_parser("review", help="serve the review page of one scene on 127.0.0.1")
+    p.add_argument("scene")
+    p.add_argument("--port", type=int, help="override review.port (0 picks a free port)")
+    p.add_argument("--results", default="results", help="results folder (default: %(default)s)")
+    p.add_argument("--reviews", default="config/reviews", help="decisions folder (default: %(default)s)")
+
+    p = sub.add_parser("build-native", help="compile the native CPU rasterizer kernel now (make demo does this once)")
+
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     from .capture.frames import CaptureError
@@ -57,6 +65,14 @@ def main(argv: list[str] | None = None) -> int:
 
             out = Path(args.out)
             extract_scene(args.scene, args.sharp, args.blurry, out / "frames", out / "frames.parquet", ExtractSettings.from_config(config["extract"]))
+        elif args.stage == "review":
+            from .curate.review import serve
+
+            serve(args.scene, args.results, args.reviews, config["review"]["port"] if args.port is None else args.port)
+        elif args.stage == "build-native":
+            from .splat.native import main as build_native
+
+            return build_native()
     except (CaptureError, ConfigError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: gs-realblur workflow configuration
 type: object
 additionalProperties: false
-required: [scenes, demo, extract, reconstruct, estimate_pose, train_3dgs, refine_bpr, render, pose_benchmark]
+required: [scenes, demo, extract, reconstruct, estimate_pose, train_3dgs, refine_bpr, render, score, filter, pack, review, pose_benchmark]
 properties:
   scenes:
     type: string
@@ -132,6 +132,52 @@ properties:
     properties:
       backend: {enum: [auto, torch, gsplat]}
       num_threads: {type: integer, minimum: 1}
+  scene:
+    description: the scene the review page opens (snakemake review --config scene=NAME)
+    type: string
+    pattern: "^[A-Za-z0-9][A-Za-z0-9_-]*$"
+  score:
+    type: object
+    additionalProperties: false
+    properties:
+      scorer: {enum: [auto, musiq, piqe]}
+      weights: {type: [string, "null"]}
+      hole_alpha: {type: number, minimum: 0, maximum: 1}
+      kernel_size: {type: integer, minimum: 3}
+      kernel_lambda: {type: number, minimum: 0}
+      num_threads: {type: integer, minimum: 1}
+  filter:
+    type: object
+    additionalProperties: false
+    properties:
+      scene_gate: {type: boolean}
+      musiq_min: {type: [number, "null"]}
+      piqe_max: {type: [number, "null"]}
+      max_hole_share: {type: [number, "null"], minimum: 0, maximum: 1}
+      max_camera_distance: {type: [number, "null"], minimum: 0}
+      max_centroid_offset_px: {type: [number, "null"], minimum: 0}
+      min_lowfreq_psnr: {type: [number, "null"]}
+      hole_alpha: {type: number, minimum: 0, maximum: 1}
+      patches:
+        type: object
+        additionalProperties: false
+        properties:
+          size: {type: integer, minimum: 8}
+          stride: {type: integer, minimum: 1}
+          max_hole_share: {type: number, minimum: 0, maximum: 1}
+  pack:
+    type: object
+    additionalProperties: false
+    properties:
+      test_scenes: {type: array, items: {type: string}}
+      test_share: {type: number, minimum: 0, maximum: 1}
+      write_patches: {type: boolean}
+      contact_sheet_pairs: {type: integer, minimum: 1}
+  review:
+    type: object
+    additionalProperties: false
+    properties:
+      port: {type: integer, minimum: 0, maximum: 65535}
   pose_benchmark:
     type: object
     additionalProperties: false

@@ -1,0 +1,116 @@
+"""Rule ``score``: a quality score and weights-free reliability indicators for every (blurry, render) pair.
+
+Indicators (all per pair):
+- ``hole_share``: share of render pixels whose coverage alpha is below ``hole_alpha`` (holes in the model);
+- ``camera_distance``: distance from the refined blurry camera centre to the nearest 3DGS training camera,
+  in mean spacings of consecutive sharp cameras (extrapolation away from what the model saw);
+- ``centroid_offset_px``: residual blur-kernel centroid offset after BPR (refine_bpr's final value);
+- ``lowfreq_psnr``: PSNR (dB) between the x4 area-downsampled render and blurry frame (low frequencies
+  agree when the pose and the exposure match; blur barely changes them);
+- ``blur_magnitude_px`` / ``blur_minor_px`` / ``blur_orientation_deg``: the kernel estimated between the
+  full-resolution render and the blurry frame (gsrealblur.bpr.kernel).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import torch
+
+from ..bpr.kernel import estimate_kernel, kernel_stats
+from ..bpr.refine import area_downsample
+from ..geometry import quat_to_rotmat
+from ..geometry.align import mean_spacing
+from ..io import read_image, write_table
+from .quality import make_scorer
+
+log = logging.getLogger(__name__)
+
+SCORES_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("quality", pa.float64()),  # the scorer's value (scale and direction: see quality_scorer)
+        pa.field("quality_scorer", pa.string()),  # musiq (0-100, higher better) | piqe (0-100, lower better) | ...
+        pa.field("hole_share", pa.float64()),
+        pa.field("camera_distance", pa.float64()),  # mean sharp-camera spacings
+        pa.field("centroid_offset_px", pa.float64()),
+        pa.field("lowfreq_psnr", pa.float64()),
+        pa.field("blur_magnitude_px", pa.float64()),
+        pa.field("blur_minor_px", pa.float64()),
+        pa.field("blur_orientation_deg", pa.float64()),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class ScoreSettings:
+    """Config key ``score``."""
+
+    scorer: str = "auto"  # auto | musiq | piqe | another pyiqa metric name
+    weights: str | None = None  # local checkpoint for a learned scorer (never downloaded)
+    hole_alpha: float = 0.5
+    kernel_size: int = 31
+    kernel_lambda: float = 1e3
+    num_threads: int = 2
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "ScoreSettings":
+        from ..config import settings_from_config
+
+        return settings_from_config(cls, cfg, "score")
+
+
+def camera_centres(poses: pd.DataFrame) -> np.ndarray:
+    """World-space camera centres -R^T t of world-to-camera poses (qw..qz, tx..tz columns)."""
+    rots = quat_to_rotmat(poses[["qw", "qx", "qy", "qz"]].to_numpy(np.float64))
+    trans = poses[["tx", "ty", "tz"]].to_numpy(np.float64)
+    return -np.einsum("nji,nj->ni", rots.reshape(-1, 3, 3), trans)
+
+
+def lowfreq_psnr(render: np.ndarray, blurry: np.ndarray, factor: int = 4) -> float:
+    to = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
+    s, b = area_downsample(to(render), factor), area_downsample(to(blurry), factor)
+    mse = float(((s - b) ** 2).mean())
+    return float("inf") if mse == 0 else 10 * math.log10(1.0 / mse)
+
+
+def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_poses: pd.DataFrame, settings: ScoreSettings, out_path) -> pd.DataFrame:
+    torch.set_num_threads(settings.num_threads)
+    scorer = make_scorer(settings.scorer, settings.weights)
+    train = sharp_poses[sharp_poses.registered & ~sharp_poses.held_out].sort_values("index")
+    train_centres = camera_centres(train) if len(train) else np.zeros((0, 3))
+    ordered = camera_centres(sharp_poses[sharp_poses.registered].sort_values("index"))
+    spacing = mean_spacing(ordered) if len(ordered) > 1 else float("nan")
+    ref = refined.set_index("index")
+    rows, t0 = [], time.perf_counter()
+    for i, pair in enumerate(renders.sort_values("index").itertuples(index=False)):
+        r = ref.loc[pair.index]
+        render, blurry = read_image(pair.sharp_path), read_image(pair.blurry_path)
+        alpha = read_image(pair.alpha_path)
+        alpha = alpha if alpha.ndim == 2 else alpha[..., 0]
+        centre = camera_centres(pd.DataFrame([r[["qw", "qx", "qy", "qz", "tx", "ty", "tz"]]]))[0]
+        dist = float(np.linalg.norm(train_centres - centre, axis=1).min() / spacing) if len(train_centres) and spacing > 0 else float("nan")
+        kernel = estimate_kernel(torch.from_numpy(render).permute(2, 0, 1).double(), torch.from_numpy(blurry).permute(2, 0, 1).double(),
+                                 size=settings.kernel_size, lam=settings.kernel_lambda)
+        ks = kernel_stats(kernel)
+        rows.append({
+            "scene": scene, "index": int(pair.index), "name": pair.name, "quality": scorer.score(render), "quality_scorer": scorer.name,
+            "hole_share": float((alpha < settings.hole_alpha).mean()), "camera_distance": dist,
+            "centroid_offset_px": float(r["centroid_offset_final_px"]), "lowfreq_psnr": lowfreq_psnr(render, blurry),
+            "blur_magnitude_px": ks["magnitude_px"], "blur_minor_px": ks["minor_px"], "blur_orientation_deg": ks["orientation_deg"],
+        })
+        if (i + 1) % 10 == 0 or i + 1 == len(renders):
+            log.info("scene %s: scored %d/%d pairs (%.1f s)", scene, i + 1, len(renders), time.perf_counter() - t0)
+    table = write_table(pd.DataFrame(rows, columns=SCORES_SCHEMA.names), out_path, SCORES_SCHEMA)
+    if len(table):
+        log.info("scene %s: %s median %.1f, holes median %.3f, camera distance median %.2f spacings, blur median %.1f px", scene, scorer.name,
+                 table.quality.median(), table.hole_share.median(), table.camera_distance.median(), table.blur_magnitude_px.median())
+    return table

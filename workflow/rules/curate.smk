@@ -1,0 +1,91 @@
+# Curation and packing: scores and indicators, gates and manual review, patches, the dataset folder.
+import os
+
+
+def review_file(scene):
+    """The scene's manual decisions when the file exists (editing it reruns filter and pack only)."""
+    path = f"config/reviews/{scene}.tsv"
+    return path if os.path.exists(path) else []
+
+
+rule score:
+    """No-reference quality of every render (MUSIQ with local weights, else PIQE) and reliability indicators."""
+    input:
+        renders="results/scenes/{scene}/renders.parquet",
+        refined="results/scenes/{scene}/poses_refined.parquet",
+        sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
+    output:
+        scores="results/scenes/{scene}/scores.parquet",
+    params:
+        scene="{scene}",
+        settings=stable(config["score"]),
+    log:
+        "results/logs/score/{scene}.log",
+    threads: config["score"]["num_threads"]
+    resources:
+        mem_mb=4000,
+        runtime=60,
+    script:
+        "../scripts/score.py"
+
+
+rule filter:
+    """Keep or reject every pair with all reasons that apply (gates + review decisions); cut patches."""
+    input:
+        refined="results/scenes/{scene}/poses_refined.parquet",
+        scores="results/scenes/{scene}/scores.parquet",
+        renders="results/scenes/{scene}/renders.parquet",
+        gate="results/scenes/{scene}/3dgs/gate.json",
+        reviews=lambda w: review_file(w.scene),
+    output:
+        pairs="results/scenes/{scene}/pairs.parquet",
+        patches="results/scenes/{scene}/patches.parquet",
+    params:
+        scene="{scene}",
+        settings=stable(config["filter"]),
+    log:
+        "results/logs/filter/{scene}.log",
+    resources:
+        mem_mb=2000,
+        runtime=30,
+    script:
+        "../scripts/filter.py"
+
+
+rule pack:
+    """All scenes' kept pairs and patches -> results/dataset (manifest.parquet, README.md card, figures)."""
+    input:
+        pairs=expand("results/scenes/{scene}/pairs.parquet", scene=SCENES),
+        patches=expand("results/scenes/{scene}/patches.parquet", scene=SCENES),
+        scores=expand("results/scenes/{scene}/scores.parquet", scene=SCENES),
+        refined=expand("results/scenes/{scene}/poses_refined.parquet", scene=SCENES),
+        renders=expand("results/scenes/{scene}/renders.parquet", scene=SCENES),
+        gates=expand("results/scenes/{scene}/3dgs/gate.json", scene=SCENES),
+    output:
+        dataset=directory("results/dataset"),
+        holdout=report("results/report/holdout_psnr.png", caption="../report/holdout_psnr.rst", category="Dataset"),
+        corrections=report("results/report/pose_corrections.png", caption="../report/pose_corrections.rst", category="Dataset"),
+        blur=report("results/report/blur_distribution.png", caption="../report/blur_distribution.rst", category="Dataset"),
+        reasons=report("results/report/reasons.png", caption="../report/reasons.rst", category="Dataset"),
+        contact=report("results/report/contact_sheet.png", caption="../report/contact_sheet.rst", category="Dataset"),
+    params:
+        scenes=SCENES,
+        settings=stable(config["pack"]),
+    log:
+        "results/logs/pack/pack.log",
+    resources:
+        mem_mb=4000,
+        runtime=60,
+    script:
+        "../scripts/pack.py"
+
+
+rule review:
+    """Interactive review page for one scene on 127.0.0.1 (not part of `all`): snakemake review --config scene=NAME."""
+    input:
+        pairs=lambda w: f"results/scenes/{config['scene']}/pairs.parquet" if "scene" in config else [],
+    params:
+        scene=config.get("scene", ""),
+        port=config["review"]["port"],
+    script:
+        "../scripts/review.py"

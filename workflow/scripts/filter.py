@@ -1,0 +1,23 @@
+"""Rule filter: gates, review decisions and patches of one scene."""
+import json
+from pathlib import Path
+
+from gsrealblur.bpr.refine import POSES_REFINED_SCHEMA
+from gsrealblur.bpr.render import RENDERS_SCHEMA
+from gsrealblur.curate.filter import FilterSettings, filter_scene, read_reviews
+from gsrealblur.curate.score import SCORES_SCHEMA
+from gsrealblur.io import read_table
+from gsrealblur.logs import script_logging
+
+with script_logging(snakemake.log[0], f"filter scene '{snakemake.params.scene}'"):
+    filter_scene(
+        snakemake.params.scene,
+        read_table(snakemake.input.refined, POSES_REFINED_SCHEMA),
+        read_table(snakemake.input.scores, SCORES_SCHEMA),
+        read_table(snakemake.input.renders, RENDERS_SCHEMA),
+        json.loads(Path(snakemake.input.gate).read_text()),
+        read_reviews(snakemake.input.reviews[0] if snakemake.input.reviews else None),
+        FilterSettings.from_config(snakemake.params.settings),
+        snakemake.output.pairs,
+        snakemake.output.patches,
+    )

@@ -1,0 +1,17 @@
+"""Rule score: quality score and reliability indicators of one scene's pairs."""
+from gsrealblur.bpr.refine import POSES_REFINED_SCHEMA
+from gsrealblur.bpr.render import RENDERS_SCHEMA
+from gsrealblur.curate.score import ScoreSettings, score_scene
+from gsrealblur.io import read_table
+from gsrealblur.logs import script_logging
+from gsrealblur.sfm.model import SHARP_POSES_SCHEMA
+
+with script_logging(snakemake.log[0], f"score scene '{snakemake.params.scene}'"):
+    score_scene(
+        snakemake.params.scene,
+        read_table(snakemake.input.renders, RENDERS_SCHEMA),
+        read_table(snakemake.input.refined, POSES_REFINED_SCHEMA),
+        read_table(snakemake.input.sharp_poses, SHARP_POSES_SCHEMA),
+        ScoreSettings.from_config(snakemake.params.settings),
+        snakemake.output.scores,
+    )
