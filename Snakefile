@@ -13,12 +13,15 @@ include: "workflow/rules/capture.smk"
 include: "workflow/rules/scene.smk"
 include: "workflow/rules/align.smk"
 include: "workflow/rules/curate.smk"
+include: "workflow/rules/deblur.smk"
 
 
 rule all:
     input:
         expand("results/scenes/{scene}/poses_initial.parquet", scene=SCENES),
         "results/dataset",
+        "results/evaluate/summary.md",
+        "results/blur_stats/blur_stats.md",
         expand("results/scenes/{scene}/pose_benchmark/summary.md", scene=DEMO_SCENES),
         expand("results/scenes/{scene}/bpr_accuracy.md", scene=DEMO_SCENES),
         expand("results/scenes/{scene}/pose_accuracy.json", scene=DEMO_SCENES),

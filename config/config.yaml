@@ -67,9 +67,9 @@ estimate_pose:
 
 # 3D Gaussian Splatting on the undistorted sharp frames (rule train_3dgs). CPU-sized for the demo.
 train_3dgs:
-  max_steps: 3000             # ~5 min on 2 cores with the native CPU rasterizer
+  max_steps: 1500             # ~3 min on 2 cores with the native CPU rasterizer (held-out ~32 dB)
   sh_degree: 1                # the demo scene is view independent; paper: 3
-  sh_degree_interval: 1000
+  sh_degree_interval: 500
   init_opacity: 0.1
   init_scale: 1.0
   ssim_lambda: 0.2
@@ -86,7 +86,7 @@ train_3dgs:
     grow_scale3d: 0.01
     prune_scale3d: 0.1
     refine_start: 100
-    refine_stop: 1500
+    refine_stop: 1000
     refine_every: 100
     reset_every: 0            # no opacity reset in a short run
     max_gaussians: 200000
@@ -160,6 +160,60 @@ pack:
 # Review page (snakemake review --config scene=NAME): served on 127.0.0.1 only.
 review:
   port: 8765
+
+# CutMix-Dynamic patch bank (rule dynamic_bank): dynamic objects in the train split's blurry frames.
+dynamic_bank:
+  weights: null                 # local YOLOv8 .pt (ultralytics, never downloaded); null: OpenCV HOG people detector
+  min_score: 0.5
+  min_size: 16                  # px; smaller boxes are not banked
+  extra: []                     # more paired folders to search: [{blurry: DIR, sharp: DIR}]
+
+# NAFNet (rule train_deblur). The demo trains a tiny one for a few hundred iterations; paper.yaml: width 32, 200k.
+train_deblur:
+  model:
+    width: 8
+    enc_blocks: [1, 1]
+    middle_blocks: 1
+    dec_blocks: [1, 1]
+  iterations: 300
+  batch_size: 4
+  crop_size: 96
+  lr: 1.0e-3
+  lr_min: 1.0e-6
+  betas: [0.9, 0.999]
+  weight_decay: 0.0
+  loss: psnr                    # psnr (NAFNet) | l1
+  cutmix:
+    mode: dynamic               # dynamic | plain | none
+    prob: 0.5
+    soft_border: 4
+  val_every: 100
+  val_images: 4
+  checkpoint_every: 50
+  log_every: 25
+  seed: 0
+  num_threads: 2
+  device: auto
+
+# Deblurring benchmarks (rule evaluate): {name, dataset[, split]} or {name, blurry[, sharp]}; protocol realblur | plain.
+evaluate:
+  benchmarks:
+    - {name: demo-test, dataset: results/dataset, protocol: realblur}
+  tile: 512
+  overlap: 32
+  noref_scorer: auto            # for benchmarks without ground truth
+  noref_weights: null
+  lpips_weights: null
+  save_outputs: true
+  num_threads: 2
+  device: auto
+
+# Blur statistics (rule blur_stats) of our dataset plus any paired folders: [{name, blurry, sharp}].
+blur_stats:
+  datasets: []
+  kernel_size: 41
+  kernel_lambda: 1000.0
+  downscale: 1
 
 # Pose-error benchmark on GS-Blur-style synthetic blur (rule pose_benchmark).
 pose_benchmark:

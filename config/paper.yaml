@@ -157,3 +157,57 @@ pack:
 
 review:
   port: 8765
+
+dynamic_bank:
+  weights: models/yolov8x.pt     # ultralytics YOLOv8, staged locally
+  min_score: 0.5
+  min_size: 32
+  extra: []
+
+train_deblur:
+  model:
+    width: 32
+    enc_blocks: [1, 1, 1, 28]
+    middle_blocks: 1
+    dec_blocks: [1, 1, 1, 1]
+  iterations: 200000
+  batch_size: 8
+  crop_size: 256
+  lr: 1.0e-3
+  lr_min: 1.0e-6
+  betas: [0.9, 0.999]
+  weight_decay: 0.0
+  loss: psnr
+  cutmix:
+    mode: dynamic
+    prob: 0.5
+    soft_border: 4
+  val_every: 5000
+  val_images: 50
+  checkpoint_every: 2000
+  log_every: 200
+  seed: 0
+  num_threads: 16
+  device: auto
+
+evaluate:
+  benchmarks:
+    - {name: gs-realblur-test, dataset: results/dataset, protocol: realblur}
+    - {name: RealBlur-J, blurry: data/RealBlur-J/test/blur, sharp: data/RealBlur-J/test/gt, protocol: realblur}
+    - {name: RSBlur, blurry: data/RSBlur/test/blur, sharp: data/RSBlur/test/gt, protocol: realblur}
+    - {name: BSD, blurry: data/BSD/test/blur, sharp: data/BSD/test/gt, protocol: realblur}
+    - {name: RWBI, blurry: data/RWBI/images}
+  tile: 1024
+  overlap: 64
+  noref_scorer: musiq
+  noref_weights: models/musiq_koniq_ckpt-e95806b9.pth
+  lpips_weights: null
+  save_outputs: true
+  num_threads: 16
+  device: auto
+
+blur_stats:
+  datasets: []
+  kernel_size: 101
+  kernel_lambda: 1000.0
+  downscale: 2

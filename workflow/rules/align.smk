@@ -17,6 +17,8 @@ rule refine_bpr:
         settings=stable(config["refine_bpr"]),
     log:
         "results/logs/refine_bpr/{scene}.log",
+    benchmark:
+        "results/benchmarks/refine_bpr/{scene}.tsv"
     threads: config["refine_bpr"]["num_threads"]
     resources:
         mem_mb=8000,
@@ -41,6 +43,8 @@ rule render:
         settings=stable(config["render"]),
     log:
         "results/logs/render/{scene}.log",
+    benchmark:
+        "results/benchmarks/render/{scene}.tsv"
     threads: config["render"]["num_threads"]
     resources:
         mem_mb=8000,
@@ -69,6 +73,8 @@ rule pose_benchmark:
         work="results/scenes/{scene}/pose_benchmark/work",
     log:
         "results/logs/pose_benchmark/{scene}.log",
+    benchmark:
+        "results/benchmarks/pose_benchmark/{scene}.tsv"
     threads: config["refine_bpr"]["num_threads"]
     resources:
         mem_mb=8000,

@@ -11,6 +11,8 @@ rule demo_capture:
         settings=lambda w: demo_settings(w.demo),
     log:
         "results/logs/demo_capture/{demo}.log",
+    benchmark:
+        "results/benchmarks/demo_capture/{demo}.tsv"
     threads: 2
     resources:
         mem_mb=2000,
@@ -32,6 +34,8 @@ rule extract:
         settings=stable(config["extract"]),
     log:
         "results/logs/extract/{scene}.log",
+    benchmark:
+        "results/benchmarks/extract/{scene}.tsv"
     threads: 1
     resources:
         mem_mb=4000,

@@ -21,6 +21,8 @@ rule score:
         settings=stable(config["score"]),
     log:
         "results/logs/score/{scene}.log",
+    benchmark:
+        "results/benchmarks/score/{scene}.tsv"
     threads: config["score"]["num_threads"]
     resources:
         mem_mb=4000,
@@ -45,6 +47,8 @@ rule filter:
         settings=stable(config["filter"]),
     log:
         "results/logs/filter/{scene}.log",
+    benchmark:
+        "results/benchmarks/filter/{scene}.tsv"
     resources:
         mem_mb=2000,
         runtime=30,
@@ -73,6 +77,8 @@ rule pack:
         settings=stable(config["pack"]),
     log:
         "results/logs/pack/pack.log",
+    benchmark:
+        "results/benchmarks/pack/pack.tsv"
     resources:
         mem_mb=4000,
         runtime=60,

@@ -14,6 +14,8 @@ rule reconstruct:
         settings=stable(config["reconstruct"]),
     log:
         "results/logs/reconstruct/{scene}.log",
+    benchmark:
+        "results/benchmarks/reconstruct/{scene}.tsv"
     threads: config["reconstruct"]["num_threads"]
     resources:
         mem_mb=8000,
@@ -35,6 +37,8 @@ rule estimate_pose:
         settings=stable(config["estimate_pose"]),
     log:
         "results/logs/estimate_pose/{scene}.log",
+    benchmark:
+        "results/benchmarks/estimate_pose/{scene}.tsv"
     threads: config["estimate_pose"]["num_threads"]
     resources:
         mem_mb=8000,
@@ -58,6 +62,8 @@ rule pose_accuracy:
         scene="{scene}",
     log:
         "results/logs/pose_accuracy/{scene}.log",
+    benchmark:
+        "results/benchmarks/pose_accuracy/{scene}.tsv"
     threads: 1
     resources:
         mem_mb=1000,
@@ -84,6 +90,8 @@ rule train_3dgs:
         checkpoint="results/scenes/{scene}/3dgs_checkpoint.pt",
     log:
         "results/logs/train_3dgs/{scene}.log",
+    benchmark:
+        "results/benchmarks/train_3dgs/{scene}.tsv"
     threads: config["train_3dgs"]["num_threads"]
     resources:
         mem_mb=16000,
@@ -108,6 +116,8 @@ rule bpr_accuracy:
         scene="{scene}",
     log:
         "results/logs/bpr_accuracy/{scene}.log",
+    benchmark:
+        "results/benchmarks/bpr_accuracy/{scene}.tsv"
     threads: 1
     resources:
         mem_mb=1000,

@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: gs-realblur workflow configuration
 type: object
 additionalProperties: false
-required: [scenes, demo, extract, reconstruct, estimate_pose, train_3dgs, refine_bpr, render, score, filter, pack, review, pose_benchmark]
+required: [scenes, demo, extract, reconstruct, estimate_pose, train_3dgs, refine_bpr, render, score, filter, pack, review, dynamic_bank, train_deblur, evaluate, blur_stats, pose_benchmark]
 properties:
   scenes:
     type: string
@@ -178,6 +178,92 @@ properties:
     additionalProperties: false
     properties:
       port: {type: integer, minimum: 0, maximum: 65535}
+  dynamic_bank:
+    type: object
+    additionalProperties: false
+    properties:
+      weights: {type: [string, "null"]}
+      min_score: {type: number, minimum: 0}
+      min_size: {type: integer, minimum: 1}
+      extra:
+        type: array
+        items: {$ref: "#/$defs/pair_folders"}
+  train_deblur:
+    type: object
+    additionalProperties: false
+    properties:
+      model:
+        type: object
+        additionalProperties: false
+        properties:
+          width: {type: integer, minimum: 1}
+          enc_blocks: {type: array, items: {type: integer, minimum: 0}, minItems: 1}
+          middle_blocks: {type: integer, minimum: 0}
+          dec_blocks: {type: array, items: {type: integer, minimum: 0}, minItems: 1}
+      iterations: {type: integer, minimum: 1}
+      batch_size: {type: integer, minimum: 1}
+      crop_size: {type: integer, minimum: 8}
+      lr: {type: number, exclusiveMinimum: 0}
+      lr_min: {type: number, minimum: 0}
+      betas: {type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 2, maxItems: 2}
+      weight_decay: {type: number, minimum: 0}
+      loss: {enum: [psnr, l1]}
+      cutmix:
+        type: object
+        additionalProperties: false
+        properties:
+          mode: {enum: [dynamic, plain, none]}
+          prob: {type: number, minimum: 0, maximum: 1}
+          soft_border: {type: integer, minimum: 0}
+      val_every: {type: integer, minimum: 0}
+      val_images: {type: integer, minimum: 0}
+      checkpoint_every: {type: integer, minimum: 0}
+      log_every: {type: integer, minimum: 1}
+      seed: {type: integer, minimum: 0}
+      num_threads: {type: integer, minimum: 1}
+      device: {enum: [auto, cpu, cuda]}
+  evaluate:
+    type: object
+    additionalProperties: false
+    properties:
+      benchmarks:
+        type: array
+        items:
+          type: object
+          additionalProperties: false
+          required: [name]
+          properties:
+            name: {type: string, pattern: "^[A-Za-z0-9][A-Za-z0-9_.-]*$"}
+            dataset: {type: string}
+            split: {enum: [train, test]}
+            blurry: {type: string}
+            sharp: {type: string}
+            protocol: {enum: [realblur, plain]}
+      tile: {type: integer, minimum: 64}
+      overlap: {type: integer, minimum: 0}
+      noref_scorer: {enum: [auto, musiq, piqe]}
+      noref_weights: {type: [string, "null"]}
+      lpips_weights: {type: [string, "null"]}
+      save_outputs: {type: boolean}
+      num_threads: {type: integer, minimum: 1}
+      device: {enum: [auto, cpu, cuda]}
+  blur_stats:
+    type: object
+    additionalProperties: false
+    properties:
+      datasets:
+        type: array
+        items:
+          type: object
+          additionalProperties: false
+          required: [name, blurry, sharp]
+          properties:
+            name: {type: string}
+            blurry: {type: string}
+            sharp: {type: string}
+      kernel_size: {type: integer, minimum: 3}
+      kernel_lambda: {type: number, minimum: 0}
+      downscale: {type: integer, minimum: 1}
   pose_benchmark:
     type: object
     additionalProperties: false
@@ -190,6 +276,13 @@ properties:
       noise: {type: number, minimum: 0}
       seed: {type: integer, minimum: 0}
 $defs:
+  pair_folders:
+    type: object
+    additionalProperties: false
+    required: [blurry, sharp]
+    properties:
+      blurry: {type: string}
+      sharp: {type: string}
   role:
     type: object
     additionalProperties: false

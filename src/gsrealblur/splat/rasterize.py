@@ -31,11 +31,11 @@ ALPHA_MAX = 0.99
 T_MIN = 1e-4
 
 
-def quat_scale_to_covar(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
-    """3D covariances (N, 3, 3) = R diag(s)^2 R^T from wxyz quaternions (normalised here) and scales."""
+def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (N, 3, 3) from wxyz quaternions (normalised here)."""
     q = quats / quats.norm(dim=-1, keepdim=True).clamp(min=1e-12)
     w, x, y, z = q.unbind(-1)
-    rot = torch.stack(
+    return torch.stack(
         [
             1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
             2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
@@ -43,7 +43,11 @@ def quat_scale_to_covar(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tens
         ],
         dim=-1,
     ).reshape(-1, 3, 3)
-    m = rot * scales[:, None, :]
+
+
+def quat_scale_to_covar(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
+    """3D covariances (N, 3, 3) = R diag(s)^2 R^T from wxyz quaternions (normalised here) and scales."""
+    m = quat_to_rotmat(quats) * scales[:, None, :]
     return m @ m.transpose(-1, -2)
 
 

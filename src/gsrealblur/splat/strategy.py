@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from .gaussians import PARAM_NAMES
-from .rasterize import quat_scale_to_covar
+from .rasterize import quat_to_rotmat
 
 
 @dataclass(frozen=True)
@@ -95,8 +95,8 @@ class DensifyStrategy:
             split = torch.cat([split, torch.zeros(n_clone, dtype=torch.bool)])
         if n_split:
             scales = torch.exp(params["scales"][split])
-            covs = quat_scale_to_covar(params["quats"][split], scales)
-            samples = torch.einsum("nij,bnj->bni", torch.linalg.cholesky(covs + 1e-12 * torch.eye(3)), torch.randn(2, n_split, 3))
+            rots = quat_to_rotmat(params["quats"][split])  # samples R diag(s) z ~ N(0, R diag(s)^2 R^T), no factorisation
+            samples = torch.einsum("nij,bnj->bni", rots, scales[None] * torch.randn(2, n_split, 3))
             new = {k: params[k][split].repeat(2, *[1] * (params[k].dim() - 1)) for k in PARAM_NAMES}
             new["means"] = (params["means"][split][None] + samples).reshape(-1, 3)
             new["scales"] = torch.log(scales / 1.6).repeat(2, 1)

@@ -1,0 +1,110 @@
+"""Rule ``blur_stats``: blur-kernel magnitude and orientation of every pair of a paired dataset (ours, or
+another given as blurry/sharp folders) -> a table and histograms like the paper's blur distribution.
+
+The kernel is the closed-form estimate of gsrealblur.bpr.kernel between the sharp image and the blurry
+one (optionally both area-downscaled first; magnitudes are reported in full-resolution pixels).
+Magnitude = 2-sigma extent of the kernel's major axis, minor = the same along the minor axis,
+orientation = angle of the major axis in [0, 180) degrees (x right, y down).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import torch
+
+from ..bpr.kernel import estimate_kernel, kernel_stats
+from ..io import read_image, write_table
+from .data import PairRecord
+
+log = logging.getLogger(__name__)
+
+BLUR_STATS_SCHEMA = pa.schema(
+    [
+        pa.field("dataset", pa.string()),
+        pa.field("image", pa.string()),
+        pa.field("magnitude_px", pa.float64()),
+        pa.field("minor_px", pa.float64()),
+        pa.field("orientation_deg", pa.float64()),
+        pa.field("centroid_offset_px", pa.float64()),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class BlurStatsSettings:
+    """Config key ``blur_stats``."""
+
+    datasets: list | None = None  # extra {name, blurry, sharp} folders besides our dataset
+    kernel_size: int = 41  # at the analysed resolution (odd)
+    kernel_lambda: float = 1e3
+    downscale: int = 1  # area-downscale both images by this factor first (4K data)
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "BlurStatsSettings":
+        from ..config import settings_from_config
+
+        return settings_from_config(cls, cfg, "blur_stats")
+
+
+def pair_kernel_stats(pair: PairRecord, s: BlurStatsSettings) -> dict:
+    sharp, blurry = read_image(pair.sharp), read_image(pair.blurry)
+    if sharp.shape != blurry.shape:
+        raise ValueError(f"{pair.blurry} and {pair.sharp} differ in size")
+    if s.downscale > 1:
+        size = (sharp.shape[1] // s.downscale, sharp.shape[0] // s.downscale)
+        sharp, blurry = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (sharp, blurry))
+    t = lambda x: torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).double()  # noqa: E731
+    st = kernel_stats(estimate_kernel(t(sharp), t(blurry), size=s.kernel_size, lam=s.kernel_lambda))
+    f = float(s.downscale)
+    return {"magnitude_px": st["magnitude_px"] * f, "minor_px": st["minor_px"] * f, "orientation_deg": st["orientation_deg"],
+            "centroid_offset_px": st["centroid_offset_px"] * f}
+
+
+def blur_stats(datasets: dict[str, list[PairRecord]], s: BlurStatsSettings, out_table: str | Path, out_plot: str | Path, out_markdown: str | Path) -> pd.DataFrame:
+    rows = []
+    for name, pairs in datasets.items():
+        for i, p in enumerate(pairs):
+            rows.append({"dataset": name, "image": p.name, **pair_kernel_stats(p, s)})
+            if (i + 1) % 25 == 0 or i + 1 == len(pairs):
+                log.info("blur stats %s: %d/%d pairs", name, i + 1, len(pairs))
+    table = write_table(pd.DataFrame(rows, columns=BLUR_STATS_SCHEMA.names), out_table, BLUR_STATS_SCHEMA)
+    plot(table, Path(out_plot))
+    lines = ["# Blur statistics", "", "| dataset | pairs | magnitude median (px) | 90th pct (px) | minor median (px) | dominant orientation (deg) |",
+             "|---|---|---|---|---|---|"]
+    for name, g in table.groupby("dataset", sort=False):
+        hist, edges = np.histogram(g.orientation_deg, bins=12, range=(0, 180))
+        lines.append(f"| {name} | {len(g)} | {g.magnitude_px.median():.1f} | {g.magnitude_px.quantile(0.9):.1f} | {g.minor_px.median():.1f} | "
+                     f"{edges[hist.argmax()]:.0f}-{edges[hist.argmax() + 1]:.0f} |")
+    Path(out_markdown).write_text("\n".join(lines) + "\n")
+    return table
+
+
+def plot(table: pd.DataFrame, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(9, 3.5))
+    ax = fig.add_subplot(1, 2, 1)
+    top = float(table.magnitude_px.quantile(0.99)) if len(table) else 1.0
+    for name, g in table.groupby("dataset", sort=False):
+        ax.hist(g.magnitude_px, bins=30, range=(0, max(top, 1.0)), alpha=0.6, density=True, label=f"{name} ({len(g)})")
+    ax.set_xlabel("blur magnitude (px)")
+    ax.set_ylabel("density")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(1, 2, 2, projection="polar")
+    for name, g in table.groupby("dataset", sort=False):
+        theta = np.deg2rad(g.orientation_deg.to_numpy())
+        ax.hist(np.concatenate([theta, theta + np.pi]), bins=36, alpha=0.6, density=True)
+    ax.set_title("blur orientation", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,182 @@
+"""CutMix-Dynamic: a bank of aligned (blurry, sharp) patches of dynamic objects, pasted into training pairs.
+
+``build_bank`` runs a detector over the blurry frames of paired data and stores every box of the nine
+dynamic COCO classes as an aligned patch pair (PNG + ``bank.parquet`` with class, score, detector and
+source). Detectors: YOLOv8 through ultralytics from a local weights file, or, without one, OpenCV's
+bundled HOG people detector (person only). ``paste`` puts a patch pair at the same place into the input
+and the target, with an optional linear soft border; ``plain CutMix`` (the ablation baseline) pastes a
+random box of another training pair instead.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import torch
+
+from ..io import atomic_dir, read_image, write_image, write_table
+from .data import PairRecord, to_tensor
+
+log = logging.getLogger(__name__)
+
+# COCO ids of the classes CutMix-Dynamic banks (GS-RealBlur).
+DYNAMIC_CLASSES = {0: "person", 1: "bicycle", 2: "car", 3: "motorcycle", 5: "bus", 7: "truck", 15: "cat", 16: "dog", 32: "sports ball"}
+
+BANK_SCHEMA = pa.schema(
+    [
+        pa.field("patch", pa.int32()),
+        pa.field("class_id", pa.int32()),
+        pa.field("class_name", pa.string()),
+        pa.field("score", pa.float64()),
+        pa.field("detector", pa.string()),  # yolov8:<weights file> | opencv-hog-people
+        pa.field("source", pa.string()),  # the pair the patch comes from
+        pa.field("x", pa.int32()),
+        pa.field("y", pa.int32()),
+        pa.field("width", pa.int32()),
+        pa.field("height", pa.int32()),
+        pa.field("blurry_path", pa.string()),  # relative to the bank folder
+        pa.field("sharp_path", pa.string()),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class Detection:
+    class_id: int
+    score: float
+    box: tuple[int, int, int, int]  # x, y, w, h in pixels
+
+
+class HogPeopleDetector:
+    """OpenCV's bundled HOG + linear SVM pedestrian detector (no download; person only)."""
+
+    name = "opencv-hog-people"
+
+    def __init__(self, min_score: float = 0.5):
+        self.hog = cv2.HOGDescriptor()
+        self.hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
+        self.min_score = min_score
+
+    def __call__(self, image: np.ndarray) -> list[Detection]:
+        if image.shape[0] < 128 or image.shape[1] < 64:
+            return []
+        img8 = (np.clip(image, 0, 1) * 255).astype(np.uint8)
+        rects, weights = self.hog.detectMultiScale(cv2.cvtColor(img8, cv2.COLOR_RGB2BGR), winStride=(8, 8), padding=(8, 8), scale=1.05)
+        return [Detection(0, float(w), tuple(int(v) for v in r)) for r, w in zip(rects, np.ravel(weights)) if float(w) >= self.min_score]
+
+
+class YoloDetector:
+    """YOLOv8 through ultralytics, weights from a local file only."""
+
+    def __init__(self, weights: str | Path, min_score: float = 0.5):
+        weights = Path(weights)
+        if not weights.is_file():
+            raise FileNotFoundError(f"YOLOv8 weights {weights} not found: put the .pt file there, or leave dynamic_bank.weights unset for the HOG detector")
+        try:
+            from ultralytics import YOLO
+        except ImportError as exc:
+            raise ImportError("dynamic_bank.weights needs ultralytics: pip install -e '.[detect]'") from exc
+        self.model = YOLO(str(weights))
+        self.name = f"yolov8:{weights.name}"
+        self.min_score = min_score
+
+    def __call__(self, image: np.ndarray) -> list[Detection]:
+        img8 = (np.clip(image, 0, 1) * 255).astype(np.uint8)
+        result = self.model.predict(img8[..., ::-1], classes=sorted(DYNAMIC_CLASSES), conf=self.min_score, verbose=False)[0]
+        out = []
+        for (x0, y0, x1, y1), cls, conf in zip(result.boxes.xyxy.tolist(), result.boxes.cls.tolist(), result.boxes.conf.tolist()):
+            out.append(Detection(int(cls), float(conf), (int(x0), int(y0), int(x1 - x0), int(y1 - y0))))
+        return out
+
+
+def make_detector(weights: str | None, min_score: float):
+    return YoloDetector(weights, min_score) if weights else HogPeopleDetector(min_score)
+
+
+def build_bank(pairs: list[PairRecord], detector, out_dir: str | Path, min_size: int = 16) -> pd.DataFrame:
+    """Detect dynamic objects in every blurry frame and bank the aligned (blurry, sharp) box crops."""
+    rows = []
+    with atomic_dir(Path(out_dir)) as tmp:
+        (tmp / "blurry").mkdir()
+        (tmp / "sharp").mkdir()
+        for i, pair in enumerate(pairs):
+            blurry = read_image(pair.blurry)
+            sharp = read_image(pair.sharp)
+            if blurry.shape != sharp.shape:
+                raise ValueError(f"{pair.blurry} and {pair.sharp} differ in size: not an aligned pair")
+            for det in detector(blurry):
+                if det.class_id not in DYNAMIC_CLASSES:
+                    continue
+                x, y, w, h = det.box
+                x, y = max(x, 0), max(y, 0)
+                w, h = min(w, blurry.shape[1] - x), min(h, blurry.shape[0] - y)
+                if w < min_size or h < min_size:
+                    continue
+                k = len(rows)
+                rel = {key: f"{key}/{k:06d}.png" for key in ("blurry", "sharp")}
+                write_image(tmp / rel["blurry"], blurry[y : y + h, x : x + w])
+                write_image(tmp / rel["sharp"], sharp[y : y + h, x : x + w])
+                rows.append({"patch": k, "class_id": det.class_id, "class_name": DYNAMIC_CLASSES[det.class_id], "score": det.score,
+                             "detector": detector.name, "source": pair.name, "x": x, "y": y, "width": w, "height": h,
+                             "blurry_path": rel["blurry"], "sharp_path": rel["sharp"]})
+            if (i + 1) % 20 == 0 or i + 1 == len(pairs):
+                log.info("dynamic bank: %d/%d frames searched, %d patches", i + 1, len(pairs), len(rows))
+        table = write_table(pd.DataFrame(rows, columns=BANK_SCHEMA.names), tmp / "bank.parquet", BANK_SCHEMA)
+    by_class = table.class_name.value_counts().to_dict() if len(table) else {}
+    log.info("dynamic bank: %d patches from %d frames (%s) with %s", len(table), len(pairs), by_class or "none found", detector.name)
+    return table
+
+
+class PatchBank:
+    """Patch pairs of a bank folder, decoded once (CHW float32)."""
+
+    def __init__(self, bank_dir: str | Path):
+        bank_dir = Path(bank_dir)
+        table = pd.read_parquet(bank_dir / "bank.parquet")
+        self.table = table
+        self.patches = [(to_tensor(read_image(bank_dir / r.blurry_path)), to_tensor(read_image(bank_dir / r.sharp_path))) for r in table.itertuples()]
+
+    def __len__(self) -> int:
+        return len(self.patches)
+
+
+def soft_mask(h: int, w: int, border: int) -> torch.Tensor:
+    """(h, w) weights: 1 inside, a linear ramp to 0 over ``border`` px at the edges (0: a hard box)."""
+    if border <= 0:
+        return torch.ones(h, w)
+    ys = torch.minimum(torch.arange(h) + 1, h - torch.arange(h)).float() / (border + 1)
+    xs = torch.minimum(torch.arange(w) + 1, w - torch.arange(w)).float() / (border + 1)
+    return torch.minimum(ys[:, None], xs[None, :]).clamp(max=1.0)
+
+
+def paste(blurry: torch.Tensor, sharp: torch.Tensor, patch_blurry: torch.Tensor, patch_sharp: torch.Tensor, rng: np.random.Generator,
+          border: int = 0) -> tuple[torch.Tensor, torch.Tensor, tuple[int, int, int, int]]:
+    """Paste an aligned patch pair at one random place into input and target (CHW); a patch larger than
+    the crop is randomly cropped to fit. Returns the new pair and the box (x, y, w, h)."""
+    _, H, W = blurry.shape
+    _, ph, pw = patch_blurry.shape
+    h, w = min(ph, H), min(pw, W)
+    oy, ox = int(rng.integers(ph - h + 1)), int(rng.integers(pw - w + 1))
+    pb, ps = patch_blurry[:, oy : oy + h, ox : ox + w], patch_sharp[:, oy : oy + h, ox : ox + w]
+    y, x = int(rng.integers(H - h + 1)), int(rng.integers(W - w + 1))
+    m = soft_mask(h, w, border)[None]
+    blurry, sharp = blurry.clone(), sharp.clone()
+    blurry[:, y : y + h, x : x + w] = m * pb + (1 - m) * blurry[:, y : y + h, x : x + w]
+    sharp[:, y : y + h, x : x + w] = m * ps + (1 - m) * sharp[:, y : y + h, x : x + w]
+    return blurry, sharp, (x, y, w, h)
+
+
+def plain_cutmix_patch(other_blurry: torch.Tensor, other_sharp: torch.Tensor, crop: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """A random aligned box of another training pair (area share ~ U(0.1, 0.5) of the crop): plain CutMix."""
+    share = rng.uniform(0.1, 0.5)
+    side = max(8, int(crop * np.sqrt(share)))
+    _, H, W = other_blurry.shape
+    h, w = min(side, H), min(side, W)
+    y, x = int(rng.integers(H - h + 1)), int(rng.integers(W - w + 1))
+    return other_blurry[:, y : y + h, x : x + w], other_sharp[:, y : y + h, x : x + w]

@@ -1,0 +1,175 @@
+"""Rule ``evaluate``: deblur every benchmark of the config and score input and output.
+
+A benchmark is ``{name, dataset}`` (a gs-realblur dataset folder: its test split) or ``{name, blurry,
+sharp}`` (two folders matched by file name) or ``{name, blurry}`` (no ground truth). With ground truth:
+PSNR/SSIM under the benchmark's ``protocol`` (``realblur``: intensity scaling + ECC homography + masked
+metrics; ``plain``), LPIPS when ``lpips_weights`` is configured. Without: the no-reference scorer (MUSIQ
+etc. with local weights, else PIQE). The blurry input itself is scored as the baseline row.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import torch
+
+from ..curate.quality import make_scorer
+from ..io import read_image, write_image, write_table
+from .data import PairRecord, folder_pairs, manifest_pairs
+from .metrics import full_reference
+from .train import deblur_image, load_model, pick_device
+
+log = logging.getLogger(__name__)
+
+METRICS_SCHEMA = pa.schema(
+    [
+        pa.field("benchmark", pa.string()),
+        pa.field("image", pa.string()),
+        pa.field("method", pa.string()),  # input | nafnet
+        pa.field("protocol", pa.string()),  # realblur | plain | noref
+        pa.field("psnr", pa.float64()),
+        pa.field("ssim", pa.float64()),
+        pa.field("lpips", pa.float64()),
+        pa.field("noref", pa.float64()),
+        pa.field("noref_scorer", pa.string()),
+        pa.field("seconds", pa.float64()),  # deblurring time of the image (nafnet rows)
+        pa.field("megapixels", pa.float64()),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class EvaluateSettings:
+    """Config key ``evaluate``."""
+
+    benchmarks: list[dict] = field(default_factory=list)
+    tile: int = 512
+    overlap: int = 32
+    noref_scorer: str = "auto"  # auto | musiq | piqe
+    noref_weights: str | None = None
+    lpips_weights: str | None = None
+    save_outputs: bool = True
+    num_threads: int = 2
+    device: str = "auto"
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "EvaluateSettings":
+        from ..config import settings_from_config
+
+        return settings_from_config(cls, cfg, "evaluate")
+
+
+def benchmark_pairs(bench: dict) -> tuple[list[PairRecord], str]:
+    name = bench.get("name", "?")
+    if "dataset" in bench:
+        pairs = manifest_pairs(bench["dataset"], bench.get("split", "test"))
+        protocol = bench.get("protocol", "realblur")
+    elif "blurry" in bench:
+        pairs = folder_pairs(bench["blurry"], bench.get("sharp"))
+        protocol = bench.get("protocol", "realblur") if bench.get("sharp") else "noref"
+    else:
+        raise ValueError(f"evaluate.benchmarks entry {name!r} needs 'dataset' or 'blurry' (and optionally 'sharp')")
+    if not pairs:
+        raise ValueError(f"benchmark {name!r} has no images (for a dataset: its '{bench.get('split', 'test')}' split is empty)")
+    return pairs, protocol
+
+
+class Lpips:
+    """LPIPS through pyiqa from a local checkpoint (it also needs its backbone weights staged locally)."""
+
+    def __init__(self, weights: str, device: torch.device):
+        from ..curate.quality import PyiqaScorer  # noqa: F401  (same import guard and messages)
+        import pyiqa
+
+        if not Path(weights).is_file():
+            raise FileNotFoundError(f"LPIPS weights {weights} not found (evaluate.lpips_weights)")
+        self.metric = pyiqa.create_metric("lpips", device=device, pretrained_model_path=str(weights))
+        self.device = device
+
+    def __call__(self, a: np.ndarray, b: np.ndarray) -> float:
+        t = lambda x: torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None].float().to(self.device)  # noqa: E731
+        with torch.no_grad():
+            return float(self.metric(t(a), t(b)))
+
+
+def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str | Path, out_summary: str | Path, out_markdown: str | Path,
+             outputs_dir: str | Path | None = None) -> pd.DataFrame:
+    torch.set_num_threads(settings.num_threads)
+    device = pick_device(settings.device)
+    model = load_model(model_path, device)
+    scorer = make_scorer(settings.noref_scorer, settings.noref_weights)
+    lpips = Lpips(settings.lpips_weights, device) if settings.lpips_weights else None
+    if not settings.benchmarks:
+        raise ValueError("evaluate.benchmarks is empty: name at least one benchmark (a dataset folder or blurry/sharp folders)")
+    rows = []
+    for bench in settings.benchmarks:
+        pairs, protocol = benchmark_pairs(bench)
+        name = bench["name"]
+        t_bench = time.perf_counter()
+        for i, p in enumerate(pairs):
+            blurry = read_image(p.blurry)
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                out = deblur_image(model, blurry, device, settings.tile, settings.overlap)
+            secs = time.perf_counter() - t0
+            if settings.save_outputs and outputs_dir is not None:
+                dst = Path(outputs_dir) / name / p.name
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                write_image(dst, out)
+            mp = blurry.shape[0] * blurry.shape[1] / 1e6
+            for method, img, sec in (("input", blurry, float("nan")), ("nafnet", out, secs)):
+                row = {"benchmark": name, "image": p.name, "method": method, "protocol": protocol, "psnr": np.nan, "ssim": np.nan, "lpips": np.nan,
+                       "noref": np.nan, "noref_scorer": "", "seconds": sec, "megapixels": mp}
+                if p.sharp is not None:
+                    sharp = read_image(p.sharp)
+                    row.update(full_reference(img, sharp, protocol))
+                    if lpips is not None:
+                        row["lpips"] = lpips(img, sharp)
+                else:
+                    row.update(noref=scorer.score(img), noref_scorer=scorer.name)
+                rows.append(row)
+            if (i + 1) % 10 == 0 or i + 1 == len(pairs):
+                log.info("benchmark %s: %d/%d images (%.0f s)", name, i + 1, len(pairs), time.perf_counter() - t_bench)
+    table = write_table(pd.DataFrame(rows, columns=METRICS_SCHEMA.names), out_table, METRICS_SCHEMA)
+    summary = (table.groupby(["benchmark", "method", "protocol"], sort=False)
+               .agg(images=("image", "count"), psnr=("psnr", "mean"), ssim=("ssim", "mean"), lpips=("lpips", "mean"), noref=("noref", "mean"),
+                    noref_scorer=("noref_scorer", "first"), seconds_per_megapixel=("seconds", "sum"), megapixels=("megapixels", "sum"))
+               .reset_index())
+    summary["seconds_per_megapixel"] = summary.seconds_per_megapixel / summary.megapixels.where(summary.method == "nafnet")
+    summary = summary.drop(columns="megapixels")
+    write_table(summary, out_summary)
+    Path(out_markdown).write_text(markdown_table(summary))
+    for r in summary.itertuples():
+        log.info("%s %s: PSNR %.2f SSIM %.4f noref %.1f (%d images)", r.benchmark, r.method, r.psnr, r.ssim, r.noref, r.images)
+    return table
+
+
+def markdown_table(summary: pd.DataFrame) -> str:
+    """Methods as rows, benchmarks as column groups (PSNR / SSIM / LPIPS, or the no-reference score)."""
+    benches = list(dict.fromkeys(summary.benchmark))
+    head, sub = ["method"], ["---"]
+    for b in benches:
+        s = summary[summary.benchmark == b].iloc[0]
+        cols = [f"{s.noref_scorer or 'no-ref'}"] if s.protocol == "noref" else ["PSNR", "SSIM", "LPIPS"]
+        head += [f"{b} {c}" for c in cols]
+        sub += ["---"] * len(cols)
+    lines = ["# Deblurring evaluation", "", "| " + " | ".join(head) + " |", "| " + " | ".join(sub) + " |"]
+    fmt = lambda v, d: "-" if v != v else f"{v:.{d}f}"  # noqa: E731
+    for method in dict.fromkeys(summary.method):
+        cells = [method]
+        for b in benches:
+            s = summary[(summary.benchmark == b) & (summary.method == method)]
+            if not len(s):
+                continue
+            s = s.iloc[0]
+            cells += [fmt(s.noref, 2)] if s.protocol == "noref" else [fmt(s.psnr, 2), fmt(s.ssim, 4), fmt(s.lpips, 3)]
+        lines.append("| " + " | ".join(cells) + " |")
+    prot = ", ".join(f"{b}: {summary[summary.benchmark == b].protocol.iloc[0]}" for b in benches)
+    lines += ["", f"Protocols: {prot}. `input` is the blurry image itself. LPIPS '-' = no LPIPS weights configured."]
+    return "\n".join(lines) + "\n"

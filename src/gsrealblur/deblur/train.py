@@ -1,0 +1,288 @@
+"""Rule ``train_deblur``: NAFNet on the packed dataset's train split, with CutMix(-Dynamic).
+
+One settings object, one readable loop (after gsplat's simple_trainer): random aligned crops with flips
+and rot90, batch ``batch_size``, AdamW (betas 0.9/0.999), cosine learning rate ``lr`` -> ``lr_min`` over
+``iterations``, PSNR loss (NAFNet's: 10 log10 MSE per image) or L1. With probability ``cutmix.prob`` a
+sample gets a pasted patch pair: from the dynamic-object bank (``dynamic``) or from another training
+pair (``plain``). Validation PSNR/SSIM (plain protocol) on the test split every ``val_every``
+iterations; a checkpoint every ``checkpoint_every`` (a killed run resumes from it); seeded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import torch
+
+from ..io import atomic_path, read_image, write_table
+from .cutmix import PatchBank, paste, plain_cutmix_patch
+from .data import PairCache, PairRecord, augment, to_tensor
+from .metrics import full_reference
+from .nafnet import NAFNet, NAFNetConfig, count_parameters
+
+log = logging.getLogger(__name__)
+
+TRAIN_LOG_SCHEMA = pa.schema(
+    [
+        pa.field("iteration", pa.int64()),
+        pa.field("elapsed_s", pa.float64()),
+        pa.field("loss", pa.float64()),
+        pa.field("lr", pa.float64()),
+        pa.field("val_psnr", pa.float64()),
+        pa.field("val_ssim", pa.float64()),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class CutMixSettings:
+    mode: str = "dynamic"  # dynamic | plain | none
+    prob: float = 0.5
+    soft_border: int = 4
+
+
+@dataclass(frozen=True)
+class TrainDeblurSettings:
+    """Config key ``train_deblur``."""
+
+    model: NAFNetConfig = field(default_factory=NAFNetConfig)
+    iterations: int = 200_000
+    batch_size: int = 8
+    crop_size: int = 256
+    lr: float = 1e-3
+    lr_min: float = 1e-6
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 0.0  # unconfirmed for the paper
+    loss: str = "psnr"  # psnr | l1
+    cutmix: CutMixSettings = field(default_factory=CutMixSettings)
+    val_every: int = 5000
+    val_images: int = 8  # test-split images used for validation during training
+    checkpoint_every: int = 1000
+    log_every: int = 100
+    seed: int = 0
+    num_threads: int = 2
+    device: str = "auto"  # auto | cpu | cuda
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "TrainDeblurSettings":
+        from ..config import settings_from_config
+
+        cfg = dict(cfg)
+        model = settings_from_config(NAFNetConfig, cfg.pop("model", {}), "train_deblur.model")
+        cutmix = settings_from_config(CutMixSettings, cfg.pop("cutmix", {}), "train_deblur.cutmix")
+        if "betas" in cfg:
+            cfg["betas"] = tuple(cfg["betas"])
+        return settings_from_config(cls, cfg, "train_deblur", model=model, cutmix=cutmix)
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=list).encode()).hexdigest()[:16]
+
+
+def psnr_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """NAFNet's PSNR loss: mean over images of 10 log10(MSE + 1e-8) (minimising it maximises PSNR)."""
+    mse = ((pred - target) ** 2).mean(dim=(1, 2, 3))
+    return (10.0 / math.log(10.0)) * torch.log(mse + 1e-8).mean()
+
+
+def cosine_lr(it: int, total: int, lr: float, lr_min: float) -> float:
+    return lr_min + 0.5 * (lr - lr_min) * (1 + math.cos(math.pi * min(it, total) / max(total, 1)))
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("train_deblur.device is cuda but no CUDA device is available; use auto or cpu")
+    return torch.device(name)
+
+
+class DeblurTrainer:
+    def __init__(self, train_pairs: list[PairRecord], val_pairs: list[PairRecord], bank_dir: str | Path | None, s: TrainDeblurSettings):
+        self.s = s
+        torch.manual_seed(s.seed)
+        self.rng = np.random.default_rng(s.seed)
+        self.device = pick_device(s.device)
+        self.data = PairCache(train_pairs)
+        self.val = val_pairs[: s.val_images]
+        self.bank = PatchBank(bank_dir) if (s.cutmix.mode == "dynamic" and bank_dir is not None) else None
+        if s.cutmix.mode == "dynamic" and (self.bank is None or len(self.bank) == 0):
+            log.warning("CutMix-Dynamic: the dynamic-object bank is empty; training without pasted patches")
+        self.model = NAFNet(s.model).to(self.device)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=s.lr, betas=s.betas, weight_decay=s.weight_decay)
+        self.iteration, self.elapsed, self.pasted = 0, 0.0, 0
+        self.log_rows: list[dict] = []
+
+    # ------------------------------------------------------------------ data
+    def sample(self) -> tuple[torch.Tensor, torch.Tensor]:
+        s, xs, ys = self.s, [], []
+        for _ in range(s.batch_size):
+            b, t = self.data.random_crop(s.crop_size, self.rng)
+            b, t = augment(b, t, self.rng)
+            if s.cutmix.mode != "none" and self.rng.random() < s.cutmix.prob:
+                patch = None
+                if s.cutmix.mode == "dynamic" and self.bank is not None and len(self.bank):
+                    patch = self.bank.patches[int(self.rng.integers(len(self.bank)))]
+                elif s.cutmix.mode == "plain":
+                    patch = plain_cutmix_patch(*self.data.images[int(self.rng.integers(len(self.data.images)))], s.crop_size, self.rng)
+                if patch is not None:
+                    b, t, _ = paste(b, t, patch[0], patch[1], self.rng, s.cutmix.soft_border)
+                    self.pasted += 1
+            xs.append(b)
+            ys.append(t)
+        h = min(x.shape[-2] for x in xs)  # crops of images smaller than crop_size: batch at the common size
+        w = min(x.shape[-1] for x in xs)
+        return torch.stack([x[:, :h, :w] for x in xs]).to(self.device), torch.stack([y[:, :h, :w] for y in ys]).to(self.device)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self, path: Path) -> None:
+        state = {"digest": self.s.digest(), "iteration": self.iteration, "elapsed": self.elapsed, "pasted": self.pasted,
+                 "model": self.model.state_dict(), "optimizer": self.opt.state_dict(), "torch_rng": torch.get_rng_state(),
+                 "numpy_rng": json.dumps(self.rng.bit_generator.state),
+                 "log": {k: torch.tensor([float("nan") if r[k] is None else r[k] for r in self.log_rows], dtype=torch.float64) for k in TRAIN_LOG_SCHEMA.names}}
+        with atomic_path(path) as tmp:
+            torch.save(state, tmp)
+
+    def load_checkpoint(self, path: Path) -> bool:
+        if not path.exists():
+            return False
+        try:
+            state = torch.load(path, weights_only=True, map_location=self.device)
+        except Exception as exc:  # truncated or foreign: start over
+            log.warning("ignoring unreadable checkpoint %s (%s)", path, exc)
+            return False
+        if state.get("digest") != self.s.digest():
+            log.info("checkpoint %s was written with other settings; starting over", path)
+            return False
+        self.model.load_state_dict(state["model"])
+        self.opt.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        self.rng.bit_generator.state = json.loads(state["numpy_rng"])
+        self.iteration, self.elapsed, self.pasted = int(state["iteration"]), float(state["elapsed"]), int(state["pasted"])
+        cols = state["log"]
+        self.log_rows = [{k: (None if math.isnan(float(cols[k][i])) and k.startswith("val") else (int(cols[k][i]) if k == "iteration" else float(cols[k][i])))
+                          for k in TRAIN_LOG_SCHEMA.names} for i in range(len(cols["iteration"]))]
+        log.info("resumed deblur training from iteration %d", self.iteration)
+        return True
+
+    # ------------------------------------------------------------------ loop
+    @torch.no_grad()
+    def validate(self) -> tuple[float, float]:
+        if not self.val:
+            return float("nan"), float("nan")
+        self.model.eval()
+        scores = [full_reference(deblur_image(self.model, read_image(p.blurry), self.device), read_image(p.sharp), "plain") for p in self.val]
+        self.model.train()
+        return float(np.mean([x["psnr"] for x in scores])), float(np.mean([x["ssim"] for x in scores]))
+
+    def train(self, checkpoint: Path | None = None, until: int | None = None) -> None:
+        """Train to ``s.iterations`` (or stop after iteration ``until``: what a kill looks like, for tests)."""
+        s = self.s
+        self.model.train()
+        loss_fn = psnr_loss if s.loss == "psnr" else (lambda a, b: (a - b).abs().mean())
+        t0, running = time.perf_counter() - self.elapsed, []
+        while self.iteration < min(s.iterations, until or s.iterations):
+            lr = cosine_lr(self.iteration, s.iterations, s.lr, s.lr_min)
+            for g in self.opt.param_groups:
+                g["lr"] = lr
+            x, y = self.sample()
+            loss = loss_fn(self.model(x), y)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.opt.step()
+            self.iteration += 1
+            running.append(float(loss.detach()))
+            self.elapsed = time.perf_counter() - t0
+            last = self.iteration == s.iterations
+            val = self.validate() if (s.val_every > 0 and self.iteration % s.val_every == 0) or last else (None, None)
+            if self.iteration % s.log_every == 0 or val[0] is not None:
+                self.log_rows.append({"iteration": self.iteration, "elapsed_s": self.elapsed, "loss": float(np.mean(running)), "lr": lr,
+                                      "val_psnr": val[0], "val_ssim": val[1]})
+                log.info("iteration %d/%d: loss %.4f, lr %.2e, %.2f it/s%s", self.iteration, s.iterations, np.mean(running), lr,
+                         self.iteration / max(self.elapsed, 1e-9), f", val PSNR {val[0]:.2f} dB SSIM {val[1]:.4f}" if val[0] is not None else "")
+                running = []
+            if checkpoint is not None and s.checkpoint_every > 0 and self.iteration % s.checkpoint_every == 0 and not last:
+                self.save_checkpoint(checkpoint)
+
+
+def deblur_image(model: torch.nn.Module, image: np.ndarray, device: torch.device, tile: int = 512, overlap: int = 32) -> np.ndarray:
+    """Deblur a full (H, W, 3) image; images larger than ``tile`` run in overlapping tiles blended with
+    a linear ramp (no seams), so memory stays bounded at any resolution."""
+    x = to_tensor(image)[None].to(device)
+    h, w = image.shape[:2]
+    if h <= tile and w <= tile:
+        return model(x)[0].clamp(0, 1).permute(1, 2, 0).cpu().numpy()
+    out = torch.zeros(3, h, w, device=device)
+    weight = torch.zeros(1, h, w, device=device)
+    step = tile - overlap
+    ys = sorted({*range(0, max(h - tile, 0) + 1, step), max(h - tile, 0)})
+    xs = sorted({*range(0, max(w - tile, 0) + 1, step), max(w - tile, 0)})
+    from .cutmix import soft_mask
+
+    for y in ys:
+        for x0 in xs:
+            th, tw = min(tile, h), min(tile, w)
+            pred = model(x[..., y : y + th, x0 : x0 + tw])[0]
+            m = soft_mask(th, tw, overlap).to(device)[None]
+            out[:, y : y + th, x0 : x0 + tw] += pred * m
+            weight[:, y : y + th, x0 : x0 + tw] += m
+    return (out / weight.clamp(min=1e-8)).clamp(0, 1).permute(1, 2, 0).cpu().numpy()
+
+
+def _plot(log_table: pd.DataFrame, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(log_table.iteration, log_table.loss, color="tab:blue")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("training loss", color="tab:blue")
+    val = log_table.dropna(subset=["val_psnr"])
+    if len(val):
+        ax2 = ax.twinx()
+        ax2.plot(val.iteration, val.val_psnr, "o-", color="tab:red")
+        ax2.set_ylabel("validation PSNR (dB)", color="tab:red")
+    ax.set_title("NAFNet training")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def train_deblur(train_pairs: list[PairRecord], val_pairs: list[PairRecord], bank_dir: str | Path | None, settings: TrainDeblurSettings,
+                 model_path: str | Path, log_path: str | Path, plot_path: str | Path, checkpoint: str | Path) -> dict:
+    torch.set_num_threads(settings.num_threads)
+    trainer = DeblurTrainer(train_pairs, val_pairs, bank_dir, settings)
+    log.info("NAFNet width %d, %s/%d/%s blocks: %.2f M parameters, %d training pairs, %d validation images, device %s, cutmix %s (bank: %s)",
+             settings.model.width, settings.model.enc_blocks, settings.model.middle_blocks, settings.model.dec_blocks,
+             count_parameters(trainer.model) / 1e6, len(train_pairs), len(trainer.val), trainer.device, settings.cutmix.mode,
+             len(trainer.bank) if trainer.bank is not None else "none")
+    checkpoint = Path(checkpoint)
+    trainer.load_checkpoint(checkpoint)
+    trainer.train(checkpoint)
+    table = write_table(pd.DataFrame(trainer.log_rows, columns=TRAIN_LOG_SCHEMA.names), log_path, TRAIN_LOG_SCHEMA)
+    _plot(table, Path(plot_path))
+    info = {"iterations": trainer.iteration, "training_s": trainer.elapsed, "iterations_per_s": trainer.iteration / max(trainer.elapsed, 1e-9),
+            "parameters": count_parameters(trainer.model), "pasted_patches": trainer.pasted, "settings": json.loads(json.dumps(asdict(settings), default=list)),
+            "device": str(trainer.device)}
+    with atomic_path(model_path) as tmp:
+        torch.save({"model": trainer.model.state_dict(), "config": json.dumps(asdict(settings.model)), "info": json.dumps(info)}, tmp)
+    checkpoint.unlink(missing_ok=True)
+    return info
+
+
+def load_model(path: str | Path, device: torch.device | str = "cpu") -> NAFNet:
+    state = torch.load(path, weights_only=True, map_location=device)
+    model = NAFNet(NAFNetConfig(**json.loads(state["config"]))).to(device)
+    model.load_state_dict(state["model"])
+    model.eval()
+    return model

@@ -1,0 +1,179 @@
+"""Deblurring: NAFNet structure, CutMix pasting, the RealBlur protocol, training/resume, evaluation, blur stats."""
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+import skimage.data
+import torch
+
+from gsrealblur.deblur.blur_stats import BlurStatsSettings, pair_kernel_stats
+from gsrealblur.deblur.cutmix import DYNAMIC_CLASSES, HogPeopleDetector, build_bank, paste, soft_mask
+from gsrealblur.deblur.data import PairRecord, augment, folder_pairs
+from gsrealblur.deblur.metrics import full_reference
+from gsrealblur.deblur.nafnet import NAFNet, NAFNetConfig, count_parameters
+from gsrealblur.deblur.train import CutMixSettings, DeblurTrainer, TrainDeblurSettings, cosine_lr, deblur_image, psnr_loss
+from gsrealblur.io import write_image
+
+TINY = NAFNetConfig(width=8, enc_blocks=[1, 1], middle_blocks=1, dec_blocks=[1, 1])
+
+
+def test_nafnet_is_the_identity_at_initialisation_and_keeps_odd_sizes():
+    torch.manual_seed(0)
+    model = NAFNet(TINY)
+    x = torch.rand(2, 3, 37, 50)
+    y = model(x)
+    assert y.shape == x.shape
+    # zero-initialised residual scales: every NAFBlock is the identity, so out = x + ending(intro(x)) chain
+    assert all(float(b.beta.detach().abs().max()) == 0 for b in model.modules() if hasattr(b, "beta"))
+    paper = NAFNet(NAFNetConfig())
+    assert 15e6 < count_parameters(paper) < 20e6  # NAFNet-width32 deblurring model: ~17 M parameters
+
+
+def test_nafnet_backpropagates_into_every_parameter():
+    torch.manual_seed(0)
+    model = NAFNet(TINY)
+    for m in model.modules():  # open the residual branches so every weight is on the gradient path
+        if hasattr(m, "beta"):
+            m.beta.data.fill_(0.1)
+            m.gamma.data.fill_(0.1)
+    psnr_loss(model(torch.rand(2, 3, 32, 32)), torch.rand(2, 3, 32, 32)).backward()
+    assert all(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in model.parameters())
+
+
+def test_psnr_loss_and_cosine_schedule():
+    a, b = torch.zeros(1, 3, 4, 4), torch.full((1, 3, 4, 4), 0.1)
+    assert float(psnr_loss(a, b)) == pytest.approx(-20.0, abs=1e-4)  # MSE 0.01 -> PSNR 20 dB -> loss -20
+    assert cosine_lr(0, 100, 1e-3, 1e-6) == pytest.approx(1e-3)
+    assert cosine_lr(50, 100, 1e-3, 1e-6) == pytest.approx(0.5 * (1e-3 + 1e-6))
+    assert cosine_lr(100, 100, 1e-3, 1e-6) == pytest.approx(1e-6)
+
+
+def test_paste_changes_input_and_target_exactly_inside_the_box():
+    rng = np.random.default_rng(0)
+    blurry, sharp = torch.rand(3, 64, 64), torch.rand(3, 64, 64)
+    pb, ps = torch.rand(3, 20, 30), torch.rand(3, 20, 30)
+    nb, ns, (x, y, w, h) = paste(blurry, sharp, pb, ps, rng, border=0)
+    inside = torch.zeros(64, 64, dtype=torch.bool)
+    inside[y : y + h, x : x + w] = True
+    assert (w, h) == (30, 20)
+    assert torch.equal(nb[:, ~inside], blurry[:, ~inside]) and torch.equal(ns[:, ~inside], sharp[:, ~inside])
+    assert torch.equal(nb[:, y : y + h, x : x + w], pb) and torch.equal(ns[:, y : y + h, x : x + w], ps)
+    # soft border: the same blend weights in input and target; the core is the patch itself
+    nb, ns, (x, y, w, h) = paste(blurry, sharp, pb, ps, np.random.default_rng(1), border=4)
+    m = soft_mask(h, w, 4)
+    torch.testing.assert_close(nb[:, y : y + h, x : x + w], m * pb + (1 - m) * blurry[:, y : y + h, x : x + w])
+    torch.testing.assert_close(ns[:, y : y + h, x : x + w], m * ps + (1 - m) * sharp[:, y : y + h, x : x + w])
+    assert torch.equal(nb[:, y + 5 : y + h - 5, x + 5 : x + w - 5], pb[:, 5:-5, 5:-5])
+    # a patch larger than the crop is cropped to fit
+    nb, _, box = paste(blurry, sharp, torch.rand(3, 80, 90), torch.rand(3, 80, 90), rng)
+    assert box == (0, 0, 64, 64)
+
+
+def test_augment_applies_one_transform_to_both():
+    rng = np.random.default_rng(3)
+    x = torch.arange(3 * 5 * 7, dtype=torch.float32).reshape(3, 5, 7)
+    for _ in range(10):
+        a, b = augment(x, x.clone(), rng)
+        assert torch.equal(a, b) and sorted(a.flatten().tolist()) == sorted(x.flatten().tolist())
+
+
+def test_realblur_protocol_undoes_a_homography_and_an_intensity_scale():
+    big = cv2.resize(skimage.data.astronaut(), (400, 320)).astype(np.float32) / 255
+    H = np.array([[1.01, 0.01, 2.5], [-0.008, 0.995, -1.7], [1e-5, -2e-5, 1]], np.float32)
+    T = np.array([[1, 0, -40], [0, 1, -40], [0, 0, 1]], np.float32)
+    ref = big[40:280, 40:360]
+    moved = cv2.warpPerspective(big, T @ H, (320, 240), flags=cv2.INTER_LINEAR) * 0.85
+    plain, aligned = full_reference(moved, ref, "plain"), full_reference(moved, ref, "realblur")
+    assert plain["psnr"] < 14 and plain["ssim"] < 0.4
+    assert aligned["psnr"] > plain["psnr"] + 10 and aligned["ssim"] > 0.97
+    same = full_reference(ref, ref, "realblur")
+    assert same["psnr"] > 60 and same["ssim"] > 0.999
+    with pytest.raises(ValueError, match="protocol"):
+        full_reference(ref, ref, "fancy")
+
+
+def test_tiled_deblurring_matches_whole_image_inference():
+    torch.manual_seed(0)
+    model = NAFNet(TINY).eval()
+    for m in model.modules():
+        if hasattr(m, "beta"):
+            m.beta.data.fill_(0.05)
+    img = np.random.default_rng(0).random((100, 140, 3)).astype(np.float32)
+    with torch.no_grad():
+        whole = deblur_image(model, img, torch.device("cpu"), tile=512)
+        tiled = deblur_image(model, img, torch.device("cpu"), tile=64, overlap=24)
+    assert tiled.shape == whole.shape
+    assert np.abs(tiled - whole)[20:-20, 20:-20].mean() < 0.02  # blended tiles: no seams (receptive field differs at tile edges)
+
+
+def make_pairs(tmp_path, n=4, size=(128, 96), blur=5):
+    pairs = []
+    for i, name in enumerate(["astronaut", "coffee", "chelsea", "rocket"][:n]):
+        sharp = cv2.resize(getattr(skimage.data, name)(), size, interpolation=cv2.INTER_AREA).astype(np.float32) / 255
+        k = np.zeros((blur, blur), np.float32)
+        k[blur // 2, :] = 1 / blur  # horizontal motion blur
+        blurry = cv2.filter2D(sharp, -1, k, borderType=cv2.BORDER_REFLECT)
+        for role, img in (("blurry", blurry), ("sharp", sharp)):
+            write_image(tmp_path / role / f"{i:03d}.png", img)
+        pairs.append(PairRecord(f"{i:03d}.png", tmp_path / "blurry" / f"{i:03d}.png", tmp_path / "sharp" / f"{i:03d}.png"))
+    return pairs
+
+
+def test_training_beats_the_blurry_input(tmp_path):
+    pairs = make_pairs(tmp_path)
+    assert folder_pairs(tmp_path / "blurry", tmp_path / "sharp") == pairs
+    s = TrainDeblurSettings(model=TINY, iterations=300, batch_size=4, crop_size=64, lr=2e-3, val_every=0, checkpoint_every=0, log_every=100,
+                            cutmix=CutMixSettings(mode="plain", prob=0.3, soft_border=2))
+    trainer = DeblurTrainer(pairs, pairs, None, s)
+    trainer.train()
+    psnr_out, _ = trainer.validate()
+    psnr_in = np.mean([full_reference(cv2.imread(str(p.blurry))[..., ::-1] / 255.0, cv2.imread(str(p.sharp))[..., ::-1] / 255.0, "plain")["psnr"] for p in pairs])
+    assert psnr_out > psnr_in + 0.2, (psnr_out, psnr_in)  # measured: 27.0 -> 27.4 dB (5-px blur, 300 iterations)
+    assert trainer.pasted > 0
+
+
+def test_a_killed_training_resumes_to_the_uninterrupted_model(tmp_path):
+    pairs = make_pairs(tmp_path, n=2)
+    s = TrainDeblurSettings(model=TINY, iterations=60, batch_size=2, crop_size=32, val_every=0, checkpoint_every=20, log_every=10,
+                            cutmix=CutMixSettings(mode="plain", prob=0.5, soft_border=2))
+    full = DeblurTrainer(pairs, pairs, None, s)
+    full.train()
+    ckpt = tmp_path / "ckpt.pt"
+    part = DeblurTrainer(pairs, pairs, None, s)
+    part.train(ckpt, until=50)  # killed at 50: the last checkpoint is from iteration 40
+    resumed = DeblurTrainer(pairs, pairs, None, s)
+    assert resumed.load_checkpoint(ckpt) and resumed.iteration == 40
+    resumed.train()
+    assert [r["iteration"] for r in resumed.log_rows] == [r["iteration"] for r in full.log_rows]
+    for a, b in zip(full.model.state_dict().values(), resumed.model.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    other = TrainDeblurSettings(**{**s.__dict__, "lr": 5e-4})
+    assert not DeblurTrainer(pairs, pairs, None, other).load_checkpoint(ckpt)  # settings changed: start over
+
+
+def test_bank_keeps_only_dynamic_classes_and_records_the_detector(tmp_path):
+    pairs = make_pairs(tmp_path, n=2, size=(160, 160))
+
+    class FakeDetector:
+        name = "fake"
+
+        def __call__(self, image):
+            from gsrealblur.deblur.cutmix import Detection
+
+            return [Detection(0, 0.9, (10, 20, 40, 60)), Detection(62, 0.9, (0, 0, 50, 50)), Detection(16, 0.8, (150, 150, 30, 30))]
+
+    table = build_bank(pairs, FakeDetector(), tmp_path / "bank")
+    assert table.class_name.tolist() == ["person", "person"] and (table.detector == "fake").all()  # chair (62) dropped, clipped dog too small
+    b = cv2.imread(str(tmp_path / "bank" / table.blurry_path[0]))
+    assert b.shape == (60, 40, 3)
+    assert set(DYNAMIC_CLASSES) == {0, 1, 2, 3, 5, 7, 15, 16, 32}
+    assert HogPeopleDetector()(np.zeros((64, 64, 3), np.float32)) == []  # smaller than its 64x128 window
+
+
+def test_blur_stats_recovers_a_known_motion_blur(tmp_path):
+    pairs = make_pairs(tmp_path, n=1, size=(200, 160), blur=9)
+    st = pair_kernel_stats(pairs[0], BlurStatsSettings(kernel_size=21))
+    # a 9-px horizontal box: std 2.58 px -> 2-sigma extent ~10 px; orientation 0 (or 180)
+    assert 8 < st["magnitude_px"] < 12 and st["minor_px"] < 3
+    assert min(st["orientation_deg"], 180 - st["orientation_deg"]) < 5

@@ -1,0 +1,91 @@
+# The deblurring model: CutMix-Dynamic bank, NAFNet training, evaluation, blur statistics.
+
+
+rule dynamic_bank:
+    """Detect dynamic objects (9 COCO classes) in the blurry frames of paired data; bank aligned patch pairs."""
+    input:
+        dataset="results/dataset",
+    output:
+        bank=directory("results/deblur/bank"),
+    params:
+        settings=stable(config["dynamic_bank"]),
+    log:
+        "results/logs/dynamic_bank/dynamic_bank.log",
+    benchmark:
+        "results/benchmarks/dynamic_bank/dynamic_bank.tsv"
+    resources:
+        mem_mb=4000,
+        runtime=60,
+    script:
+        "../scripts/dynamic_bank.py"
+
+
+rule train_deblur:
+    """NAFNet on the dataset's train split (AdamW, cosine schedule, crops, flips, rot90, CutMix-Dynamic)."""
+    input:
+        dataset="results/dataset",
+        bank="results/deblur/bank",
+    output:
+        model="results/deblur/nafnet.pt",
+        log_table="results/deblur/train_log.parquet",
+        plot=report("results/deblur/training.png", caption="../report/deblur_training.rst", category="Deblurring"),
+    params:
+        settings=stable(config["train_deblur"]),
+        checkpoint="results/deblur/nafnet_checkpoint.pt",
+    log:
+        "results/logs/train_deblur/train_deblur.log",
+    benchmark:
+        "results/benchmarks/train_deblur/train_deblur.tsv"
+    threads: config["train_deblur"]["num_threads"]
+    resources:
+        mem_mb=16000,
+        runtime=1440,
+        gpu=1,
+    script:
+        "../scripts/train_deblur.py"
+
+
+rule evaluate:
+    """Deblur every configured benchmark; PSNR/SSIM (RealBlur protocol) or no-reference scores; input baseline."""
+    input:
+        model="results/deblur/nafnet.pt",
+        dataset="results/dataset",
+    output:
+        table="results/evaluate/metrics.parquet",
+        summary="results/evaluate/summary.parquet",
+        markdown=report("results/evaluate/summary.md", caption="../report/evaluate.rst", category="Deblurring"),
+        outputs=directory("results/evaluate/outputs"),
+    params:
+        settings=stable(config["evaluate"]),
+    log:
+        "results/logs/evaluate/evaluate.log",
+    benchmark:
+        "results/benchmarks/evaluate/evaluate.tsv"
+    threads: config["evaluate"]["num_threads"]
+    resources:
+        mem_mb=8000,
+        runtime=240,
+        gpu=1,
+    script:
+        "../scripts/evaluate.py"
+
+
+rule blur_stats:
+    """Blur-kernel magnitude and orientation of every pair of our dataset (and any configured paired folders)."""
+    input:
+        dataset="results/dataset",
+    output:
+        table="results/blur_stats/blur_stats.parquet",
+        plot=report("results/blur_stats/blur_distribution.png", caption="../report/blur_stats.rst", category="Deblurring"),
+        markdown="results/blur_stats/blur_stats.md",
+    params:
+        settings=stable(config["blur_stats"]),
+    log:
+        "results/logs/blur_stats/blur_stats.log",
+    benchmark:
+        "results/benchmarks/blur_stats/blur_stats.tsv"
+    resources:
+        mem_mb=4000,
+        runtime=60,
+    script:
+        "../scripts/blur_stats.py"

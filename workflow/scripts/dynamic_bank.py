@@ -1,0 +1,6 @@
+"""Rule dynamic_bank: the CutMix-Dynamic patch bank."""
+from gsrealblur.deblur.bank_rule import run_dynamic_bank
+from gsrealblur.logs import script_logging
+
+with script_logging(snakemake.log[0], "dynamic_bank"):
+    run_dynamic_bank(snakemake.input.dataset, snakemake.params.settings, snakemake.output.bank)

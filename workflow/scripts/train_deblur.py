@@ -1,0 +1,16 @@
+"""Rule train_deblur: NAFNet on the packed dataset."""
+from gsrealblur.deblur.data import manifest_pairs
+from gsrealblur.deblur.train import TrainDeblurSettings, train_deblur
+from gsrealblur.logs import script_logging
+
+with script_logging(snakemake.log[0], "train_deblur"):
+    train_deblur(
+        manifest_pairs(snakemake.input.dataset, "train"),
+        manifest_pairs(snakemake.input.dataset, "test"),
+        snakemake.input.bank,
+        TrainDeblurSettings.from_config(snakemake.params.settings),
+        snakemake.output.model,
+        snakemake.output.log_table,
+        snakemake.output.plot,
+        snakemake.params.checkpoint,
+    )
