@@ -139,9 +139,11 @@ score:
 filter:
   scene_gate: true              # drop every pair of a scene whose 3DGS gate failed
   musiq_min: 63.0               # the paper's image gate (MUSIQ, 0-100, higher is better)
-  piqe_max: 50.0                # weights-free fallback (PIQE, 0-100, lower is better; > 50 is "poor")
-  max_hole_share: 0.02
-  max_camera_distance: 3.0      # x mean sharp-camera spacing to the nearest training camera
+  piqe_max: 60.0                # weights-free fallback (PIQE, 0-100, lower is better). Demo-calibrated: its 320x240
+                                # renders (held-out ~32 dB) score 52-65, its real sharp frames 24-29; paper.yaml: 50
+  max_hole_share: 0.03
+  max_camera_distance: 7.0      # x mean sharp-camera spacing to the nearest training camera (demo handheld path:
+                                # median 4.8; paper.yaml: 3.0)
   max_centroid_offset_px: 2.0   # residual blur-kernel centroid offset after BPR
   min_lowfreq_psnr: null        # PSNR (dB) of the x4-downsampled render vs blurry frame
   hole_alpha: 0.5
@@ -175,7 +177,7 @@ train_deblur:
     enc_blocks: [1, 1]
     middle_blocks: 1
     dec_blocks: [1, 1]
-  iterations: 300
+  iterations: 1500              # ~2 min on 2 cores
   batch_size: 4
   crop_size: 96
   lr: 1.0e-3
@@ -187,10 +189,10 @@ train_deblur:
     mode: dynamic               # dynamic | plain | none
     prob: 0.5
     soft_border: 4
-  val_every: 100
+  val_every: 500
   val_images: 4
-  checkpoint_every: 50
-  log_every: 25
+  checkpoint_every: 250
+  log_every: 100
   seed: 0
   num_threads: 2
   device: auto

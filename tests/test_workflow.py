@@ -8,15 +8,19 @@ pytestmark = pytest.mark.slow
 
 # (config key, new value, the rules that must rerun: that stage and everything downstream of it).
 # Each stage's rules and everything downstream of it (pose_benchmark also takes the BPR and registration settings).
-AFTER_SCORE = {"score", "filter", "pack", "all"}
+AFTER_PACK = {"pack", "dynamic_bank", "train_deblur", "evaluate", "blur_stats", "all"}
+AFTER_SCORE = {"score", "filter"} | AFTER_PACK
 AFTER_BPR = {"refine_bpr", "render", "bpr_accuracy", "pose_benchmark"} | AFTER_SCORE
 AFTER_3DGS = {"train_3dgs"} | AFTER_BPR
 AFTER_POSE = {"estimate_pose", "pose_accuracy"} | AFTER_BPR
 AFTER_SFM = {"reconstruct"} | AFTER_POSE | AFTER_3DGS
 PARAM_CHANGES = [
-    ("pack.test_share", 0.5, {"pack", "all"}),
-    ("filter.max_hole_share", 0.5, {"filter", "pack", "all"}),
-    ("filter.patches.size", 64, {"filter", "pack", "all"}),
+    ("evaluate.tile", 256, {"evaluate", "all"}),
+    ("train_deblur.lr", 2e-3, {"train_deblur", "evaluate", "all"}),
+    ("dynamic_bank.min_score", 0.7, {"dynamic_bank", "train_deblur", "evaluate", "all"}),
+    ("pack.test_share", 0.5, AFTER_PACK),
+    ("filter.max_hole_share", 0.5, {"filter"} | AFTER_PACK),
+    ("filter.patches.size", 48, {"filter"} | AFTER_PACK),
     ("score.hole_alpha", 0.3, AFTER_SCORE),
     ("pose_benchmark.views", 2, {"pose_benchmark", "all"}),
     ("refine_bpr.alpha", 0.2, AFTER_BPR),
@@ -68,6 +72,13 @@ def test_demo_build_outputs(built):
     assert len(pairs) == len(refined) and ((pairs.reasons != "") | pairs.kept).all()
     assert (built / "results/dataset/README.md").read_text().startswith("# gs-realblur dataset")
     assert (built / "results/report/contact_sheet.png").exists()
+    # the model and its evaluation
+    assert (built / "results/deblur/nafnet.pt").exists()
+    summary = pd.read_parquet(built / "results/evaluate/summary.parquet")
+    assert set(summary.method) == {"input", "nafnet"} and (summary.protocol == "realblur").all()
+    assert (built / "results/evaluate/summary.md").read_text().startswith("# Deblurring evaluation")
+    stats = pd.read_parquet(built / "results/blur_stats/blur_stats.parquet")
+    assert len(stats) == pairs.kept.sum() and (stats.magnitude_px > 0).all()
     assert planned_jobs(built) == {}  # finished: nothing left to do
 
 
@@ -85,27 +96,28 @@ def test_changing_one_setting_reruns_exactly_that_stage_and_downstream(built, ke
     assert planned_jobs(built) == {}
 
 
-def test_editing_a_review_file_reruns_only_filter_and_pack(built):
+def test_editing_a_review_file_reruns_only_filter_pack_and_the_model(built):
     path = built / "config" / "reviews" / "demo.tsv"
     try:
         path.write_text("name\tdecision\tnote\ttime\n000001.png\treject\tghosting\t\n")
-        assert set(planned_jobs(built)) == {"filter", "pack", "all"}
+        assert set(planned_jobs(built)) == {"filter"} | AFTER_PACK
         run_snakemake(built)
         import pandas as pd
 
         pairs = pd.read_parquet(built / "results/scenes/demo/pairs.parquet").set_index("name")
         assert pairs.loc["000001.png", "review"] == "reject" and "rejected_in_review" in pairs.loc["000001.png", "reasons"]
         path.write_text(path.read_text() + "000002.png\taccept\t\t\n")
-        assert set(planned_jobs(built)) == {"filter", "pack", "all"}
+        assert set(planned_jobs(built)) == {"filter"} | AFTER_PACK
     finally:
         path.unlink(missing_ok=True)
-    assert set(planned_jobs(built)) <= {"filter", "pack", "all"}  # removing the file changes filter's input set
+    assert set(planned_jobs(built)) <= {"filter"} | AFTER_PACK  # removing the file changes filter's input set
     run_snakemake(built)
 
 
 def test_dry_run_and_rulegraph(tmp_path):
     work = make_workdir(tmp_path)
-    assert set(planned_jobs(work)) == {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "score", "filter", "pack", "all"}
+    assert set(planned_jobs(work)) == {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "score", "filter", "pack",
+                                        "dynamic_bank", "train_deblur", "evaluate", "blur_stats", "all"}
     graph = run_snakemake(work, "--rulegraph").stdout
     assert graph.lstrip().startswith("digraph") and "demo_capture" in graph and "extract" in graph
 

@@ -43,6 +43,21 @@ METRICS_SCHEMA = pa.schema(
     ]
 )
 
+SUMMARY_SCHEMA = pa.schema(
+    [
+        pa.field("benchmark", pa.string()),
+        pa.field("method", pa.string()),
+        pa.field("protocol", pa.string()),
+        pa.field("images", pa.int64()),
+        pa.field("psnr", pa.float64()),
+        pa.field("ssim", pa.float64()),
+        pa.field("lpips", pa.float64()),
+        pa.field("noref", pa.float64()),
+        pa.field("noref_scorer", pa.string()),
+        pa.field("seconds_per_megapixel", pa.float64()),
+    ]
+)
+
 
 @dataclass(frozen=True)
 class EvaluateSettings:
@@ -143,7 +158,7 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
                .reset_index())
     summary["seconds_per_megapixel"] = summary.seconds_per_megapixel / summary.megapixels.where(summary.method == "nafnet")
     summary = summary.drop(columns="megapixels")
-    write_table(summary, out_summary)
+    summary = write_table(summary[SUMMARY_SCHEMA.names], out_summary, SUMMARY_SCHEMA)
     Path(out_markdown).write_text(markdown_table(summary))
     for r in summary.itertuples():
         log.info("%s %s: PSNR %.2f SSIM %.4f noref %.1f (%d images)", r.benchmark, r.method, r.psnr, r.ssim, r.noref, r.images)
