@@ -102,6 +102,7 @@ refine_bpr:
   lr_translation: 2.0e-4
   lr_final_factor: 0.1
   downsample: 4
+  appearance_intensity_scale: 255.0  # appearance L1 on the 0-255 scale (centroid term in px)
   appearance_render_scale: 1.0
   kernel_render_scale: 0.5
   kernel_from_full_render: true

@@ -116,6 +116,7 @@ properties:
       lr_final_factor: {type: number, exclusiveMinimum: 0, maximum: 1}
       downsample: {type: integer, minimum: 1}
       appearance_render_scale: {type: number, exclusiveMinimum: 0, maximum: 1}
+      appearance_intensity_scale: {type: number, exclusiveMinimum: 0}
       kernel_render_scale: {type: number, exclusiveMinimum: 0, maximum: 1}
       kernel_from_full_render: {type: boolean}
       kernel_size: {type: integer, minimum: 3}
@@ -274,6 +275,8 @@ properties:
       translation_factor: {type: number, minimum: 0}
       rotation_range: {type: number, minimum: 0}
       noise: {type: number, minimum: 0}
+      initial_offset_spacing: {type: number, minimum: 0}
+      initial_offset_deg: {type: number, minimum: 0}
       seed: {type: integer, minimum: 0}
 $defs:
   pair_folders:

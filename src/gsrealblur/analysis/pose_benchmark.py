@@ -61,6 +61,10 @@ class BenchmarkSettings:
     translation_factor: float = 0.5  # x mean spacing of consecutive sharp cameras
     rotation_range: float = 0.003 * np.pi  # rad per axis
     noise: float = 0.0  # std of Gaussian noise added in linear RGB
+    # Diagnostic: push each registered pose by this much (random direction) before refining, to measure
+    # what BPR recovers from worse initial poses than registration gives on the demo.
+    initial_offset_spacing: float = 0.0  # camera-centre offset, x mean camera spacing
+    initial_offset_deg: float = 0.0  # rotation offset
     seed: int = 0
 
     @classmethod
@@ -151,6 +155,10 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
             log.info("benchmark frame %s did not register: %s", name, res["reason"])
             continue
         rot_i, t_i = quat_to_rotmat([res["qw"], res["qx"], res["qy"], res["qz"]]), np.array([res["tx"], res["ty"], res["tz"]])
+        if settings.initial_offset_spacing > 0 or settings.initial_offset_deg > 0:
+            u, v = rng.normal(size=3), rng.normal(size=3)
+            off = np.concatenate([np.deg2rad(settings.initial_offset_deg) * u / np.linalg.norm(u), settings.initial_offset_spacing * spacing * v / np.linalg.norm(v)])
+            rot_i, t_i = offset_pose(rot_i, t_i, off)
         blurry = torch.from_numpy(read_image(work_dir / "frames" / name))
         for variant, switch in VARIANTS.items():
             if switch is None:

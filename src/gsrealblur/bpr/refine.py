@@ -75,6 +75,10 @@ class BPRSettings:
     """Config key ``refine_bpr``."""
 
     alpha: float = 0.1  # weight of the centroid term
+    # Intensity scale of the appearance L1 (a per-pixel mean): 255 puts it on the 0-255 scale the kernel's
+    # lambda = 1e3 assumes. The centroid term is in full-resolution pixels. With 1.0 (intensities in [0, 1])
+    # the centroid gradient is 100-2000x the appearance gradient on the demo and "both" behaves as "centroid".
+    appearance_intensity_scale: float = 255.0
     appearance: bool = True  # include the appearance term (ablation switch)
     centroid: bool = True  # include the centroid term (ablation switch)
     iterations: int = 60
@@ -205,7 +209,7 @@ class FrameObjective:
             if self.app_scale == 1.0:
                 render, alpha = area_downsample(render, self.s.downsample), area_downsample(alpha[..., None], self.s.downsample)[..., 0]
             h, w = min(render.shape[0], self.blurry_app.shape[0]), min(render.shape[1], self.blurry_app.shape[1])
-            out["appearance"] = (render[:h, :w] - self.blurry_app[:h, :w]).abs().mean()
+            out["appearance"] = (render[:h, :w] - self.blurry_app[:h, :w]).abs().mean() * self.s.appearance_intensity_scale
             out["coverage"] = float((alpha > 0.5).float().mean())
         if self.use_centroid:
             if self.k_scale < 1.0 and (1.0 in renders or self.s.kernel_from_full_render):

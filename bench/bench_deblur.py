@@ -1,0 +1,97 @@
+"""Benchmark: NAFNet training throughput (iterations/s, images/s) and peak memory at 256 crops, and inference
+seconds per megapixel, for the demo model and the paper-size model (width 32, [1,1,1,28] / 1 / [1,1,1,1]).
+
+Each configuration runs in its own process (peak RSS is that configuration's). Writes
+results/bench/deblur.json and deblur.md.
+
+    python bench/bench_deblur.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+MODELS = {
+    "demo": {"width": 8, "enc_blocks": [1, 1], "middle_blocks": 1, "dec_blocks": [1, 1]},
+    "paper": {"width": 32, "enc_blocks": [1, 1, 1, 28], "middle_blocks": 1, "dec_blocks": [1, 1, 1, 1]},
+}
+
+
+def run_one(model_name: str, batch: int, crop: int, steps: int) -> dict:
+    from gsrealblur.deblur.nafnet import NAFNet, NAFNetConfig, count_parameters
+    from gsrealblur.deblur.train import psnr_loss
+
+    torch.set_num_threads(int(os.environ.get("BENCH_THREADS", "2")))
+    torch.manual_seed(0)
+    model = NAFNet(NAFNetConfig(**MODELS[model_name]))
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, betas=(0.9, 0.999))
+    x, y = torch.rand(batch, 3, crop, crop), torch.rand(batch, 3, crop, crop)
+    times = []
+    for i in range(steps + 1):  # the first step warms up
+        t0 = time.perf_counter()
+        loss = psnr_loss(model(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    step = sum(times[1:]) / steps
+    model.eval()
+    img = torch.rand(1, 3, 720, 1280)
+    with torch.no_grad():
+        model(img[..., :256, :256])
+        t0 = time.perf_counter()
+        model(img)
+        infer = time.perf_counter() - t0
+    return {"model": model_name, "parameters": count_parameters(model), "batch": batch, "crop": crop, "seconds_per_iteration": step,
+            "iterations_per_s": 1 / step, "images_per_s": batch / step, "inference_s_per_megapixel": infer / (720 * 1280 / 1e6),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--one", nargs=4, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.one:
+        m, b, c, s = args.one
+        print(json.dumps(run_one(m, int(b), int(c), int(s))))
+        return
+    configs = [("demo", 8, 256, 5), ("paper", 8, 256, 2), ("demo", 4, 96, 10)]
+    if args.quick:
+        configs = configs[:1]
+    rows = []
+    for m, b, c, s in configs:
+        out = subprocess.run([sys.executable, __file__, "--one", m, str(b), str(c), str(s)], capture_output=True, text=True)
+        if out.returncode != 0:
+            print(out.stderr[-3000:], file=sys.stderr)
+            raise SystemExit(f"{m} batch {b} crop {c} failed")
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        print(f"{m:5s} batch {b} x {c}^2: {row['seconds_per_iteration']:.3f} s/it ({row['images_per_s']:.1f} images/s), "
+              f"inference {row['inference_s_per_megapixel']:.2f} s/MP, peak {row['peak_rss_mb']:.0f} MB", flush=True)
+    result = {"benchmark": "deblur", "threads": int(os.environ.get("BENCH_THREADS", "2")), "machine": platform.platform(), "cpus": os.cpu_count(), "rows": rows}
+    out_dir = ROOT / "results" / "bench"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "deblur.json").write_text(json.dumps(result, indent=2))
+    lines = ["| model | parameters | batch x crop | s / iteration | iterations/s | images/s | inference s / MP | peak RSS (MB) |", "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['model']} | {r['parameters'] / 1e6:.2f} M | {r['batch']} x {r['crop']}² | {r['seconds_per_iteration']:.3f} | {r['iterations_per_s']:.2f} | "
+              f"{r['images_per_s']:.1f} | {r['inference_s_per_megapixel']:.2f} | {r['peak_rss_mb']:.0f} |" for r in rows]
+    (out_dir / "deblur.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
