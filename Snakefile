@@ -16,6 +16,11 @@ include: "workflow/rules/curate.smk"
 include: "workflow/rules/deblur.smk"
 
 
+localrules:
+    all,
+    review,
+
+
 rule all:
     input:
         expand("results/scenes/{scene}/poses_initial.parquet", scene=SCENES),

@@ -89,3 +89,39 @@ def test_snakemake_stops_before_any_job(tmp_path):
     out = proc.stdout + proc.stderr
     assert proc.returncode != 0 and "scene name 'demo' appears on rows 2, 3" in out and "x.mp4' does not exist" in out
     assert not (work2 / "results").exists()
+
+
+def _leaves(node, path=()):
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _leaves(v, path + (k,))
+    else:
+        yield path, node
+
+
+def test_fuzzed_invalid_configs_always_name_the_offending_key():
+    """Random typo'd keys and wrong-typed values anywhere in the shipped config: validation always fails
+    and the message names the key path (so no job can start on them)."""
+    import copy
+    import random
+
+    base = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    schema = ROOT / "workflow" / "schemas" / "config.schema.yaml"
+    leaves = [(p, v) for p, v in _leaves(base) if p[0] != "scenes"]
+    rng = random.Random(0)
+    for trial in range(60):
+        cfg = copy.deepcopy(base)
+        path, value = rng.choice(leaves)
+        node = cfg
+        for k in path[:-1]:
+            node = node[k]
+        if trial % 2:  # a typo'd key next to a real one
+            typo = path[-1] + "x"
+            node[typo] = value
+            expect = ".".join(path[:-1] + (typo,))
+        else:  # a value of the wrong type (a dict is never a valid leaf)
+            node[path[-1]] = {"oops": 1}
+            expect = ".".join(path)
+        with pytest.raises(ConfigError) as err:
+            validate_config(cfg, schema, ["config/config.yaml"])
+        assert expect in str(err.value) and "config/config.yaml" in str(err.value), (expect, str(err.value))

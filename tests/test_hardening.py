@@ -1,0 +1,20 @@
+"""Static guards: checkpoints load with weights_only=True, no pickle or shell strings anywhere."""
+
+import re
+
+from conftest import ROOT
+
+SOURCES = [p for d in ("src", "workflow", "bench") for p in (ROOT / d).rglob("*.py")] + list((ROOT / "workflow").rglob("*.smk"))
+
+
+def test_torch_load_is_always_weights_only_and_nothing_unpickles_or_shells_out():
+    problems = []
+    for path in SOURCES:
+        text = path.read_text()
+        for m in re.finditer(r"torch\.load\(([^)]*)\)", text):
+            if "weights_only=True" not in m.group(1):
+                problems.append(f"{path}: torch.load without weights_only=True")
+        for pattern in (r"\bimport pickle\b", r"\bpickle\.loads?\(", r"shell=True", r"\bos\.system\(", r"^\s*shell:"):
+            if re.search(pattern, text, flags=re.M):
+                problems.append(f"{path}: {pattern}")
+    assert SOURCES and not problems, problems
