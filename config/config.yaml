@@ -178,7 +178,7 @@ train_deblur:
     enc_blocks: [1, 1]
     middle_blocks: 1
     dec_blocks: [1, 1]
-  iterations: 1500              # ~2 min on 2 cores
+  iterations: 1000              # ~80 s on 2 cores
   batch_size: 4
   crop_size: 96
   lr: 1.0e-3
