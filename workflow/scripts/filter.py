@@ -9,6 +9,10 @@ from gsrealblur.curate.score import SCORES_SCHEMA
 from gsrealblur.io import read_table
 from gsrealblur.logs import script_logging
 
+# a named input of one file is a str; of no files, an empty list
+reviews = snakemake.input.reviews
+reviews = reviews if isinstance(reviews, str) else (reviews[0] if reviews else None)
+
 with script_logging(snakemake.log[0], f"filter scene '{snakemake.params.scene}'"):
     filter_scene(
         snakemake.params.scene,
@@ -16,7 +20,7 @@ with script_logging(snakemake.log[0], f"filter scene '{snakemake.params.scene}'"
         read_table(snakemake.input.scores, SCORES_SCHEMA),
         read_table(snakemake.input.renders, RENDERS_SCHEMA),
         json.loads(Path(snakemake.input.gate).read_text()),
-        read_reviews(snakemake.input.reviews[0] if snakemake.input.reviews else None),
+        read_reviews(reviews),
         FilterSettings.from_config(snakemake.params.settings),
         snakemake.output.pairs,
         snakemake.output.patches,
