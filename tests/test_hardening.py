@@ -18,3 +18,22 @@ def test_torch_load_is_always_weights_only_and_nothing_unpickles_or_shells_out()
             if re.search(pattern, text, flags=re.M):
                 problems.append(f"{path}: {pattern}")
     assert SOURCES and not problems, problems
+
+
+def test_a_table_with_a_missing_column_names_the_file_and_the_column(tmp_path):
+    import pytest
+
+    from gsrealblur.curate.filter import PAIRS_SCHEMA
+    from gsrealblur.io import TableSchemaError, read_table
+
+    path = tmp_path / "pairs.parquet"
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    partial = pa.schema([PAIRS_SCHEMA.field(n) for n in ("scene", "index", "name", "kept")])
+    pq.write_table(pa.Table.from_pylist([{"scene": "a", "index": 0, "name": "x.png", "kept": True}], schema=partial), path)
+    with pytest.raises(TableSchemaError, match=r"pairs.parquet: column 'reasons' missing"):
+        read_table(path, PAIRS_SCHEMA)
+    path.write_bytes(b"PAR1 not really")
+    with pytest.raises(TableSchemaError, match="not a readable Parquet file"):
+        read_table(path, PAIRS_SCHEMA)

@@ -114,6 +114,22 @@ def test_editing_a_review_file_reruns_only_filter_pack_and_the_model(built):
     run_snakemake(built)
 
 
+def test_adding_a_scene_runs_only_its_jobs_and_the_dataset_rules(built):
+    sheet = built / "config" / "scenes.tsv"
+    original = sheet.read_text()
+    try:
+        write_sheet(built, [("demo", "results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4"),
+                            ("demo2", "results/demo/demo2/sharp.mp4", "results/demo/demo2/blurry.mp4")])
+        jobs = planned_jobs(built)
+        per_scene = {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render",
+                     "bpr_accuracy", "pose_benchmark", "score", "filter"}
+        assert set(jobs) == per_scene | AFTER_PACK
+        assert all(jobs[r] == 1 for r in per_scene)  # the new scene's jobs only: nothing reruns for 'demo'
+    finally:
+        sheet.write_text(original)
+    assert planned_jobs(built) == {}
+
+
 def test_dry_run_and_rulegraph(tmp_path):
     work = make_workdir(tmp_path)
     assert set(planned_jobs(work)) == {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "score", "filter", "pack",
