@@ -123,3 +123,49 @@ def test_poisoned_render_is_flagged_and_the_rest_refined(plane_scene, tmp_path):
     assert by.loc[2, "status"] == "skipped" and by.loc[2, "flags"] == "not_registered"
     gated = refine_scene("plane", pd.DataFrame(rows), cams, ply, {"passed": False}, 1.0, settings(iterations=5), tmp_path / "gated.parquet")
     assert (gated.status == "skipped").all() and set(gated["flags"]) == {"scene_gate_failed", "not_registered"}
+
+
+def test_a_killed_refinement_resumes_and_gives_the_uninterrupted_table(plane_scene, tmp_path):
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    rows = []
+    for i in range(3):
+        path = tmp_path / f"{i:06d}.png"
+        write_image(path, blurry_frame(scene, np.eye(3), np.zeros(3), np.radians(2.0 + i), samples=6).numpy())
+        q = rotmat_to_quat(so3_exp(np.radians([0.2, -0.3, 0.1 * i])))
+        rows.append({"index": i, "name": path.name, "status": "registered", "qw": q[0], "qx": q[1], "qy": q[2], "qz": q[3], "tx": 0.01, "ty": 0.0, "tz": 0.0, "undistorted_path": str(path)})
+    poses = pd.DataFrame(rows)
+    cams = pd.DataFrame([{"width": W, "height": H, "fx": F_PX, "fy": F_PX, "cx": W / 2, "cy": H / 2}])
+    s = settings(iterations=6)
+    full = refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, s, tmp_path / "full.parquet")
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_frame_2(index, objective):
+        if index == 2:
+            raise Killed
+        return objective
+
+    progress = tmp_path / "progress.parquet"
+    with pytest.raises(Killed):
+        refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, s, tmp_path / "out.parquet", render_hook=kill_at_frame_2, progress_path=progress)
+    assert progress.exists() and not (tmp_path / "out.parquet").exists()
+
+    refined_again = []
+
+    def count(index, objective):
+        refined_again.append(index)
+        return objective
+
+    resumed = refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, s, tmp_path / "out.parquet", render_hook=count, progress_path=progress)
+    assert refined_again == [2] and not progress.exists()  # frames 0 and 1 came from the progress file
+    cols = ["qw", "qx", "qy", "qz", "tx", "ty", "tz", "loss_final"]
+    np.testing.assert_allclose(resumed[cols].to_numpy(float), full[cols].to_numpy(float), rtol=1e-5, atol=1e-7)
+    # other settings: the progress file is not reused
+    with pytest.raises(Killed):
+        refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, s, tmp_path / "o2.parquet", render_hook=kill_at_frame_2, progress_path=progress)
+    again = []
+    refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, settings(iterations=7), tmp_path / "o2.parquet",
+                 render_hook=lambda i, o: (again.append(i), o)[1], progress_path=progress)
+    assert again == [0, 1, 2]

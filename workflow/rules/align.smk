@@ -15,6 +15,7 @@ rule refine_bpr:
     params:
         scene="{scene}",
         settings=stable(config["refine_bpr"]),
+        progress="results/scenes/{scene}/poses_refined.progress.parquet",  # per-frame resume after a kill
     log:
         "results/logs/refine_bpr/{scene}.log",
     benchmark:

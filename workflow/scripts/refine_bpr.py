@@ -17,4 +17,5 @@ with script_logging(snakemake.log[0], f"refine_bpr scene '{snakemake.params.scen
         scene_scale_from_poses(read_table(snakemake.input.sharp_poses, SHARP_POSES_SCHEMA)),
         BPRSettings.from_config(snakemake.params.settings),
         snakemake.output.poses,
+        progress_path=snakemake.params.progress,
     )

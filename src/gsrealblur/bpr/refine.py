@@ -20,21 +20,24 @@ frames whose render covers less than ``min_coverage`` of the image are flagged a
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.parquet as pq
 import torch
 import torch.nn.functional as F
 
 from ..config import settings_from_config
 from ..geometry import quat_to_rotmat, rotation_error_deg, rotmat_to_quat
 from ..geometry.lie import so3_exp_torch
-from ..io import NAN_POSE, POSE_COLUMNS, POSE_FIELDS, read_image, write_table
+from ..io import NAN_POSE, POSE_COLUMNS, POSE_FIELDS, atomic_path, read_image, write_table
 from ..splat.gaussians import activated
 from ..splat.ply import load_ply
 from ..splat.rasterize import rasterize
@@ -276,12 +279,48 @@ def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) 
             "flags": flags, "iterations": it, "trace": trace, "kernel": final.get("kernel")}
 
 
+def _progress_digest(poses_initial: pd.DataFrame, ply: str | Path, gate: dict, scene_scale: float, settings: BPRSettings) -> str:
+    """What the refined rows depend on: settings, scene scale, gate, the initial poses and the model file."""
+    h = hashlib.sha256(json.dumps({"settings": asdict(settings), "scale": scene_scale, "gate": bool(gate.get("passed"))}, sort_keys=True).encode())
+    h.update(pd.util.hash_pandas_object(poses_initial.sort_values("index")[["index", "status", *POSE_COLUMNS]].fillna(0), index=False).values.tobytes())
+    if gate.get("passed"):
+        h.update(Path(ply).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _load_progress(path: Path | None, digest: str) -> dict[int, dict]:
+    if path is None or not path.exists():
+        return {}
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # a torn progress file: start over
+        log.warning("ignoring unreadable BPR progress file %s (%s)", path, exc)
+        return {}
+    if (table.schema.metadata or {}).get(b"digest", b"").decode() != digest:
+        log.info("BPR progress %s was written for other inputs or settings; starting over", path)
+        return {}
+    return {int(r["index"]): r for r in table.to_pylist()}
+
+
+def _save_progress(path: Path, rows: list[dict], digest: str) -> None:
+    table = pa.Table.from_pylist(rows, schema=POSES_REFINED_SCHEMA).replace_schema_metadata({"digest": digest})
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
+
+
 def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, gate: dict, scene_scale: float, settings: BPRSettings,
-                 out_path: str | Path, render_hook=None) -> pd.DataFrame:
+                 out_path: str | Path, render_hook=None, progress_path: str | Path | None = None) -> pd.DataFrame:
     """Refine every registered blurry frame; write poses_refined.parquet (every frame, with status/flags).
 
+    ``progress_path``: refined rows are saved there after every frame (with a digest of the inputs and
+    settings); a killed run that is started again skips the frames already done and gives the same table.
     ``render_hook(index, objective)`` may wrap a frame's objective (a test hook to poison renders)."""
     torch.set_num_threads(settings.num_threads)
+    progress_path = Path(progress_path) if progress_path is not None else None
+    digest = _progress_digest(poses_initial, ply, gate, scene_scale, settings) if progress_path is not None else ""
+    previous = _load_progress(progress_path, digest)
+    if previous:
+        log.info("scene %s: resuming BPR, %d frames already refined (%s)", scene, len(previous), progress_path)
     cam = cameras.iloc[0]
     camera = Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy))
     frozen = FrozenScene(ply, camera, settings.backend) if gate.get("passed") else None
@@ -303,6 +342,10 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
         if frozen is None:
             rows.append({**row, "status": "skipped", "flags": "scene_gate_failed", **dict(zip(POSE_COLUMNS, [*q0, *t0]))})
             continue
+        if int(fr["index"]) in previous:
+            rows.append(previous[int(fr["index"])])
+            done += 1
+            continue
         t_frame = time.perf_counter()
         blurry = torch.from_numpy(read_image(fr.undistorted_path))
         rot0 = torch.from_numpy(quat_to_rotmat(q0)).float()
@@ -323,9 +366,13 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
                    kernel_orientation_deg=stats.get("orientation_deg", float("nan")), loss_trace=res["trace"])
         rows.append(row)
         done += 1
+        if progress_path is not None:
+            _save_progress(progress_path, [r for r in rows if r["status"] != "skipped"], digest)
         log.info("frame %s: %s loss %.4f -> %.4f, centroid %.2f -> %.2f px, dR %.3f deg, %d it, %.1f s (%d/%d)", fr["name"], row["status"] + (f" [{row['flags']}]" if flags else ""),
                  row["loss_initial"], row["loss_final"], row["centroid_offset_initial_px"], row["centroid_offset_final_px"], row["delta_rotation_deg"], row["iterations"], row["seconds"], done, n_reg)
     table = write_table(pd.DataFrame(rows), out_path, POSES_REFINED_SCHEMA)
+    if progress_path is not None:
+        progress_path.unlink(missing_ok=True)
     secs = table.loc[table.status != "skipped", "seconds"]
     log.info("scene %s: %d refined, %d flagged, %d skipped in %.0f s (%.1f s per frame)", scene, (table.status == "refined").sum(), (table.status == "flagged").sum(),
              (table.status == "skipped").sum(), time.perf_counter() - t_scene, secs.mean() if len(secs) else 0.0)
