@@ -1,0 +1,103 @@
+"""Benchmark: wall time and peak memory of a whole demo build against the number of scenes and the frame
+count, with `snakemake --cores 2` (scenes build in parallel where the DAG allows).
+
+Each point is a fresh scratch workdir (copy of Snakefile, workflow/, config/) built from nothing, with a
+CPU-small configuration (tests/conftest.py's fast workflow; --full uses config/config.yaml as is).
+Per-job wall time and peak RSS come from Snakemake's benchmark files. Writes results/bench/scale.json
+and scale.md.
+
+    python bench/bench_scale.py [--scenes 1 2 4] [--frames 16 32] [--full]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+
+def workdir(tmp: Path, scenes: int, blurry_frames: int | None, full: bool) -> Path:
+    from conftest import FAST_WORKFLOW, SMALL_DEMO, set_key  # the test suite's CPU-small settings
+
+    work = tmp / "work"
+    work.mkdir(parents=True)
+    shutil.copy(ROOT / "Snakefile", work / "Snakefile")
+    shutil.copytree(ROOT / "workflow", work / "workflow", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "config", work / "config")
+    config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    if not full:
+        config["demo"] = dict(SMALL_DEMO)
+        for key, value in FAST_WORKFLOW.items():
+            set_key(config, key, value)
+    if blurry_frames is not None:
+        config["demo"]["blurry_frames"] = blurry_frames
+        config["demo"]["sharp_frames"] = 3 * blurry_frames
+    (work / "config" / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    names = ["demo"] + [f"demo{i}" for i in range(2, scenes + 1)]
+    lines = ["scene\tsharp\tblurry\tnotes"] + [f"{n}\tresults/demo/{n}/sharp.mp4\tresults/demo/{n}/blurry.mp4\t" for n in names]
+    (work / "config" / "scenes.tsv").write_text("\n".join(lines) + "\n")
+    return work
+
+
+def build(work: Path) -> dict:
+    snakemake = str(Path(sys.executable).with_name("snakemake"))
+    t0 = time.perf_counter()
+    proc = subprocess.run([snakemake, "--cores", "2", "-q"], cwd=work, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"build in {work} failed:\n{proc.stderr[-3000:]}")
+    jobs = []
+    for f in (work / "results" / "benchmarks").rglob("*.tsv"):
+        with f.open() as fh:
+            row = next(csv.DictReader(fh, delimiter="\t"))
+        jobs.append({"rule": f.parent.name, "target": f.stem, "s": float(row["s"]), "max_rss_mb": float(row["max_rss"])})
+    return {"wall_s": wall, "peak_job_rss_mb": max(j["max_rss_mb"] for j in jobs), "job_seconds": sum(j["s"] for j in jobs), "jobs": jobs}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--scenes", type=int, nargs="+", default=[1, 2, 4])
+    parser.add_argument("--frames", type=int, nargs="+", default=[16, 32], help="blurry frames per scene (sharp: 3x); the fast config has 8")
+    parser.add_argument("--full", action="store_true", help="the shipped demo config instead of the fast test config")
+    args = parser.parse_args()
+    rows = []
+    points = [(n, None) for n in args.scenes] + [(1, f) for f in args.frames]
+    for scenes, frames in points:
+        with tempfile.TemporaryDirectory() as tmp:
+            res = build(workdir(Path(tmp), scenes, frames, args.full))
+        per_rule: dict[str, float] = {}
+        for j in res["jobs"]:
+            per_rule[j["rule"]] = per_rule.get(j["rule"], 0.0) + j["s"]
+        row = {"scenes": scenes, "blurry_frames": frames, **{k: v for k, v in res.items() if k != "jobs"},
+               "rule_seconds": dict(sorted(per_rule.items(), key=lambda kv: -kv[1]))}
+        rows.append(row)
+        print(f"{scenes} scene(s), blurry frames {frames or 'default'}: {row['wall_s']:.0f} s wall, {row['job_seconds']:.0f} job-s, "
+              f"peak job RSS {row['peak_job_rss_mb']:.0f} MB", flush=True)
+    base = next(r for r in rows if r["scenes"] == 1 and r["blurry_frames"] is None)
+    for r in rows:
+        r["wall_vs_one_scene"] = r["wall_s"] / base["wall_s"]
+    out = ROOT / "results" / "bench"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scale.json").write_text(json.dumps({"benchmark": "scale", "machine": platform.platform(), "cpus": os.cpu_count(),
+                                                "config": "shipped demo" if args.full else "fast test config", "rows": rows}, indent=2))
+    lines = ["| scenes | blurry frames / scene | wall (s) | x one scene | job-seconds | peak job RSS (MB) |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['scenes']} | {r['blurry_frames'] or 'default'} | {r['wall_s']:.0f} | {r['wall_vs_one_scene']:.2f} | {r['job_seconds']:.0f} | {r['peak_job_rss_mb']:.0f} |" for r in rows]
+    (out / "scale.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
