@@ -74,6 +74,8 @@ def main() -> None:
     parser.add_argument("--full", action="store_true", help="the shipped demo config instead of the fast test config")
     args = parser.parse_args()
     rows = []
+    with tempfile.TemporaryDirectory() as tmp:  # warm-up: the first build also pays for cold file caches
+        build(workdir(Path(tmp), 1, None, args.full))
     points = [(n, None) for n in args.scenes] + [(1, f) for f in args.frames]
     for scenes, frames in points:
         with tempfile.TemporaryDirectory() as tmp:
