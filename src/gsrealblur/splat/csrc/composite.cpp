@@ -138,6 +138,41 @@ inline TileBox tile_box(const Geometry& G, int64_t t) {
   return {cam, x0, y0, std::min(G.tile, G.width - x0), std::min(G.tile, G.height - y0)};
 }
 
+// The sorted tile lists and per-Gaussian arrays both passes read.
+template <typename scalar_t>
+struct ListInputs {
+  const scalar_t *m2d, *con, *op, *cl;
+  const int64_t *id, *st, *ct;
+  int64_t D;
+  ListInputs(const torch::Tensor& means2d, const torch::Tensor& conics, const torch::Tensor& opacities, const torch::Tensor& colors,
+             const torch::Tensor& ids, const torch::Tensor& starts, const torch::Tensor& counts)
+      : m2d(means2d.data_ptr<scalar_t>()), con(conics.data_ptr<scalar_t>()), op(opacities.data_ptr<scalar_t>()),
+        cl(colors.data_ptr<scalar_t>()), id(ids.data_ptr<int64_t>()), st(starts.data_ptr<int64_t>()),
+        ct(counts.data_ptr<int64_t>()), D(colors.size(1)) {}
+  void load(TileList<scalar_t>& L, int64_t t, const TileBox& B) const {
+    L.load(m2d, con, op, cl, id, st[t], ct[t], D, B.x0, B.y0, B.tw, B.th);
+  }
+};
+
+// Call body(p, px, py, power, raw) for every pixel of Gaussian k's footprint in tile B where the sample
+// counts (power <= 0, alpha >= 1/255), except pixels for which skip(p) is true; p is tile-local.
+template <typename scalar_t, typename Skip, typename Body>
+inline void for_each_sample(const TileList<scalar_t>& L, int64_t k, const TileBox& B, Skip&& skip, Body&& body) {
+  for (int32_t ly = L.by0[k]; ly < L.by1[k]; ++ly) {
+    const scalar_t py = scalar_t(B.y0 + ly) + scalar_t(0.5);
+    int32_t lo, hi;
+    row_span(L, k, B.x0, B.y0, ly, lo, hi);
+    for (int32_t lx = lo; lx < hi; ++lx) {
+      const int64_t p = ly * B.tw + lx;
+      if (skip(p)) continue;
+      const scalar_t px = scalar_t(B.x0 + lx) + scalar_t(0.5);
+      scalar_t power, raw;
+      if (!sample(L, k, px, py, power, raw)) continue;
+      body(p, px, py, power, raw);
+    }
+  }
+}
+
 // The loops run Gaussian by Gaussian in depth order over each Gaussian's box, keeping per-pixel
 // transmittance: the same per-pixel front-to-back sequence as the reference, without visiting the
 // (pixel, Gaussian) pairs that are too far apart to count.
@@ -146,14 +181,8 @@ void forward_impl(const Geometry& G, const torch::Tensor& means2d, const torch::
                   const torch::Tensor& opacities, const torch::Tensor& colors, const torch::Tensor& ids,
                   const torch::Tensor& starts, const torch::Tensor& counts, torch::Tensor& out_color,
                   torch::Tensor& out_alpha, torch::Tensor& out_T, torch::Tensor& out_last) {
-  const int64_t D = colors.size(1);
-  const scalar_t* m2d = means2d.data_ptr<scalar_t>();
-  const scalar_t* con = conics.data_ptr<scalar_t>();
-  const scalar_t* op = opacities.data_ptr<scalar_t>();
-  const scalar_t* cl = colors.data_ptr<scalar_t>();
-  const int64_t* id = ids.data_ptr<int64_t>();
-  const int64_t* st = starts.data_ptr<int64_t>();
-  const int64_t* ct = counts.data_ptr<int64_t>();
+  const ListInputs<scalar_t> in(means2d, conics, opacities, colors, ids, starts, counts);
+  const int64_t D = in.D;
   scalar_t* oc = out_color.data_ptr<scalar_t>();
   scalar_t* oa = out_alpha.data_ptr<scalar_t>();
   scalar_t* oT = out_T.data_ptr<scalar_t>();
@@ -165,10 +194,10 @@ void forward_impl(const Geometry& G, const torch::Tensor& means2d, const torch::
     std::vector<char> done;
     std::vector<int32_t> last;
     for (int64_t t = begin; t < end; ++t) {
-      const int64_t n = ct[t];
+      const int64_t n = in.ct[t];
       if (n == 0) continue;
       const TileBox B = tile_box(G, t);
-      L.load(m2d, con, op, cl, id, st[t], n, D, B.x0, B.y0, B.tw, B.th);
+      in.load(L, t, B);
       const int64_t P = B.tw * B.th;
       T.assign(P, scalar_t(1));
       acc.assign(P * D, scalar_t(0));
@@ -176,28 +205,20 @@ void forward_impl(const Geometry& G, const torch::Tensor& means2d, const torch::
       last.assign(P, -1);
       int64_t active = P;
       for (int64_t k = 0; k < n && active > 0; ++k) {
-        for (int32_t ly = L.by0[k]; ly < L.by1[k]; ++ly) {
-          const scalar_t py = scalar_t(B.y0 + ly) + scalar_t(0.5);
-          int32_t lo, hi;
-          row_span(L, k, B.x0, B.y0, ly, lo, hi);
-          for (int32_t lx = lo; lx < hi; ++lx) {
-            const int64_t p = ly * B.tw + lx;
-            if (done[p]) continue;
-            scalar_t power, raw;
-            if (!sample(L, k, scalar_t(B.x0 + lx) + scalar_t(0.5), py, power, raw)) continue;
-            const scalar_t alpha = std::min(raw, scalar_t(kAlphaMax));
-            const scalar_t next_T = T[p] * (1 - alpha);
-            if (next_T <= scalar_t(kTMin)) {
-              done[p] = 1;
-              --active;
-              continue;
-            }
-            const scalar_t w = alpha * T[p];
-            for (int64_t d = 0; d < D; ++d) acc[p * D + d] += w * L.col[k * D + d];
-            T[p] = next_T;
-            last[p] = int32_t(k);
+        for_each_sample(L, k, B, [&](int64_t p) { return done[p] != 0; },
+                        [&](int64_t p, scalar_t, scalar_t, scalar_t, scalar_t raw) {
+          const scalar_t alpha = std::min(raw, scalar_t(kAlphaMax));
+          const scalar_t next_T = T[p] * (1 - alpha);
+          if (next_T <= scalar_t(kTMin)) {
+            done[p] = 1;
+            --active;
+            return;
           }
-        }
+          const scalar_t w = alpha * T[p];
+          for (int64_t d = 0; d < D; ++d) acc[p * D + d] += w * L.col[k * D + d];
+          T[p] = next_T;
+          last[p] = int32_t(k);
+        });
       }
       for (int64_t ly = 0; ly < B.th; ++ly) {
         for (int64_t lx = 0; lx < B.tw; ++lx) {
@@ -222,14 +243,8 @@ void backward_impl(const Geometry& G, const torch::Tensor& means2d, const torch:
   // the forward pass): T_i = T_{i+1} / (1 - alpha_i), and with g_k = dL/dw_k = gC . c_k + gA,
   // dL/dalpha_i = g_i T_i - (sum_{k>i} g_k w_k) / (1 - alpha_i), chained to the parameters.
   // rows: (n_intersections, 6 + D) = d/d[mx, my, A, B, C, o, color...] for each (tile, list entry).
-  const int64_t D = colors.size(1), R = 6 + D;
-  const scalar_t* m2d = means2d.data_ptr<scalar_t>();
-  const scalar_t* con = conics.data_ptr<scalar_t>();
-  const scalar_t* op = opacities.data_ptr<scalar_t>();
-  const scalar_t* cl = colors.data_ptr<scalar_t>();
-  const int64_t* id = ids.data_ptr<int64_t>();
-  const int64_t* st = starts.data_ptr<int64_t>();
-  const int64_t* ct = counts.data_ptr<int64_t>();
+  const ListInputs<scalar_t> in(means2d, conics, opacities, colors, ids, starts, counts);
+  const int64_t D = in.D, R = 6 + D;
   const scalar_t* fT = final_T.data_ptr<scalar_t>();
   const int32_t* fl = last_index.data_ptr<int32_t>();
   const scalar_t* gc = grad_color.data_ptr<scalar_t>();
@@ -242,10 +257,9 @@ void backward_impl(const Geometry& G, const torch::Tensor& means2d, const torch:
     std::vector<int32_t> last;
     std::vector<scalar_t> r(R);
     for (int64_t t = begin; t < end; ++t) {
-      const int64_t n = ct[t];
-      if (n == 0) continue;
+      if (in.ct[t] == 0) continue;
       const TileBox B = tile_box(G, t);
-      L.load(m2d, con, op, cl, id, st[t], n, D, B.x0, B.y0, B.tw, B.th);
+      in.load(L, t, B);
       const int64_t P = B.tw * B.th;
       gcol.resize(P * D);
       galpha.resize(P);
@@ -263,45 +277,36 @@ void backward_impl(const Geometry& G, const torch::Tensor& means2d, const torch:
           deepest = std::max(deepest, last[p]);
         }
       }
-      scalar_t* tile_rows = out + st[t] * R;
+      scalar_t* tile_rows = out + in.st[t] * R;
       for (int64_t k = deepest; k >= 0; --k) {
         std::fill(r.begin(), r.end(), scalar_t(0));
         bool touched = false;
-        for (int32_t ly = L.by0[k]; ly < L.by1[k]; ++ly) {
-          const scalar_t py = scalar_t(B.y0 + ly) + scalar_t(0.5);
-          int32_t lo, hi;
-          row_span(L, k, B.x0, B.y0, ly, lo, hi);
-          for (int32_t lx = lo; lx < hi; ++lx) {
-            const int64_t p = ly * B.tw + lx;
-            if (k > last[p]) continue;
-            const scalar_t px = scalar_t(B.x0 + lx) + scalar_t(0.5);
-            scalar_t power, raw;
-            if (!sample(L, k, px, py, power, raw)) continue;
-            touched = true;
-            const scalar_t alpha = std::min(raw, scalar_t(kAlphaMax));
-            const scalar_t one_minus = 1 - alpha;
-            const scalar_t Tk = T[p] / one_minus;
-            const scalar_t w = alpha * Tk;
-            scalar_t g = galpha[p];
-            for (int64_t d = 0; d < D; ++d) {
-              g += gcol[p * D + d] * L.col[k * D + d];
-              r[6 + d] += w * gcol[p * D + d];
-            }
-            if (raw < scalar_t(kAlphaMax)) {
-              const scalar_t g_alpha = g * Tk - later[p] / one_minus;
-              const scalar_t g_power = g_alpha * raw;
-              const scalar_t dx = px - L.mx[k], dy = py - L.my[k];
-              r[0] += g_power * (L.a[k] * dx + L.b[k] * dy);
-              r[1] += g_power * (L.c[k] * dy + L.b[k] * dx);
-              r[2] += g_power * scalar_t(-0.5) * dx * dx;
-              r[3] += g_power * (-dx * dy);
-              r[4] += g_power * scalar_t(-0.5) * dy * dy;
-              r[5] += g_alpha * raw / L.o[k];
-            }
-            later[p] += g * w;
-            T[p] = Tk;
+        for_each_sample(L, k, B, [&](int64_t p) { return k > last[p]; },
+                        [&](int64_t p, scalar_t px, scalar_t py, scalar_t, scalar_t raw) {
+          touched = true;
+          const scalar_t alpha = std::min(raw, scalar_t(kAlphaMax));
+          const scalar_t one_minus = 1 - alpha;
+          const scalar_t Tk = T[p] / one_minus;
+          const scalar_t w = alpha * Tk;
+          scalar_t g = galpha[p];
+          for (int64_t d = 0; d < D; ++d) {
+            g += gcol[p * D + d] * L.col[k * D + d];
+            r[6 + d] += w * gcol[p * D + d];
           }
-        }
+          if (raw < scalar_t(kAlphaMax)) {
+            const scalar_t g_alpha = g * Tk - later[p] / one_minus;
+            const scalar_t g_power = g_alpha * raw;
+            const scalar_t dx = px - L.mx[k], dy = py - L.my[k];
+            r[0] += g_power * (L.a[k] * dx + L.b[k] * dy);
+            r[1] += g_power * (L.c[k] * dy + L.b[k] * dx);
+            r[2] += g_power * scalar_t(-0.5) * dx * dx;
+            r[3] += g_power * (-dx * dy);
+            r[4] += g_power * scalar_t(-0.5) * dy * dy;
+            r[5] += g_alpha * raw / L.o[k];
+          }
+          later[p] += g * w;
+          T[p] = Tk;
+        });
         if (touched) std::copy(r.begin(), r.end(), tile_rows + k * R);
       }
     }
