@@ -16,7 +16,6 @@ import csv
 import json
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -30,25 +29,16 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 
 def workdir(tmp: Path, scenes: int, blurry_frames: int | None, full: bool) -> Path:
-    from conftest import FAST_WORKFLOW, SMALL_DEMO, set_key  # the test suite's CPU-small settings
+    from conftest import make_workdir, set_key  # the test suite's scratch workdir and CPU-small settings
 
-    work = tmp / "work"
-    work.mkdir(parents=True)
-    shutil.copy(ROOT / "Snakefile", work / "Snakefile")
-    shutil.copytree(ROOT / "workflow", work / "workflow", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copytree(ROOT / "config", work / "config")
-    config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-    if not full:
-        config["demo"] = dict(SMALL_DEMO)
-        for key, value in FAST_WORKFLOW.items():
-            set_key(config, key, value)
-    if blurry_frames is not None:
-        config["demo"]["blurry_frames"] = blurry_frames
-        config["demo"]["sharp_frames"] = 3 * blurry_frames
-    (work / "config" / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     names = ["demo"] + [f"demo{i}" for i in range(2, scenes + 1)]
-    lines = ["scene\tsharp\tblurry\tnotes"] + [f"{n}\tresults/demo/{n}/sharp.mp4\tresults/demo/{n}/blurry.mp4\t" for n in names]
-    (work / "config" / "scenes.tsv").write_text("\n".join(lines) + "\n")
+    frames = {} if blurry_frames is None else {"demo.blurry_frames": blurry_frames, "demo.sharp_frames": 3 * blurry_frames}
+    work = make_workdir(tmp, frames, [(n, f"results/demo/{n}/sharp.mp4", f"results/demo/{n}/blurry.mp4") for n in names])
+    if full:  # the shipped config instead of the fast one
+        config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+        for key, value in frames.items():
+            set_key(config, key, value)
+        (work / "config" / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     return work
 
 

@@ -1,7 +1,6 @@
 """Cluster profile: it parses, and every job of a full build declares the resources the profile relies on."""
 
 import re
-from pathlib import Path
 
 import yaml
 

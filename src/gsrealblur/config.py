@@ -26,6 +26,15 @@ def settings_from_config(cls, cfg: dict, key: str, **extra):
     return cls(**cfg, **extra)
 
 
+def settings_digest(settings) -> str:
+    """A short hash of a settings dataclass (checkpoints record it: resume only with the same settings)."""
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    return hashlib.sha256(json.dumps(asdict(settings), sort_keys=True).encode()).hexdigest()[:16]
+
+
 def _key_path(error) -> str:
     parts = [str(p) for p in error.absolute_path]
     return ".".join(parts) if parts else "(top level)"

@@ -178,7 +178,6 @@ class FrameObjective:
     def __init__(self, scene: FrozenScene, blurry: torch.Tensor, rot0: torch.Tensor, t0: torch.Tensor, s: BPRSettings):
         self.s, self.rot0, self.t0 = s, rot0, t0
         self.scene = scene.visible_from(_viewmat(rot0, t0))  # the pose moves little: render only what it sees
-        cam = scene.camera
         # Each term compares the blurry frame area-downsampled by an integer factor n (cropped to a multiple
         # of n) with a render of the camera with K / n on exactly that grid, or a full render downsampled.
         self.blurry_app = area_downsample(blurry, s.downsample)

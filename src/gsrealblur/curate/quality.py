@@ -88,6 +88,15 @@ class PiqeScorer(Scorer):
         return piqe(image)
 
 
+def import_pyiqa(purpose: str):
+    """pyiqa, or an ImportError saying how to install it for ``purpose``."""
+    try:
+        import pyiqa
+    except ImportError as exc:
+        raise ImportError(f"{purpose} needs pyiqa: pip install -e '.[iqa]'") from exc
+    return pyiqa
+
+
 class PyiqaScorer(Scorer):
     """A pyiqa metric (musiq, maniqa, clipiqa, ...) with its weights loaded from a local file only."""
 
@@ -95,10 +104,7 @@ class PyiqaScorer(Scorer):
         weights = Path(weights)
         if not weights.is_file():
             raise FileNotFoundError(f"{metric} weights {weights} not found: download the checkpoint once and point the config at it, or set the scorer to piqe")
-        try:
-            import pyiqa
-        except ImportError as exc:
-            raise ImportError(f"scoring with {metric} needs pyiqa: pip install -e '.[iqa]' (or set the scorer to piqe)") from exc
+        pyiqa = import_pyiqa(f"scoring with {metric} (or set the scorer to piqe)")
         import torch
 
         self._torch = torch

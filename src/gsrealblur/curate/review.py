@@ -51,6 +51,10 @@ class ReviewStore:
             self.decisions[name] = {"name": name, "decision": decision, "note": note, "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
             self._write()
 
+    def verdicts(self) -> dict[str, str]:
+        """{frame name: accept | reject}."""
+        return {k: v["decision"] for k, v in self.decisions.items()}
+
     def undo(self) -> str | None:
         """Revert the last decision of this session; returns the frame name it concerned."""
         with self._lock:
@@ -181,7 +185,7 @@ def make_handler(scene: str, items: list[dict], store: ReviewStore):
             self._send(status, json.dumps({"error": message}).encode())
 
         def _state(self, **extra) -> bytes:
-            return json.dumps({"decisions": {k: v["decision"] for k, v in store.decisions.items()}, **extra}).encode()
+            return json.dumps({"decisions": store.verdicts(), **extra}).encode()
 
         def do_GET(self):  # noqa: N802
             path = urlsplit(self.path).path
@@ -191,7 +195,7 @@ def make_handler(scene: str, items: list[dict], store: ReviewStore):
                 return self._send(HTTPStatus.OK, page, "text/html; charset=utf-8")
             if path == "/api/items":
                 return self._send(HTTPStatus.OK, json.dumps({"scene": scene, "items": public,
-                                                             "decisions": {k: v["decision"] for k, v in store.decisions.items()}}).encode())
+                                                             "decisions": store.verdicts()}).encode())
             parts = path.split("/")
             if len(parts) == 4 and parts[1] == "img" and parts[2] in IMAGE_KINDS:
                 item = by_name.get(unquote(parts[3]))

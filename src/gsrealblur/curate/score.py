@@ -14,7 +14,6 @@ Indicators (all per pair):
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass
 
@@ -25,7 +24,8 @@ import torch
 
 from ..bpr.kernel import estimate_kernel, kernel_stats
 from ..bpr.refine import area_downsample
-from ..geometry import quat_to_rotmat
+from ..deblur.metrics import psnr
+from ..geometry import camera_center, quat_to_rotmat
 from ..geometry.align import mean_spacing
 from ..io import read_image, write_table
 from .quality import make_scorer
@@ -68,25 +68,26 @@ class ScoreSettings:
         return settings_from_config(cls, cfg, "score")
 
 
+def pose_centre(row) -> np.ndarray:
+    """World-space camera centre of a world-to-camera pose row (qw..qz, tx..tz)."""
+    return camera_center(quat_to_rotmat([row["qw"], row["qx"], row["qy"], row["qz"]]), np.array([row["tx"], row["ty"], row["tz"]], np.float64))
+
+
 def camera_centres(poses: pd.DataFrame) -> np.ndarray:
-    """World-space camera centres -R^T t of world-to-camera poses (qw..qz, tx..tz columns)."""
-    rots = quat_to_rotmat(poses[["qw", "qx", "qy", "qz"]].to_numpy(np.float64))
-    trans = poses[["tx", "ty", "tz"]].to_numpy(np.float64)
-    return -np.einsum("nji,nj->ni", rots.reshape(-1, 3, 3), trans)
+    """(N, 3) camera centres of a pose table's rows, in row order."""
+    return np.array([pose_centre(r) for _, r in poses.iterrows()]).reshape(-1, 3)
 
 
 def lowfreq_psnr(render: np.ndarray, blurry: np.ndarray, factor: int = 4) -> float:
     to = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
-    s, b = area_downsample(to(render), factor), area_downsample(to(blurry), factor)
-    mse = float(((s - b) ** 2).mean())
-    return float("inf") if mse == 0 else 10 * math.log10(1.0 / mse)
+    return psnr(area_downsample(to(blurry), factor).numpy(), area_downsample(to(render), factor).numpy())
 
 
 def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_poses: pd.DataFrame, settings: ScoreSettings, out_path) -> pd.DataFrame:
     torch.set_num_threads(settings.num_threads)
     scorer = make_scorer(settings.scorer, settings.weights)
     train = sharp_poses[sharp_poses.registered & ~sharp_poses.held_out].sort_values("index")
-    train_centres = camera_centres(train) if len(train) else np.zeros((0, 3))
+    train_centres = camera_centres(train)
     ordered = camera_centres(sharp_poses[sharp_poses.registered].sort_values("index"))
     spacing = mean_spacing(ordered) if len(ordered) > 1 else float("nan")
     ref = refined.set_index("index")
@@ -96,7 +97,7 @@ def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_
         render, blurry = read_image(pair.sharp_path), read_image(pair.blurry_path)
         alpha = read_image(pair.alpha_path)
         alpha = alpha if alpha.ndim == 2 else alpha[..., 0]
-        centre = camera_centres(pd.DataFrame([r[["qw", "qx", "qy", "qz", "tx", "ty", "tz"]]]))[0]
+        centre = pose_centre(r)
         dist = float(np.linalg.norm(train_centres - centre, axis=1).min() / spacing) if len(train_centres) and spacing > 0 else float("nan")
         kernel = estimate_kernel(torch.from_numpy(render).permute(2, 0, 1).double(), torch.from_numpy(blurry).permute(2, 0, 1).double(),
                                  size=settings.kernel_size, lam=settings.kernel_lambda)

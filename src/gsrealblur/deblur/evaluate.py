@@ -19,7 +19,7 @@ import pandas as pd
 import pyarrow as pa
 import torch
 
-from ..curate.quality import make_scorer
+from ..curate.quality import import_pyiqa, make_scorer
 from ..io import read_image, write_image, write_table
 from .data import PairRecord, folder_pairs, manifest_pairs
 from .metrics import full_reference
@@ -99,11 +99,9 @@ class Lpips:
     """LPIPS through pyiqa from a local checkpoint (it also needs its backbone weights staged locally)."""
 
     def __init__(self, weights: str, device: torch.device):
-        from ..curate.quality import PyiqaScorer  # noqa: F401  (same import guard and messages)
-        import pyiqa
-
         if not Path(weights).is_file():
             raise FileNotFoundError(f"LPIPS weights {weights} not found (evaluate.lpips_weights)")
+        pyiqa = import_pyiqa("LPIPS (evaluate.lpips_weights)")
         self.metric = pyiqa.create_metric("lpips", device=device, pretrained_model_path=str(weights))
         self.device = device
 

@@ -10,7 +10,6 @@ iterations; a checkpoint every ``checkpoint_every`` (a killed run resumes from i
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
@@ -84,7 +83,9 @@ class TrainDeblurSettings:
         return settings_from_config(cls, cfg, "train_deblur", model=model, cutmix=cutmix)
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=list).encode()).hexdigest()[:16]
+        from ..config import settings_digest
+
+        return settings_digest(self)
 
 
 def psnr_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

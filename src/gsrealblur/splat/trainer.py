@@ -11,11 +11,10 @@ same settings resumes from it.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -92,7 +91,9 @@ class TrainSettings:
         return settings_from_config(cls, cfg, "train_3dgs", densify=dens)
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        from ..config import settings_digest
+
+        return settings_digest(self)
 
 
 @dataclass
