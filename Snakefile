@@ -13,12 +13,14 @@ include: "workflow/rules/capture.smk"
 include: "workflow/rules/scene.smk"
 include: "workflow/rules/align.smk"
 include: "workflow/rules/curate.smk"
+include: "workflow/rules/shards.smk"
 include: "workflow/rules/deblur.smk"
 
 
 localrules:
     all,
     review,
+    merge_shards,
 
 
 rule all:

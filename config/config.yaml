@@ -4,6 +4,12 @@
 # The scene sheet: one row per capture (scene, sharp, blurry, notes).
 scenes: config/scenes.tsv
 
+# Per-frame stages (estimate_pose, refine_bpr, render, score) run as this many jobs per scene, each on
+# every n-th blurry frame, merged before filter: a long capture spreads over several cluster nodes. The
+# results do not depend on it. A column frame_shards in the scene sheet sets it for one scene.
+sharding:
+  frame_shards: 1
+
 # The synthetic demo capture (rule demo_capture), used by scene-sheet rows whose sharp/blurry paths are
 # results/demo/<name>/sharp.mp4 and results/demo/<name>/blurry.mp4.
 demo:

@@ -1,9 +1,13 @@
 # gs-realblur with the GS-RealBlur paper's settings: 4K phone video, full-resolution frames.
 # Use: snakemake --configfile config/paper.yaml --cores N   (fill config/scenes.tsv with your captures)
-# Later stages (3DGS 30k steps, 36 dB gate, MUSIQ >= 63, NAFNet 200k iterations) add their keys here
-# as they land.
 
 scenes: config/scenes.tsv
+
+# Per-frame stages (estimate_pose, refine_bpr, render, score) run as this many jobs per scene, each on
+# every n-th blurry frame, merged before filter: a long capture spreads over several cluster nodes. The
+# results do not depend on it. A column frame_shards in the scene sheet sets it for one scene.
+sharding:
+  frame_shards: 4
 
 demo:
   seed: 0

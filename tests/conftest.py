@@ -110,6 +110,28 @@ def run_snakemake(work: Path, *args: str, check: bool = True) -> subprocess.Comp
     return proc
 
 
+def kill_build_when(work: Path, condition, *args: str, timeout: float = 600.0) -> None:
+    """Start `snakemake --cores 2 *args` and kill -9 it with all its jobs as soon as ``condition()`` holds."""
+    import signal
+    import time
+
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([SNAKEMAKE, "--cores", "2", *args], cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=env, start_new_session=True)
+    deadline = time.monotonic() + timeout
+    try:
+        while not condition():
+            if proc.poll() is not None:
+                raise AssertionError(f"the build ended ({proc.returncode}) before the moment to kill it")
+            if time.monotonic() > deadline:
+                raise AssertionError("the moment to kill the build never came")
+            time.sleep(0.1)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
 def planned_jobs(work: Path, *args: str) -> dict[str, int]:
     """Rule -> job count that `snakemake -n` would run (empty when nothing to do)."""
     proc = run_snakemake(work, "-n", *args)

@@ -58,7 +58,7 @@ def test_scene_sheet_ok_with_folders_and_demo_paths(tmp_path):
     [
         ([("a", "missing/sharp.mp4", "results/demo/a/blurry.mp4", "")], r"row 2 \(scene 'a'\): sharp capture 'missing/sharp.mp4' does not exist"),
         ([("a", "results/demo/a/sharp.mp4", "results/demo/a/blurry.mp4", ""), ("a", "results/demo/b/sharp.mp4", "results/demo/b/blurry.mp4", "")], r"scene name 'a' appears on rows 2, 3"),
-        ([("bad name!", "results/demo/a/sharp.mp4", "results/demo/a/blurry.mp4", "")], r"row 2 \(scene 'bad name!'\): key 'scene': 'bad name!' does not match"),
+        ([("bad name!", "results/demo/a/sharp.mp4", "results/demo/a/blurry.mp4", "")], r"row 2 \(scene 'bad name!'\): key 'scene': 'bad name!' is not valid; expected scene name \(letters, digits, _ and -\)"),
         ([("a", "results/demo/a/sharp.mp4", "", "")], r"row 2 \(scene 'a'\): key 'blurry': '' should be non-empty"),
     ],
 )

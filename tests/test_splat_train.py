@@ -60,6 +60,10 @@ def test_resume_from_checkpoint_follows_the_uninterrupted_run(scene_data, tmp_pa
     monkeypatch.setattr(Trainer, "next_view", real_next)
     assert torch.load(ckpt, weights_only=True)["step"] == 20  # the last checkpoint before the kill
     assert not Trainer(data, settings(50), "demo").load_checkpoint(ckpt)  # other settings: start over
+    import dataclasses
+
+    moved = dataclasses.replace(data, points=data.points + 1e-3)  # the scene was reconstructed again: start over
+    assert not Trainer(moved, settings(40), "demo").load_checkpoint(ckpt)
     resumed = Trainer(data, settings(40), "demo")
     assert resumed.load_checkpoint(ckpt) and resumed.step == 20
     resumed.train(ckpt)

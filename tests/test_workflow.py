@@ -1,15 +1,20 @@
 """End to end through Snakemake on a tiny demo: build, params discipline, DAG, bad scene isolation."""
 
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
 import pytest
 
-from conftest import edit_config, make_workdir, planned_jobs, run_snakemake, write_sheet
+from conftest import edit_config, kill_build_when, make_workdir, planned_jobs, run_snakemake, write_sheet
 
 pytestmark = pytest.mark.slow
 
 # (config key, new value, the rules that must rerun: that stage and everything downstream of it).
 # Each stage's rules and everything downstream of it (pose_benchmark also takes the BPR and registration settings).
 AFTER_PACK = {"pack", "dynamic_bank", "train_deblur", "evaluate", "blur_stats", "all"}
-AFTER_SCORE = {"score", "filter"} | AFTER_PACK
+AFTER_SCORE = {"score", "merge_shards", "filter"} | AFTER_PACK
 AFTER_BPR = {"refine_bpr", "render", "bpr_accuracy", "pose_benchmark"} | AFTER_SCORE
 AFTER_3DGS = {"train_3dgs"} | AFTER_BPR
 AFTER_POSE = {"estimate_pose", "pose_accuracy"} | AFTER_BPR
@@ -123,8 +128,8 @@ def test_adding_a_scene_runs_only_its_jobs_and_the_dataset_rules(built):
         jobs = planned_jobs(built)
         per_scene = {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render",
                      "bpr_accuracy", "pose_benchmark", "score", "filter"}
-        assert set(jobs) == per_scene | AFTER_PACK
-        assert all(jobs[r] == 1 for r in per_scene)  # the new scene's jobs only: nothing reruns for 'demo'
+        assert set(jobs) == per_scene | {"merge_shards"} | AFTER_PACK
+        assert all(jobs[r] == 1 for r in per_scene) and jobs["merge_shards"] == 4  # the new scene's jobs only: nothing reruns for 'demo'
     finally:
         sheet.write_text(original)
     assert planned_jobs(built) == {}
@@ -132,8 +137,9 @@ def test_adding_a_scene_runs_only_its_jobs_and_the_dataset_rules(built):
 
 def test_dry_run_and_rulegraph(tmp_path):
     work = make_workdir(tmp_path)
-    assert set(planned_jobs(work)) == {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "score", "filter", "pack",
-                                        "dynamic_bank", "train_deblur", "evaluate", "blur_stats", "all"}
+    assert planned_jobs(work) == {"demo_capture": 1, "extract": 1, "reconstruct": 1, "estimate_pose": 1, "pose_accuracy": 1, "train_3dgs": 1, "refine_bpr": 1,
+                                  "render": 1, "bpr_accuracy": 1, "pose_benchmark": 1, "score": 1, "merge_shards": 4, "filter": 1, "pack": 1,
+                                  "dynamic_bank": 1, "train_deblur": 1, "evaluate": 1, "blur_stats": 1, "all": 1}
     graph = run_snakemake(work, "--rulegraph").stdout
     assert graph.lstrip().startswith("digraph") and "demo_capture" in graph and "extract" in graph
 
@@ -157,3 +163,135 @@ def test_a_broken_scene_does_not_stop_the_others(built, tmp_path):
     finally:
         sheet.write_text(original)
         bad.unlink()
+
+
+def copy_build(built: Path, tmp_path: Path) -> Path:
+    """A copy of a finished build (outputs, their times and Snakemake's records) to change without touching it."""
+    work = tmp_path / "work"
+    shutil.copytree(built, work, symlinks=True)
+    assert planned_jobs(work) == {}
+    return work
+
+
+def assert_same_dataset(a: Path, b: Path, rtol: float = 1e-3, max_pixel_step: int = 2) -> None:
+    """Two builds' datasets: same rows, verdicts and files; numbers and pixels equal up to float rounding.
+
+    CPU float results are not bit-identical between processes (see test_splat_train), so floats are
+    compared with ``rtol`` and 8-bit images to within ``max_pixel_step`` levels."""
+    import cv2
+
+    ma, mb = (pd.read_parquet(w / "results/dataset/manifest.parquet") for w in (a, b))
+    assert list(ma.columns) == list(mb.columns) and len(ma) == len(mb) > 0
+    for col in ma.columns:
+        if pd.api.types.is_float_dtype(ma[col]):
+            np.testing.assert_allclose(ma[col].to_numpy(float), mb[col].to_numpy(float), rtol=rtol, atol=1e-4, equal_nan=True, err_msg=col)
+        else:
+            assert ma[col].astype(object).where(ma[col].notna(), None).tolist() == mb[col].astype(object).where(mb[col].notna(), None).tolist(), col
+    files = lambda w: sorted(p.relative_to(w / "results/dataset") for p in (w / "results/dataset").rglob("*.png") if "figures" not in p.parts)  # noqa: E731
+    assert files(a) == files(b) and files(a)
+    for rel in files(a):
+        pa_, pb_ = (cv2.imread(str(w / "results/dataset" / rel), cv2.IMREAD_UNCHANGED).astype(int) for w in (a, b))
+        assert pa_.shape == pb_.shape and np.abs(pa_ - pb_).max() <= max_pixel_step, rel
+
+
+def test_three_frame_shards_give_the_same_dataset_as_one(built, tmp_path):
+    work = copy_build(built, tmp_path)
+    edit_config(work, "sharding.frame_shards", 3)
+    jobs = planned_jobs(work, "results/dataset")
+    assert jobs == {"estimate_pose": 3, "merge_shards": 4, "refine_bpr": 3, "render": 3, "score": 3, "filter": 1, "pack": 1}
+    run_snakemake(work, "results/dataset")
+    for name in ("1of3", "2of3", "3of3"):
+        shard = pd.read_parquet(work / f"results/scenes/demo/shards/{name}/poses_refined.parquet")
+        k = int(name[0]) - 1
+        assert len(shard) > 0 and (shard["index"] % 3 == k).all()
+    for table in ("poses_initial", "poses_refined", "scores"):
+        one, three = (pd.read_parquet(w / f"results/scenes/demo/{table}.parquet") for w in (built, work))
+        assert one["index"].tolist() == three["index"].tolist()
+    # registration and BPR are per frame: the same poses whatever the sharding (up to CPU float rounding,
+    # which differs between processes in the last bits and which BPR's iterations carry on to ~1e-5)
+    one, three = (pd.read_parquet(w / "results/scenes/demo/poses_refined.parquet") for w in (built, work))
+    pose_cols = ["qw", "qx", "qy", "qz", "tx", "ty", "tz"]
+    assert (one.status == three.status).all()
+    np.testing.assert_allclose(one[pose_cols].to_numpy(float), three[pose_cols].to_numpy(float), atol=2e-4, equal_nan=True)
+    assert_same_dataset(built, work)
+
+
+def test_a_sheet_column_shards_one_scene(built, tmp_path):
+    work = copy_build(built, tmp_path)
+    (work / "config/scenes.tsv").write_text("scene\tsharp\tblurry\tframe_shards\tnotes\n"
+                                            "demo\tresults/demo/demo/sharp.mp4\tresults/demo/demo/blurry.mp4\t2\t\n")
+    assert planned_jobs(work, "results/dataset") == {"estimate_pose": 2, "merge_shards": 4, "refine_bpr": 2, "render": 2, "score": 2, "filter": 1, "pack": 1}
+    (work / "config/scenes.tsv").write_text("scene\tsharp\tblurry\tframe_shards\tnotes\n"
+                                            "demo\tresults/demo/demo/sharp.mp4\tresults/demo/demo/blurry.mp4\t0\t\n")
+    proc = run_snakemake(work, "-n", check=False)
+    assert proc.returncode != 0 and "row 2 (scene 'demo'): key 'frame_shards': '0' is not valid; expected jobs for this scene" in proc.stdout + proc.stderr
+
+
+def test_a_build_killed_in_train_3dgs_and_in_refine_bpr_resumes_and_matches(tmp_path):
+    """kill -9 a first build (Snakemake and its job) mid-training, unlock and rerun; kill it again mid-BPR,
+    unlock and rerun: the training resumes from its checkpoint, BPR from its per-frame progress, and the
+    dataset matches an uninterrupted build from the same reconstruction."""
+    reference = make_workdir(tmp_path / "reference")
+    run_snakemake(reference, "results/scenes/demo/sharp_poses.parquet")  # SfM is not bit-reproducible: share its result
+    work = tmp_path / "killed"
+    shutil.copytree(reference, work, symlinks=True)
+    run_snakemake(reference, "results/dataset")
+
+    scene = work / "results/scenes/demo"
+    checkpoint = scene / "3dgs_checkpoint.pt"
+    progress = scene / "shards/1of1/poses_refined.progress.parquet"
+    kill_build_when(work, checkpoint.exists, "results/dataset")
+    assert checkpoint.exists() and not (scene / "3dgs/scene.ply").exists()
+    assert "cannot be locked" in run_snakemake(work, "results/dataset", check=False).stderr  # what a user sees first
+    run_snakemake(work, "--unlock")
+    kill_build_when(work, progress.exists, "results/dataset")  # the training finishes from its checkpoint, BPR starts
+    assert progress.exists() and (scene / "3dgs/scene.ply").exists() and not checkpoint.exists()
+    assert not (scene / "poses_refined.parquet").exists()
+    run_snakemake(work, "--unlock")
+    run_snakemake(work, "results/dataset")
+    train_log = (work / "results/logs/train_3dgs/demo.log").read_text()
+    assert "resumed demo from step 10" in train_log, train_log[-2000:]
+    assert "resuming BPR, " in (work / "results/logs/refine_bpr/demo/1of1.log").read_text()
+    assert not progress.exists() and planned_jobs(work, "results/dataset") == {}
+    assert_same_dataset(reference, work)
+
+
+def running_scenes_at_once(log_text: str) -> int:
+    """From a Snakemake log: the most scenes that had a job running at the same moment."""
+    import re
+
+    running: dict[str, str] = {}  # jobid -> scene
+    most, job = 0, None
+    for line in log_text.splitlines():
+        line = line.strip()
+        if re.match(r"^(local)?rule \w+:$", line):
+            job = {}
+        elif job is not None and line.startswith("jobid:"):
+            job["id"] = line.split()[1]
+        elif job is not None and line.startswith("wildcards:"):
+            match = re.search(r"scene=([\w-]+)", line)
+            if match and "id" in job:
+                running[job["id"]] = match.group(1)
+                most = max(most, len(set(running.values())))
+            job = None
+        elif line.startswith("Finished jobid:"):
+            running.pop(line.split()[2], None)
+    return most
+
+
+def test_three_scenes_build_in_parallel_and_a_fourth_adds_only_its_jobs(tmp_path):
+    single_thread = {f"{k}.num_threads": 1 for k in ("reconstruct", "estimate_pose", "train_3dgs", "refine_bpr", "render", "score")}
+    scenes = [(name, f"results/demo/{name}/sharp.mp4", f"results/demo/{name}/blurry.mp4") for name in ("demo", "demo2", "demo3")]
+    work = make_workdir(tmp_path, single_thread, scenes=scenes)
+    proc = run_snakemake(work, "results/dataset")
+    assert running_scenes_at_once(proc.stdout + proc.stderr) >= 2  # two cores, two scenes at a time
+    manifest = pd.read_parquet(work / "results/dataset/manifest.parquet")
+    assert sorted(manifest.scene.unique()) == ["demo", "demo2", "demo3"]
+    for name, _, _ in scenes:  # each scene from its own capture (the demo seed differs per scene)
+        assert (manifest.scene == name).sum() > 0
+    frames = [pd.read_parquet(work / f"results/scenes/{n}/poses_initial.parquet") for n, _, _ in scenes]
+    assert frames[0].tx.tolist() != frames[1].tx.tolist()
+    write_sheet(work, scenes + [("demo4", "results/demo/demo4/sharp.mp4", "results/demo/demo4/blurry.mp4")])
+    jobs = planned_jobs(work, "results/dataset")
+    assert jobs == {"demo_capture": 1, "extract": 1, "reconstruct": 1, "estimate_pose": 1, "train_3dgs": 1, "refine_bpr": 1, "render": 1,
+                    "score": 1, "merge_shards": 4, "filter": 1, "pack": 1}

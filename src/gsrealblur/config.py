@@ -50,6 +50,8 @@ def _describe(error) -> str:
         return f"unknown key {keys} (a typo?); allowed here: {allowed}"
     if error.validator == "required":
         return f"key '{_key_path(error)}': {error.message}"
+    if error.validator == "pattern" and error.schema.get("description"):  # a regex says little: say what is expected
+        return f"key '{_key_path(error)}': {error.instance!r} is not valid; expected {error.schema['description']}"
     return f"key '{_key_path(error)}': {error.message}"
 
 

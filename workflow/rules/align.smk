@@ -2,24 +2,24 @@
 
 
 rule refine_bpr:
-    """Blur-aware pose refinement of every registered blurry frame in the frozen 3DGS model."""
+    """Blur-aware pose refinement of one shard of the registered blurry frames in the frozen 3DGS model."""
     input:
-        poses="results/scenes/{scene}/poses_initial.parquet",
-        undistorted="results/scenes/{scene}/blurry_undistorted",
+        poses="results/scenes/{scene}/poses_initial.parquet",  # the merged table: the scene passed its registration check
         cameras="results/scenes/{scene}/cameras.parquet",
         sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
         ply="results/scenes/{scene}/3dgs/scene.ply",
         gate="results/scenes/{scene}/3dgs/gate.json",
     output:
-        poses="results/scenes/{scene}/poses_refined.parquet",
+        poses="results/scenes/{scene}/shards/{shard}/poses_refined.parquet",
     params:
         scene="{scene}",
+        shard="{shard}",
         settings=stable(config["refine_bpr"]),
-        progress="results/scenes/{scene}/poses_refined.progress.parquet",  # per-frame resume after a kill
+        progress="results/scenes/{scene}/shards/{shard}/poses_refined.progress.parquet",  # per-frame resume after a kill
     log:
-        "results/logs/refine_bpr/{scene}.log",
+        "results/logs/refine_bpr/{scene}/{shard}.log",
     benchmark:
-        "results/benchmarks/refine_bpr/{scene}.tsv"
+        "results/benchmarks/refine_bpr/{scene}/{shard}.tsv"
     threads: config["refine_bpr"]["num_threads"]
     resources:
         mem_mb=8000,
@@ -30,22 +30,22 @@ rule refine_bpr:
 
 
 rule render:
-    """Sharp counterpart, coverage and an inspection anaglyph for every refined frame."""
+    """Sharp counterpart, coverage and an inspection anaglyph for one shard of the refined frames."""
     input:
-        refined="results/scenes/{scene}/poses_refined.parquet",
+        refined="results/scenes/{scene}/shards/{shard}/poses_refined.parquet",
         poses="results/scenes/{scene}/poses_initial.parquet",
         cameras="results/scenes/{scene}/cameras.parquet",
         ply="results/scenes/{scene}/3dgs/scene.ply",
     output:
-        renders=directory("results/scenes/{scene}/render"),
-        table="results/scenes/{scene}/renders.parquet",
+        renders=directory("results/scenes/{scene}/shards/{shard}/render"),
+        table="results/scenes/{scene}/shards/{shard}/renders.parquet",
     params:
         scene="{scene}",
         settings=stable(config["render"]),
     log:
-        "results/logs/render/{scene}.log",
+        "results/logs/render/{scene}/{shard}.log",
     benchmark:
-        "results/benchmarks/render/{scene}.tsv"
+        "results/benchmarks/render/{scene}/{shard}.tsv"
     threads: config["render"]["num_threads"]
     resources:
         mem_mb=8000,

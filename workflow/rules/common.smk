@@ -4,6 +4,7 @@ import json
 
 from gsrealblur.capture.demo import scene_seed
 from gsrealblur.config import DEMO_PATH, ConfigError, load_scene_sheet, validate_config
+from gsrealblur.shards import shard_names
 
 _CONFIG_FILES = [str(f) for f in workflow.configfiles] or ["config/config.yaml"]
 try:
@@ -18,6 +19,7 @@ SCENES = SHEET.scene.tolist()
 wildcard_constraints:
     scene=r"[A-Za-z0-9][A-Za-z0-9_-]*",
     demo=r"[A-Za-z0-9][A-Za-z0-9_-]*",
+    shard=r"[1-9][0-9]*of[1-9][0-9]*",
 
 
 def stable(value):
@@ -42,3 +44,14 @@ def demo_ground_truth(scene):
 
 
 DEMO_SCENES = [s for s in SCENES if demo_ground_truth(s)]
+
+
+def frame_shards(scene):
+    """Shard names ("1of3", ...) of a scene's per-frame stages: the sheet's frame_shards, else sharding.frame_shards."""
+    value = str(SHEET.loc[scene].get("frame_shards", "") or "").strip()
+    return shard_names(int(value) if value else config["sharding"]["frame_shards"])
+
+
+def shard_files(pattern):
+    """Input function: ``pattern`` (with {scene}, {shard} and maybe {table}) for every shard of the job's scene."""
+    return lambda w: expand(pattern, shard=frame_shards(w.scene), allow_missing=True)

@@ -9,20 +9,20 @@ def review_file(scene):
 
 
 rule score:
-    """No-reference quality of every render (MUSIQ with local weights, else PIQE) and reliability indicators."""
+    """No-reference quality of one shard's renders (MUSIQ with local weights, else PIQE) and reliability indicators."""
     input:
-        renders="results/scenes/{scene}/renders.parquet",
-        refined="results/scenes/{scene}/poses_refined.parquet",
+        renders="results/scenes/{scene}/shards/{shard}/renders.parquet",
+        refined="results/scenes/{scene}/shards/{shard}/poses_refined.parquet",
         sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
     output:
-        scores="results/scenes/{scene}/scores.parquet",
+        scores="results/scenes/{scene}/shards/{shard}/scores.parquet",
     params:
         scene="{scene}",
         settings=stable(config["score"]),
     log:
-        "results/logs/score/{scene}.log",
+        "results/logs/score/{scene}/{shard}.log",
     benchmark:
-        "results/benchmarks/score/{scene}.tsv"
+        "results/benchmarks/score/{scene}/{shard}.tsv"
     threads: config["score"]["num_threads"]
     resources:
         mem_mb=4000,

@@ -25,20 +25,21 @@ rule reconstruct:
 
 
 rule estimate_pose:
-    """Register every blurry frame into the fixed sharp model (2D-3D matches + absolute pose)."""
+    """Register one shard of the blurry frames into the fixed sharp model (2D-3D matches + absolute pose)."""
     input:
         frames="results/scenes/{scene}/frames.parquet",
         sfm="results/scenes/{scene}/sfm",
     output:
-        poses="results/scenes/{scene}/poses_initial.parquet",
-        undistorted=directory("results/scenes/{scene}/blurry_undistorted"),
+        poses="results/scenes/{scene}/shards/{shard}/poses_initial.parquet",
+        undistorted=directory("results/scenes/{scene}/shards/{shard}/blurry_undistorted"),
     params:
         scene="{scene}",
+        shard="{shard}",
         settings=stable(config["estimate_pose"]),
     log:
-        "results/logs/estimate_pose/{scene}.log",
+        "results/logs/estimate_pose/{scene}/{shard}.log",
     benchmark:
-        "results/benchmarks/estimate_pose/{scene}.tsv"
+        "results/benchmarks/estimate_pose/{scene}/{shard}.tsv"
     threads: config["estimate_pose"]["num_threads"]
     resources:
         mem_mb=8000,

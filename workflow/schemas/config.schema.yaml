@@ -2,11 +2,21 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: gs-realblur workflow configuration
 type: object
 additionalProperties: false
-required: [scenes, demo, extract, reconstruct, estimate_pose, train_3dgs, refine_bpr, render, score, filter, pack, review, dynamic_bank, train_deblur, evaluate, blur_stats, pose_benchmark]
+required: [scenes, sharding, demo, extract, reconstruct, estimate_pose, train_3dgs, refine_bpr, render, score, filter, pack, review, dynamic_bank, train_deblur, evaluate, blur_stats, pose_benchmark]
 properties:
   scenes:
     type: string
     description: path of the scene sheet (TSV)
+  sharding:
+    type: object
+    additionalProperties: false
+    required: [frame_shards]
+    properties:
+      frame_shards:
+        type: integer
+        minimum: 1
+        maximum: 999
+        description: jobs per scene for estimate_pose, refine_bpr, render and score (a scene sheet column frame_shards overrides it per scene)
   demo:
     type: object
     additionalProperties: false

@@ -16,5 +16,9 @@ properties:
     type: string
     minLength: 1
     description: handheld (blurry) capture, a video file or a folder of images
+  frame_shards:
+    type: string
+    pattern: "^([1-9][0-9]{0,2})?$"
+    description: jobs for this scene's per-frame stages (1-999); empty = sharding.frame_shards of the config
   notes:
     type: [string, "null"]

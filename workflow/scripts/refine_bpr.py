@@ -1,4 +1,4 @@
-"""Rule refine_bpr: blur-aware pose refinement of one scene's blurry frames."""
+"""Rule refine_bpr: blur-aware pose refinement of one shard of a scene's blurry frames."""
 import json
 from pathlib import Path
 
@@ -6,11 +6,13 @@ from gsrealblur.bpr.refine import BPRSettings, refine_scene, scene_scale_from_po
 from gsrealblur.io import read_table
 from gsrealblur.logs import script_logging
 from gsrealblur.sfm.model import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA
+from gsrealblur.shards import Shard
 
-with script_logging(snakemake.log[0], f"refine_bpr scene '{snakemake.params.scene}'"):
+shard = Shard.parse(snakemake.params.shard)
+with script_logging(snakemake.log[0], f"refine_bpr scene '{snakemake.params.scene}' shard {shard.name}"):
     refine_scene(
         snakemake.params.scene,
-        read_table(snakemake.input.poses, POSES_INITIAL_SCHEMA),
+        shard.select(read_table(snakemake.input.poses, POSES_INITIAL_SCHEMA)),
         read_table(snakemake.input.cameras, CAMERAS_SCHEMA),
         snakemake.input.ply,
         json.loads(Path(snakemake.input.gate).read_text()),

@@ -5,7 +5,7 @@ from gsrealblur.io import read_table
 from gsrealblur.logs import script_logging
 from gsrealblur.sfm.model import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA
 
-with script_logging(snakemake.log[0], f"render scene '{snakemake.params.scene}'"):
+with script_logging(snakemake.log[0], f"render scene '{snakemake.params.scene}' shard {snakemake.wildcards.shard}"):
     render_scene(
         snakemake.params.scene,
         read_table(snakemake.input.refined, POSES_REFINED_SCHEMA),

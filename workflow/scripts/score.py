@@ -6,7 +6,7 @@ from gsrealblur.io import read_table
 from gsrealblur.logs import script_logging
 from gsrealblur.sfm.model import SHARP_POSES_SCHEMA
 
-with script_logging(snakemake.log[0], f"score scene '{snakemake.params.scene}'"):
+with script_logging(snakemake.log[0], f"score scene '{snakemake.params.scene}' shard {snakemake.wildcards.shard}"):
     score_scene(
         snakemake.params.scene,
         read_table(snakemake.input.renders, RENDERS_SCHEMA),

@@ -194,24 +194,41 @@ def register_frames(image_dir: Path, names: list[str], rec: pycolmap.Reconstruct
     return rows
 
 
+def check_registered_share(scene: str, table: pd.DataFrame, settings: RegisterSettings) -> None:
+    """Raise RegistrationError when fewer than ``min_registered_share`` of the scene's blurry frames registered."""
+    n_ok = int((table.status == "registered").sum())
+    share = n_ok / max(1, len(table))
+    if share < settings.min_registered_share:
+        reasons = table.loc[table.status != "registered", "reason"].value_counts().head(3)
+        raise RegistrationError(
+            f"scene '{scene}': only {n_ok}/{len(table)} blurry frames registered ({100 * share:.0f}% < "
+            f"estimate_pose.min_registered_share = {100 * settings.min_registered_share:.0f}%); most common reasons: "
+            + "; ".join(f"{r} ({n})" for r, n in reasons.items())
+            + ". Check that both videos show the same scene and that the handheld path stays inside the gimbal path"
+        )
+
+
 def estimate_scene_poses(
     scene: str, frames: pd.DataFrame, sfm_dir: str | Path, poses_path: str | Path, undistorted_dir: str | Path, settings: RegisterSettings,
+    check_share: bool = True,
 ) -> pd.DataFrame:
-    """Register every blurry frame of ``frames`` into the model in ``sfm_dir``; write poses_initial.parquet."""
+    """Register every blurry frame of ``frames`` into the model in ``sfm_dir``; write poses_initial.parquet.
+
+    ``check_share=False`` leaves the scene-level ``min_registered_share`` check to the caller (a frame
+    shard holds only part of the scene; the shards' merge checks the whole)."""
     if settings.mode != "register":
         raise NotImplementedError(f"estimate_pose.mode {settings.mode!r} is not available yet; use 'register'")
     sfm_dir, undistorted_dir = Path(sfm_dir), Path(undistorted_dir)
     rec = pycolmap.Reconstruction(str(sfm_dir / "sparse"))
     (cam_id, camera), = rec.cameras.items()
     blurry = frames[frames.role == "blurry"].sort_values("index")
-    image_dir = Path(blurry.path.iloc[0]).parent
     names = [Path(p).name for p in blurry.path]
     t0 = time.perf_counter()
-    bank = ObservationBank.build(rec, sfm_dir / "database.db")
+    bank = ObservationBank.build(rec, sfm_dir / "database.db") if len(blurry) else None
     undistort_opts = pycolmap.UndistortCameraOptions()
     rows = []
     with atomic_dir(undistorted_dir) as out_dir:
-        results = register_frames(image_dir, names, rec, bank, camera, settings, out_dir)
+        results = register_frames(Path(blurry.path.iloc[0]).parent, names, rec, bank, camera, settings, out_dir) if len(blurry) else []
         for (_, frame), res in zip(blurry.iterrows(), results):
             pose = res.pop("cam_from_world")
             row = {"scene": scene, "index": int(frame["index"]), **res, "undistorted_path": ""}
@@ -221,17 +238,10 @@ def estimate_scene_poses(
                 und.write(str(out_dir / res["name"]))
                 row["undistorted_path"] = str(undistorted_dir / res["name"])
             rows.append(row)
-        table = pd.DataFrame(rows)
-        n_ok = int((table.status == "registered").sum())
-        share = n_ok / max(1, len(table))
-        if share < settings.min_registered_share:
-            reasons = table.loc[table.status != "registered", "reason"].value_counts().head(3)
-            raise RegistrationError(
-                f"scene '{scene}': only {n_ok}/{len(table)} blurry frames registered ({100 * share:.0f}% < "
-                f"estimate_pose.min_registered_share = {100 * settings.min_registered_share:.0f}%); most common reasons: "
-                + "; ".join(f"{r} ({n})" for r, n in reasons.items())
-                + ". Check that both videos show the same scene and that the handheld path stays inside the gimbal path"
-            )
+        table = pd.DataFrame(rows, columns=[f.name for f in POSES_INITIAL_SCHEMA])
+        if check_share:
+            check_registered_share(scene, table, settings)
     table = write_table(table, poses_path, POSES_INITIAL_SCHEMA)
+    n_ok = int((table.status == "registered").sum())
     log.info("scene %s: %d/%d blurry frames registered in %.1f s", scene, n_ok, len(table), time.perf_counter() - t0)
     return table

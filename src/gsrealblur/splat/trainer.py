@@ -11,6 +11,7 @@ same settings resumes from it.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import time
@@ -116,6 +117,21 @@ class SceneData:
     scene_scale: float
 
 
+def scene_data_digest(data: SceneData) -> str:
+    """What a checkpoint was trained on: SfM points and colours, every view's name, pose, intrinsics and pixels.
+
+    A checkpoint of the same settings but other data (the scene was reconstructed again) is not resumed."""
+    h = hashlib.sha256()
+    for arr in (data.points, data.colors):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    for split, views in (("train", data.train), ("holdout", data.holdout)):
+        for v in views:
+            h.update(f"{split}:{v.name}:{v.index}".encode())
+            for t in (v.viewmat, v.K, v.image):
+                h.update(t.contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
 def load_scene(sfm_dir: str | Path, sharp_poses: pd.DataFrame, scene: str) -> SceneData:
     """Undistorted PINHOLE model + images; the held-out split from ``sharp_poses``."""
     und = Path(sfm_dir) / "undistorted"
@@ -147,6 +163,7 @@ def load_scene(sfm_dir: str | Path, sharp_poses: pd.DataFrame, scene: str) -> Sc
 class Trainer:
     def __init__(self, data: SceneData, settings: TrainSettings, scene: str):
         self.data, self.s, self.scene = data, settings, scene
+        self._data_digest: str | None = None
         torch.manual_seed(settings.seed)
         self.params = init_from_points(data.points, data.colors, settings.sh_degree, settings.init_opacity, settings.init_scale)
         lrs = {"means": settings.means_lr * data.scene_scale, "quats": settings.quats_lr, "scales": settings.scales_lr,
@@ -161,9 +178,14 @@ class Trainer:
         self.elapsed = 0.0
 
     # ------------------------------------------------------------------ checkpoints
+    def checkpoint_digest(self) -> str:
+        if self._data_digest is None:
+            self._data_digest = scene_data_digest(self.data)
+        return f"{self.s.digest()}-{self._data_digest}"
+
     def state_dict(self) -> dict:
         return {
-            "digest": self.s.digest(), "step": self.step, "elapsed": self.elapsed,
+            "digest": self.checkpoint_digest(), "step": self.step, "elapsed": self.elapsed,
             "params": {k: v.detach() for k, v in self.params.items()},
             "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
             "strategy": self.strategy.state_dict(), "generator": self.generator.get_state(),
@@ -184,8 +206,8 @@ class Trainer:
         except Exception as exc:  # a truncated checkpoint: start over
             log.warning("ignoring unreadable checkpoint %s (%s)", path, exc)
             return False
-        if state.get("digest") != self.s.digest():
-            log.info("checkpoint %s was written with other settings; starting over", path)
+        if state.get("digest") != self.checkpoint_digest():
+            log.info("checkpoint %s was written with other settings or scene data; starting over", path)
             return False
         for k in PARAM_NAMES:
             self.params[k] = torch.nn.Parameter(state["params"][k].clone())
