@@ -170,3 +170,26 @@ def test_default_demo_meets_the_accuracy_targets(tmp_path):
     assert metrics["sharp"]["registered"] == metrics["sharp"]["total"] == config["demo"]["sharp_frames"]
     assert metrics["sharp"]["rotation_deg_median"] < 0.1
     assert metrics["blurry_initial"]["share"] >= 0.95
+
+
+def test_a_corrupt_frame_file_fails_that_frame_or_names_itself(demo_scene, tmp_path):
+    """A corrupt blurry frame is one failed frame with its reason; a corrupt sharp frame stops SfM with its name."""
+    from gsrealblur.capture.frames import FrameFileError
+
+    frames = demo_scene["frames"].copy()
+    blurry_dir = tmp_path / "blurry"
+    shutil.copytree(Path(frames[frames.role == "blurry"].path.iloc[0]).parent, blurry_dir)
+    frames.loc[frames.role == "blurry", "path"] = [str(blurry_dir / Path(p).name) for p in frames.loc[frames.role == "blurry", "path"]]
+    bad = blurry_dir / Path(frames[frames.role == "blurry"].path.iloc[2]).name
+    bad.write_bytes(bad.read_bytes()[:100])
+    root = demo_scene["root"]
+    table = estimate_scene_poses("demo", frames, root / "sfm", tmp_path / "p.parquet", tmp_path / "u", RegisterSettings())
+    assert table["index"].tolist() == list(range(SMALL_DEMO["blurry_frames"]))
+    assert table.loc[2, "status"] == "failed" and "frame file unreadable" in table.loc[2, "reason"]
+    assert (table.drop(index=2).status == "registered").mean() >= 0.8
+    sharp_dir = tmp_path / "sharp"
+    shutil.copytree(Path(frames[frames.role == "sharp"].path.iloc[0]).parent, sharp_dir)
+    frames.loc[frames.role == "sharp", "path"] = [str(sharp_dir / Path(p).name) for p in frames.loc[frames.role == "sharp", "path"]]
+    (sharp_dir / Path(frames[frames.role == "sharp"].path.iloc[4]).name).write_bytes(b"")
+    with pytest.raises(FrameFileError, match=r"scene 'demo': 1 extracted sharp frame\(s\) are not readable images .*sharp/000004.png; extract them again"):
+        run_reconstruct(tmp_path / "r", "demo", frames)

@@ -295,3 +295,64 @@ def test_three_scenes_build_in_parallel_and_a_fourth_adds_only_its_jobs(tmp_path
     jobs = planned_jobs(work, "results/dataset")
     assert jobs == {"demo_capture": 1, "extract": 1, "reconstruct": 1, "estimate_pose": 1, "train_3dgs": 1, "refine_bpr": 1, "render": 1,
                     "score": 1, "merge_shards": 4, "filter": 1, "pack": 1}
+
+
+def test_bad_inputs_give_their_messages_and_leave_the_good_scene_alone(built, tmp_path):
+    """The bad-input matrix: each fault gives its clear message or recorded reason; 'demo' stays complete."""
+    import cv2
+    import pyarrow.parquet as pq
+
+    from conftest import shared_data
+
+    work = copy_build(built, tmp_path)
+    demo = work / "results/scenes/demo"
+    before = {p: p.stat().st_mtime_ns for p in (work / "results").rglob("*") if p.is_file() and "logs" not in p.parts and "benchmarks" not in p.parts}
+    video = ("results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4")
+    elsewhere = work / "captures/elsewhere"  # blurry frames of another place: nothing registers
+    elsewhere.mkdir(parents=True)
+    for i, f in enumerate(sorted(shared_data("et").glob("*.jpg"))[:5]):
+        cv2.imwrite(str(elsewhere / f"{i:03d}.png"), cv2.resize(cv2.imread(str(f)), (192, 144), interpolation=cv2.INTER_AREA))
+    write_sheet(work, [("demo", *video), ("elsewhere", video[0], "captures/elsewhere"), ("corrupt", *video)])
+    run_snakemake(work, "results/scenes/corrupt/frames.parquet")
+    bad_png = work / "results/scenes/corrupt/frames/sharp/000003.png"
+    bad_png.write_bytes(bad_png.read_bytes()[:200])  # a truncated PNG among the extracted frames
+
+    proc = run_snakemake(work, "--keep-going", check=False)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0
+    assert "scene 'corrupt': 1 extracted sharp frame(s) are not readable images (corrupt, truncated or deleted): results/scenes/corrupt/frames/sharp/000003.png" in out
+    assert "snakemake --forcerun extract" in out
+    assert "scene 'elsewhere': only 0/5 blurry frames registered" in out and "Check that both videos show the same scene" in out
+    shards = pd.read_parquet(work / "results/scenes/elsewhere/shards/1of1/poses_initial.parquet")
+    assert (shards.status == "failed").all() and shards.reason.str.len().gt(0).all()  # every frame keeps its reason
+    assert not (work / "results/scenes/elsewhere/poses_initial.parquet").exists() and not (work / "results/scenes/corrupt/sfm").exists()
+    after = {p: p.stat().st_mtime_ns for p in before}
+    assert after == before  # the good scene and the dataset are complete and untouched
+    write_sheet(work, [("demo", *video)])
+
+    # a Parquet table with a missing column: the stage that reads it names the file and the column
+    scores = demo / "scores.parquet"
+    original = scores.read_bytes()
+    pq.write_table(pq.read_table(scores).drop(["quality"]), scores)
+    proc = run_snakemake(work, "results/dataset", check=False)
+    assert proc.returncode != 0 and "scores.parquet: column 'quality' missing (expected double); rerun the stage that writes it" in proc.stdout + proc.stderr
+    scores.write_bytes(original)
+
+    # a truncated PLY: BPR names the file and what to do
+    ply = demo / "3dgs/scene.ply"
+    ply.write_bytes(ply.read_bytes()[:-1000])
+    proc = run_snakemake(work, "results/dataset", check=False)
+    assert proc.returncode != 0 and "scene.ply: truncated" in proc.stdout + proc.stderr and "rerun train_3dgs" in proc.stdout + proc.stderr
+
+    # a scene whose 3DGS gate fails: built to the end, every pair rejected with the recorded reason
+    edit_config(work, "train_3dgs.gate_psnr", 99.0)
+    run_snakemake(work, "results/dataset")
+    import json
+
+    gate = json.loads((demo / "3dgs/gate.json").read_text())
+    assert gate["passed"] is False and "< gate 99.0 dB" in gate["reason"]
+    refined = pd.read_parquet(demo / "poses_refined.parquet")
+    assert set(refined["flags"]) <= {"scene_gate_failed", "not_registered"} and (refined.status == "skipped").all()
+    manifest = pd.read_parquet(work / "results/dataset/manifest.parquet")
+    assert not manifest.kept.any() and manifest.reasons.str.contains("scene_gate_failed").all()
+    assert "scene_gate_failed" in (work / "results/dataset/README.md").read_text()

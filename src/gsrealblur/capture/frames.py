@@ -260,3 +260,23 @@ def extract_scene(scene: str, sharp: str | Path, blurry: str | Path, frames_dir:
     n = table.role.value_counts()
     log.info("scene %s: %d sharp (%d held out), %d blurry frames", scene, n.get("sharp", 0), int(table.held_out.sum()), n.get("blurry", 0))
     return table
+
+
+class FrameFileError(RuntimeError):
+    """Extracted frame files of a scene that cannot be decoded; the message names them and the fix."""
+
+
+def unreadable_frames(paths) -> list[str]:
+    """The paths among ``paths`` that OpenCV cannot decode (missing, truncated or corrupt files)."""
+    return [str(p) for p in paths if cv2.imread(str(p), cv2.IMREAD_UNCHANGED) is None]
+
+
+def check_frames_readable(scene: str, frames: pd.DataFrame, role: str) -> None:
+    """Raise FrameFileError when any ``role`` frame of ``frames`` cannot be decoded."""
+    bad = unreadable_frames(frames.loc[frames.role == role, "path"])
+    if bad:
+        raise FrameFileError(
+            f"scene '{scene}': {len(bad)} extracted {role} frame(s) are not readable images (corrupt, truncated or deleted): "
+            + ", ".join(bad[:5]) + (" ..." if len(bad) > 5 else "")
+            + f"; extract them again: snakemake --forcerun extract (or delete results/scenes/{scene}/frames.parquet) and rerun"
+        )

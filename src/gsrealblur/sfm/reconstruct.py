@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from ..capture.frames import check_frames_readable
 from ..config import settings_from_config
 from ..io import atomic_dir, write_table
 from .model import CAMERAS_SCHEMA, NAN_POSE, SHARP_POSES_SCHEMA, cam_from_world, image_reprojection_errors, pose_of
@@ -162,6 +163,7 @@ def reconstruct_scene(scene: str, frames: pd.DataFrame, sfm_dir: str | Path, cam
     sharp = frames[frames.role == "sharp"].sort_values("index")
     if len(sharp) < 3:
         raise SfMError(f"scene '{scene}': only {len(sharp)} sharp frames; SfM needs at least 3 (lower extract.sharp.stride)")
+    check_frames_readable(scene, sharp, "sharp")  # COLMAP would silently leave such a frame out of the model
     image_dir = Path(sharp.path.iloc[0]).parent
     names = [Path(p).name for p in sharp.path]
     timings: dict[str, float] = {}

@@ -23,6 +23,7 @@ import torch
 from ..config import settings_from_config
 from ..io import atomic_dir, write_table
 from .model import NAN_POSE, POSES_INITIAL_SCHEMA, pose_of
+from ..capture.frames import unreadable_frames
 from .reconstruct import SfMSettings, extract_sift
 
 log = logging.getLogger(__name__)
@@ -222,14 +223,22 @@ def estimate_scene_poses(
     rec = pycolmap.Reconstruction(str(sfm_dir / "sparse"))
     (cam_id, camera), = rec.cameras.items()
     blurry = frames[frames.role == "blurry"].sort_values("index")
-    names = [Path(p).name for p in blurry.path]
+    unreadable = set(unreadable_frames(blurry.path))
+    readable = blurry[~blurry.path.astype(str).isin(unreadable)]
+    names = [Path(p).name for p in readable.path]
     t0 = time.perf_counter()
-    bank = ObservationBank.build(rec, sfm_dir / "database.db") if len(blurry) else None
+    bank = ObservationBank.build(rec, sfm_dir / "database.db") if len(readable) else None
     undistort_opts = pycolmap.UndistortCameraOptions()
     rows = []
+    for _, frame in blurry[blurry.path.astype(str).isin(unreadable)].iterrows():
+        log.warning("frame %s: not a readable image; recorded as failed", frame.path)
+        rows.append({"scene": scene, "index": int(frame["index"]), "name": Path(frame.path).name, "status": "failed",
+                     "reason": "frame file unreadable (corrupt or truncated image): extract the scene again",
+                     "num_keypoints": 0, "num_matches": 0, "num_inliers": 0, "inlier_ratio": 0.0, "reprojection_error": float("nan"),
+                     **NAN_POSE, "retrieved": "", "undistorted_path": ""})
     with atomic_dir(undistorted_dir) as out_dir:
-        results = register_frames(Path(blurry.path.iloc[0]).parent, names, rec, bank, camera, settings, out_dir) if len(blurry) else []
-        for (_, frame), res in zip(blurry.iterrows(), results):
+        results = register_frames(Path(readable.path.iloc[0]).parent, names, rec, bank, camera, settings, out_dir) if len(readable) else []
+        for (_, frame), res in zip(readable.iterrows(), results):
             pose = res.pop("cam_from_world")
             row = {"scene": scene, "index": int(frame["index"]), **res, "undistorted_path": ""}
             if pose is not None:
@@ -238,7 +247,7 @@ def estimate_scene_poses(
                 und.write(str(out_dir / res["name"]))
                 row["undistorted_path"] = str(undistorted_dir / res["name"])
             rows.append(row)
-        table = pd.DataFrame(rows, columns=[f.name for f in POSES_INITIAL_SCHEMA])
+        table = pd.DataFrame(rows, columns=[f.name for f in POSES_INITIAL_SCHEMA]).sort_values("index", kind="stable").reset_index(drop=True)
         if check_share:
             check_registered_share(scene, table, settings)
     table = write_table(table, poses_path, POSES_INITIAL_SCHEMA)
