@@ -24,8 +24,15 @@ EXTENSION_NAME = "gsrealblur_composite"
 
 
 def build_dir() -> Path:
+    """Where the kernel is compiled: one folder per Python environment and torch build.
+
+    torch's build rules name the environment's include paths, so two checkouts (two virtual environments)
+    sharing one folder would rebuild the kernel for each other on every switch."""
+    import hashlib
+
     base = os.environ.get("GSREALBLUR_BUILD_DIR") or Path.home() / ".cache" / "gsrealblur" / "torch_extensions"
-    path = Path(base) / f"py{sys.version_info.major}{sys.version_info.minor}_torch{torch.__version__.split('+')[0]}"
+    env = hashlib.sha256(f"{sys.prefix}|{Path(torch.__file__).parent}".encode()).hexdigest()[:8]
+    path = Path(base) / f"py{sys.version_info.major}{sys.version_info.minor}_torch{torch.__version__.split('+')[0]}_{env}"
     path.mkdir(parents=True, exist_ok=True)
     return path
 
