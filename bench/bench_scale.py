@@ -6,7 +6,10 @@ CPU-small configuration (tests/conftest.py's fast workflow; --full uses config/c
 Per-job wall time and peak RSS come from Snakemake's benchmark files. Writes results/bench/scale.json
 and scale.md.
 
-    python bench/bench_scale.py [--scenes 1 2 4] [--frames 16 32] [--full]
+    python bench/bench_scale.py [--scenes 1 2 4] [--frames 16 32] [--shards 1 4] [--full]
+
+The shard points build one scene of the largest --frames with sharding.frame_shards = N: on 2 cores
+they show the cost of splitting (more, smaller jobs), not the cluster speed-up.
 """
 
 from __future__ import annotations
@@ -28,11 +31,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 
-def workdir(tmp: Path, scenes: int, blurry_frames: int | None, full: bool) -> Path:
+def workdir(tmp: Path, scenes: int, blurry_frames: int | None, full: bool, shards: int = 1) -> Path:
     from conftest import make_workdir, set_key  # the test suite's scratch workdir and CPU-small settings
 
     names = ["demo"] + [f"demo{i}" for i in range(2, scenes + 1)]
     frames = {} if blurry_frames is None else {"demo.blurry_frames": blurry_frames, "demo.sharp_frames": 3 * blurry_frames}
+    frames["sharding.frame_shards"] = shards
     work = make_workdir(tmp, frames, [(n, f"results/demo/{n}/sharp.mp4", f"results/demo/{n}/blurry.mp4") for n in names])
     if full:  # the shipped config instead of the fast one
         config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
@@ -53,7 +57,8 @@ def build(work: Path) -> dict:
     for f in (work / "results" / "benchmarks").rglob("*.tsv"):
         with f.open() as fh:
             row = next(csv.DictReader(fh, delimiter="\t"))
-        jobs.append({"rule": f.parent.name, "target": f.stem, "s": float(row["s"]), "max_rss_mb": float(row["max_rss"])})
+        rel = f.relative_to(work / "results" / "benchmarks")  # <rule>/<scene>.tsv or <rule>/<scene>/<shard>.tsv
+        jobs.append({"rule": rel.parts[0], "target": "/".join(rel.with_suffix("").parts[1:]), "s": float(row["s"]), "max_rss_mb": float(row["max_rss"])})
     return {"wall_s": wall, "peak_job_rss_mb": max(j["max_rss_mb"] for j in jobs), "job_seconds": sum(j["s"] for j in jobs), "jobs": jobs}
 
 
@@ -61,32 +66,34 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--scenes", type=int, nargs="+", default=[1, 2, 4])
     parser.add_argument("--frames", type=int, nargs="+", default=[16, 32], help="blurry frames per scene (sharp: 3x); the fast config has 8")
+    parser.add_argument("--shards", type=int, nargs="+", default=[1, 4], help="frame shards for one scene of max(--frames) blurry frames")
     parser.add_argument("--full", action="store_true", help="the shipped demo config instead of the fast test config")
     args = parser.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:  # warm-up: the first build also pays for cold file caches
         build(workdir(Path(tmp), 1, None, args.full))
-    points = [(n, None) for n in args.scenes] + [(1, f) for f in args.frames]
-    for scenes, frames in points:
+    points = [(n, None, 1) for n in args.scenes] + [(1, f, 1) for f in args.frames]
+    points += [(1, max(args.frames), k) for k in args.shards if (1, max(args.frames), k) not in points]
+    for scenes, frames, shards in points:
         with tempfile.TemporaryDirectory() as tmp:
-            res = build(workdir(Path(tmp), scenes, frames, args.full))
+            res = build(workdir(Path(tmp), scenes, frames, args.full, shards))
         per_rule: dict[str, float] = {}
         for j in res["jobs"]:
             per_rule[j["rule"]] = per_rule.get(j["rule"], 0.0) + j["s"]
-        row = {"scenes": scenes, "blurry_frames": frames, **{k: v for k, v in res.items() if k != "jobs"},
+        row = {"scenes": scenes, "blurry_frames": frames, "frame_shards": shards, **{k: v for k, v in res.items() if k != "jobs"},
                "rule_seconds": dict(sorted(per_rule.items(), key=lambda kv: -kv[1]))}
         rows.append(row)
-        print(f"{scenes} scene(s), blurry frames {frames or 'default'}: {row['wall_s']:.0f} s wall, {row['job_seconds']:.0f} job-s, "
+        print(f"{scenes} scene(s), blurry frames {frames or 'default'}, {shards} shard(s): {row['wall_s']:.0f} s wall, {row['job_seconds']:.0f} job-s, "
               f"peak job RSS {row['peak_job_rss_mb']:.0f} MB", flush=True)
-    base = next(r for r in rows if r["scenes"] == 1 and r["blurry_frames"] is None)
+    base = next(r for r in rows if r["scenes"] == 1 and r["blurry_frames"] is None and r["frame_shards"] == 1)
     for r in rows:
         r["wall_vs_one_scene"] = r["wall_s"] / base["wall_s"]
     out = ROOT / "results" / "bench"
     out.mkdir(parents=True, exist_ok=True)
     (out / "scale.json").write_text(json.dumps({"benchmark": "scale", "machine": platform.platform(), "cpus": os.cpu_count(),
                                                 "config": "shipped demo" if args.full else "fast test config", "rows": rows}, indent=2))
-    lines = ["| scenes | blurry frames / scene | wall (s) | x one scene | job-seconds | peak job RSS (MB) |", "|---|---|---|---|---|---|"]
-    lines += [f"| {r['scenes']} | {r['blurry_frames'] or 'default'} | {r['wall_s']:.0f} | {r['wall_vs_one_scene']:.2f} | {r['job_seconds']:.0f} | {r['peak_job_rss_mb']:.0f} |" for r in rows]
+    lines = ["| scenes | blurry frames / scene | frame shards | wall (s) | x one scene | job-seconds | peak job RSS (MB) |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['scenes']} | {r['blurry_frames'] or 'default'} | {r['frame_shards']} | {r['wall_s']:.0f} | {r['wall_vs_one_scene']:.2f} | {r['job_seconds']:.0f} | {r['peak_job_rss_mb']:.0f} |" for r in rows]
     (out / "scale.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
