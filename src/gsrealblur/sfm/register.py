@@ -20,10 +20,10 @@ import pandas as pd
 import pycolmap
 import torch
 
+from ..capture.frames import unreadable_frames
 from ..config import settings_from_config
 from ..io import atomic_dir, write_table
 from .model import NAN_POSE, POSES_INITIAL_SCHEMA, pose_of
-from ..capture.frames import unreadable_frames
 from .reconstruct import SfMSettings, extract_sift
 
 log = logging.getLogger(__name__)
