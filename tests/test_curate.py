@@ -9,13 +9,13 @@ import pyarrow.parquet as pq
 import pytest
 import skimage.data
 
-from gsrealblur.bpr.refine import POSES_REFINED_SCHEMA
+from gsrealblur.io import POSES_REFINED_SCHEMA
 from gsrealblur.curate.filter import (FilterSettings, PatchSettings, ReviewFileError, count_reasons, filter_scene, patch_boxes,
                                       read_reviews)
 from gsrealblur.curate.pack import MANIFEST_SCHEMA, PackSettings, SceneInputs, assign_split, pack_dataset
 from gsrealblur.curate.quality import make_scorer, piqe
 from gsrealblur.curate.review import ReviewStore
-from gsrealblur.curate.score import SCORES_SCHEMA
+from gsrealblur.io import SCORES_SCHEMA
 from gsrealblur.io import POSE_COLUMNS, write_image
 
 

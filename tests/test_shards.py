@@ -72,7 +72,7 @@ def test_merged_poses_must_pass_the_scene_registration_share(tmp_path):
         paths.append(path)
     out = tmp_path / "poses_initial.parquet"
     with pytest.raises(RegistrationError, match=r"scene 's': only 1/6 blurry frames registered \(17% < estimate_pose.min_registered_share = 30%\).*too few 2D-3D matches"):
-        merge_scene_shards("s", "poses_initial", paths, out, register_settings={"min_registered_share": 0.3})
+        merge_scene_shards("s", "poses_initial", paths, out, min_registered_share=0.3)
     assert not out.exists()
-    merged = merge_scene_shards("s", "poses_initial", paths, out, register_settings={"min_registered_share": 0.1})
+    merged = merge_scene_shards("s", "poses_initial", paths, out, min_registered_share=0.1)
     assert read_table(out, POSES_INITIAL_SCHEMA)["index"].tolist() == list(range(6)) == merged["index"].tolist()

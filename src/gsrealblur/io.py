@@ -84,6 +84,69 @@ def write_table(df: pd.DataFrame, path: str | Path, schema: pa.Schema) -> pd.Dat
     return table.to_pandas()
 
 
+# Per-frame tables of the alignment stages (one row per blurry frame; see the stages that write them).
+_POSE_INIT_FIELDS = [pa.field(c + "_init", pa.float64()) for c in POSE_COLUMNS]
+
+# One row per blurry frame. status: refined | skipped (not registered, scene gate failed) | flagged.
+POSES_REFINED_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("status", pa.string()),
+        pa.field("flags", pa.string()),  # space-separated: not_registered scene_gate_failed low_coverage nan diverged
+        *POSE_FIELDS,
+        *_POSE_INIT_FIELDS,
+        pa.field("delta_rotation_deg", pa.float64()),
+        pa.field("delta_translation", pa.float64()),  # scene units
+        pa.field("loss_initial", pa.float64()),
+        pa.field("loss_final", pa.float64()),
+        pa.field("centroid_offset_initial_px", pa.float64()),
+        pa.field("centroid_offset_final_px", pa.float64()),
+        pa.field("coverage", pa.float64()),
+        pa.field("iterations", pa.int32()),
+        pa.field("seconds", pa.float64()),
+        pa.field("kernel_magnitude_px", pa.float64()),
+        pa.field("kernel_orientation_deg", pa.float64()),
+        pa.field("loss_trace", pa.list_(pa.float64())),
+    ]
+)
+
+# One row per rendered pair (rule render).
+RENDERS_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("pose_status", pa.string()),  # refine_bpr's status: refined | flagged
+        pa.field("flags", pa.string()),
+        pa.field("blurry_path", pa.string()),  # the undistorted blurry frame
+        pa.field("sharp_path", pa.string()),  # the render (sRGB PNG)
+        pa.field("alpha_path", pa.string()),  # coverage, 8-bit PNG
+        pa.field("inspect_path", pa.string()),  # anaglyph
+        pa.field("coverage", pa.float64()),  # share of pixels with alpha > 0.5
+    ]
+)
+
+# One row per rendered pair (rule score).
+SCORES_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("quality", pa.float64()),  # the scorer's value (scale and direction: see quality_scorer)
+        pa.field("quality_scorer", pa.string()),  # musiq (0-100, higher better) | piqe (0-100, lower better) | ...
+        pa.field("hole_share", pa.float64()),
+        pa.field("camera_distance", pa.float64()),  # mean sharp-camera spacings
+        pa.field("centroid_offset_px", pa.float64()),
+        pa.field("lowfreq_psnr", pa.float64()),
+        pa.field("blur_magnitude_px", pa.float64()),
+        pa.field("blur_minor_px", pa.float64()),
+        pa.field("blur_orientation_deg", pa.float64()),
+    ]
+)
+
+
 def read_table(path: str | Path, schema: pa.Schema) -> pd.DataFrame:
     """Read a Parquet table and check it against ``schema``; errors name the file and the column."""
     path = Path(path)

@@ -88,19 +88,18 @@ def merge_shard_tables(tables: dict[str, pd.DataFrame], schema: pa.Schema, what:
 
 
 def _table_schemas() -> dict[str, pa.Schema]:
-    from .bpr.refine import POSES_REFINED_SCHEMA
-    from .bpr.render import RENDERS_SCHEMA
-    from .curate.score import SCORES_SCHEMA
+    """The shard tables' schemas, from torch-free modules (a merge job should not pay for importing torch)."""
+    from .io import POSES_REFINED_SCHEMA, RENDERS_SCHEMA, SCORES_SCHEMA
     from .sfm.model import POSES_INITIAL_SCHEMA
 
     return {"poses_initial": POSES_INITIAL_SCHEMA, "poses_refined": POSES_REFINED_SCHEMA, "renders": RENDERS_SCHEMA, "scores": SCORES_SCHEMA}
 
 
-def merge_scene_shards(scene: str, table: str, shard_paths: list[str | Path], out_path: str | Path, register_settings: dict | None = None) -> pd.DataFrame:
+def merge_scene_shards(scene: str, table: str, shard_paths: list[str | Path], out_path: str | Path, min_registered_share: float | None = None) -> pd.DataFrame:
     """Rule merge_shards: ``results/scenes/<scene>/shards/<k>of<n>/<table>.parquet`` -> ``out_path``.
 
     For ``poses_initial`` the merged table must also pass the scene's ``estimate_pose.min_registered_share``
-    (``register_settings``: the estimate_pose config), checked here because a shard sees only part of the scene."""
+    (``min_registered_share``), checked here because a shard sees only part of the scene."""
     from .io import read_table, write_table
 
     schemas = _table_schemas()
@@ -109,10 +108,10 @@ def merge_scene_shards(scene: str, table: str, shard_paths: list[str | Path], ou
     schema = schemas[table]
     tables = {Path(p).parent.name: read_table(p, schema) for p in shard_paths}
     merged = merge_shard_tables(tables, schema, f"scene '{scene}' {table}")
-    if table == "poses_initial" and register_settings is not None:
-        from .sfm.register import RegisterSettings, check_registered_share
+    if table == "poses_initial" and min_registered_share is not None:
+        from .sfm.checks import check_registered_share
 
-        check_registered_share(scene, merged, RegisterSettings.from_config(register_settings))
+        check_registered_share(scene, merged, min_registered_share)
     merged = write_table(merged, out_path, schema)
     log.info("scene %s: %s merged from %d shards (%d rows)", scene, table, len(tables), len(merged))
     return merged

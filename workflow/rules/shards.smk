@@ -1,5 +1,6 @@
 # Frame shards: estimate_pose, refine_bpr, render and score run once per shard of a scene's blurry
 # frames (results/scenes/{scene}/shards/{k}of{n}/); merge_shards joins each table for the scene.
+from gsrealblur.sfm.checks import DEFAULT_MIN_REGISTERED_SHARE
 
 
 rule merge_shards:
@@ -13,7 +14,8 @@ rule merge_shards:
     params:
         scene="{scene}",
         table="{table}",
-        register=lambda w: stable(config["estimate_pose"]) if w.table == "poses_initial" else {},
+        # the scene-level registration check, on the merged poses_initial only
+        min_registered_share=lambda w: config["estimate_pose"].get("min_registered_share", DEFAULT_MIN_REGISTERED_SHARE) if w.table == "poses_initial" else None,
     log:
         "results/logs/merge_shards/{scene}/{table}.log",
     benchmark:

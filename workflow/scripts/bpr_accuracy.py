@@ -3,7 +3,7 @@ import json
 from pathlib import Path
 
 from gsrealblur.analysis.pose_accuracy import refinement_accuracy, refinement_markdown
-from gsrealblur.bpr.refine import POSES_REFINED_SCHEMA
+from gsrealblur.io import POSES_REFINED_SCHEMA
 from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, read_table
 from gsrealblur.logs import script_logging
 from gsrealblur.sfm.model import POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA

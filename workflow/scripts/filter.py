@@ -2,10 +2,10 @@
 import json
 from pathlib import Path
 
-from gsrealblur.bpr.refine import POSES_REFINED_SCHEMA
-from gsrealblur.bpr.render import RENDERS_SCHEMA
+from gsrealblur.io import POSES_REFINED_SCHEMA
+from gsrealblur.io import RENDERS_SCHEMA
 from gsrealblur.curate.filter import FilterSettings, filter_scene, read_reviews
-from gsrealblur.curate.score import SCORES_SCHEMA
+from gsrealblur.io import SCORES_SCHEMA
 from gsrealblur.io import read_table
 from gsrealblur.logs import script_logging
 

@@ -4,4 +4,4 @@ from gsrealblur.shards import merge_scene_shards
 
 with script_logging(snakemake.log[0], f"merge_shards scene '{snakemake.params.scene}' {snakemake.params.table}"):
     merge_scene_shards(snakemake.params.scene, snakemake.params.table, list(snakemake.input.shards), snakemake.output.table,
-                       register_settings=snakemake.params.register or None)
+                       min_registered_share=snakemake.params.min_registered_share)

@@ -3,11 +3,11 @@ import json
 import shutil
 from pathlib import Path
 
-from gsrealblur.bpr.refine import POSES_REFINED_SCHEMA
-from gsrealblur.bpr.render import RENDERS_SCHEMA
+from gsrealblur.io import POSES_REFINED_SCHEMA
+from gsrealblur.io import RENDERS_SCHEMA
 from gsrealblur.curate.filter import PAIRS_SCHEMA, PATCHES_SCHEMA
 from gsrealblur.curate.pack import PackSettings, SceneInputs, pack_dataset
-from gsrealblur.curate.score import SCORES_SCHEMA
+from gsrealblur.io import SCORES_SCHEMA
 from gsrealblur.io import read_table
 from gsrealblur.logs import script_logging
 

@@ -1,5 +1,5 @@
 """Rule render: sharp counterparts at the refined poses."""
-from gsrealblur.bpr.refine import POSES_REFINED_SCHEMA
+from gsrealblur.io import POSES_REFINED_SCHEMA
 from gsrealblur.bpr.render import render_scene
 from gsrealblur.io import read_table
 from gsrealblur.logs import script_logging

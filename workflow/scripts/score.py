@@ -1,6 +1,6 @@
 """Rule score: quality score and reliability indicators of one scene's pairs."""
-from gsrealblur.bpr.refine import POSES_REFINED_SCHEMA
-from gsrealblur.bpr.render import RENDERS_SCHEMA
+from gsrealblur.io import POSES_REFINED_SCHEMA
+from gsrealblur.io import RENDERS_SCHEMA
 from gsrealblur.curate.score import ScoreSettings, score_scene
 from gsrealblur.io import read_table
 from gsrealblur.logs import script_logging

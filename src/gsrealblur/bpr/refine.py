@@ -37,7 +37,7 @@ import torch.nn.functional as F
 from ..config import settings_from_config
 from ..geometry import quat_to_rotmat, rotation_error_deg, rotmat_to_quat
 from ..geometry.lie import so3_exp_torch
-from ..io import NAN_POSE, POSE_COLUMNS, POSE_FIELDS, atomic_path, read_image, write_table
+from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path, read_image, write_table  # noqa: F401 (schema re-exported)
 from ..splat.gaussians import activated
 from ..splat.ply import load_ply
 from ..splat.rasterize import rasterize
@@ -45,32 +45,6 @@ from .kernel import centroid, estimate_kernel, geometric_centre, kernel_stats
 
 log = logging.getLogger(__name__)
 
-_POSE0 = [pa.field(c + "_init", pa.float64()) for c in POSE_COLUMNS]
-
-# One row per blurry frame. status: refined | skipped (not registered, scene gate failed) | flagged.
-POSES_REFINED_SCHEMA = pa.schema(
-    [
-        pa.field("scene", pa.string()),
-        pa.field("index", pa.int32()),
-        pa.field("name", pa.string()),
-        pa.field("status", pa.string()),
-        pa.field("flags", pa.string()),  # space-separated: not_registered scene_gate_failed low_coverage nan diverged
-        *POSE_FIELDS,
-        *_POSE0,
-        pa.field("delta_rotation_deg", pa.float64()),
-        pa.field("delta_translation", pa.float64()),  # scene units
-        pa.field("loss_initial", pa.float64()),
-        pa.field("loss_final", pa.float64()),
-        pa.field("centroid_offset_initial_px", pa.float64()),
-        pa.field("centroid_offset_final_px", pa.float64()),
-        pa.field("coverage", pa.float64()),
-        pa.field("iterations", pa.int32()),
-        pa.field("seconds", pa.float64()),
-        pa.field("kernel_magnitude_px", pa.float64()),
-        pa.field("kernel_orientation_deg", pa.float64()),
-        pa.field("loss_trace", pa.list_(pa.float64())),
-    ]
-)
 
 
 @dataclass(frozen=True)

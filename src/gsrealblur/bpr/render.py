@@ -9,29 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import torch
 
 from ..geometry import quat_to_rotmat
-from ..io import atomic_dir, read_image, write_image, write_table
+from ..io import RENDERS_SCHEMA, atomic_dir, read_image, write_image, write_table  # noqa: F401 (schema re-exported)
 from .refine import Camera, FrozenScene, _viewmat
 
 log = logging.getLogger(__name__)
 
-RENDERS_SCHEMA = pa.schema(
-    [
-        pa.field("scene", pa.string()),
-        pa.field("index", pa.int32()),
-        pa.field("name", pa.string()),
-        pa.field("pose_status", pa.string()),  # refine_bpr's status: refined | flagged
-        pa.field("flags", pa.string()),
-        pa.field("blurry_path", pa.string()),  # the undistorted blurry frame
-        pa.field("sharp_path", pa.string()),  # the render (sRGB PNG)
-        pa.field("alpha_path", pa.string()),  # coverage, 8-bit PNG
-        pa.field("inspect_path", pa.string()),  # anaglyph
-        pa.field("coverage", pa.float64()),  # share of pixels with alpha > 0.5
-    ]
-)
 
 
 def anaglyph(blurry: np.ndarray, render: np.ndarray) -> np.ndarray:

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import torch
 
 from ..bpr.kernel import estimate_kernel, kernel_stats
@@ -27,27 +26,11 @@ from ..bpr.refine import area_downsample
 from ..deblur.metrics import psnr
 from ..geometry import camera_center, quat_to_rotmat
 from ..geometry.align import mean_spacing
-from ..io import read_image, write_table
+from ..io import SCORES_SCHEMA, read_image, write_table  # noqa: F401 (schema re-exported)
 from .quality import make_scorer
 
 log = logging.getLogger(__name__)
 
-SCORES_SCHEMA = pa.schema(
-    [
-        pa.field("scene", pa.string()),
-        pa.field("index", pa.int32()),
-        pa.field("name", pa.string()),
-        pa.field("quality", pa.float64()),  # the scorer's value (scale and direction: see quality_scorer)
-        pa.field("quality_scorer", pa.string()),  # musiq (0-100, higher better) | piqe (0-100, lower better) | ...
-        pa.field("hole_share", pa.float64()),
-        pa.field("camera_distance", pa.float64()),  # mean sharp-camera spacings
-        pa.field("centroid_offset_px", pa.float64()),
-        pa.field("lowfreq_psnr", pa.float64()),
-        pa.field("blur_magnitude_px", pa.float64()),
-        pa.field("blur_minor_px", pa.float64()),
-        pa.field("blur_orientation_deg", pa.float64()),
-    ]
-)
 
 
 @dataclass(frozen=True)

@@ -23,14 +23,11 @@ import torch
 from ..capture.frames import unreadable_frames
 from ..config import settings_from_config
 from ..io import atomic_dir, write_table
+from .checks import DEFAULT_MIN_REGISTERED_SHARE, RegistrationError, check_registered_share  # noqa: F401 (RegistrationError re-exported)
 from .model import NAN_POSE, POSES_INITIAL_SCHEMA, pose_of
 from .reconstruct import SfMSettings, extract_sift
 
 log = logging.getLogger(__name__)
-
-
-class RegistrationError(RuntimeError):
-    """Too few blurry frames of a scene registered; the message names the scene."""
 
 
 @dataclass(frozen=True)
@@ -44,7 +41,7 @@ class RegisterSettings:
     max_error_px: float = 6.0  # RANSAC reprojection threshold (blurred keypoints are less precise)
     min_inliers: int = 25
     min_inlier_ratio: float = 0.2
-    min_registered_share: float = 0.3  # the scene fails when fewer blurry frames register
+    min_registered_share: float = DEFAULT_MIN_REGISTERED_SHARE  # the scene fails when fewer blurry frames register
     seed: int = 0
     num_threads: int = 2
 
@@ -195,20 +192,6 @@ def register_frames(image_dir: Path, names: list[str], rec: pycolmap.Reconstruct
     return rows
 
 
-def check_registered_share(scene: str, table: pd.DataFrame, settings: RegisterSettings) -> None:
-    """Raise RegistrationError when fewer than ``min_registered_share`` of the scene's blurry frames registered."""
-    n_ok = int((table.status == "registered").sum())
-    share = n_ok / max(1, len(table))
-    if share < settings.min_registered_share:
-        reasons = table.loc[table.status != "registered", "reason"].value_counts().head(3)
-        raise RegistrationError(
-            f"scene '{scene}': only {n_ok}/{len(table)} blurry frames registered ({100 * share:.0f}% < "
-            f"estimate_pose.min_registered_share = {100 * settings.min_registered_share:.0f}%); most common reasons: "
-            + "; ".join(f"{r} ({n})" for r, n in reasons.items())
-            + ". Check that both videos show the same scene and that the handheld path stays inside the gimbal path"
-        )
-
-
 def estimate_scene_poses(
     scene: str, frames: pd.DataFrame, sfm_dir: str | Path, poses_path: str | Path, undistorted_dir: str | Path, settings: RegisterSettings,
     check_share: bool = True,
@@ -249,7 +232,7 @@ def estimate_scene_poses(
             rows.append(row)
         table = pd.DataFrame(rows, columns=[f.name for f in POSES_INITIAL_SCHEMA]).sort_values("index", kind="stable").reset_index(drop=True)
         if check_share:
-            check_registered_share(scene, table, settings)
+            check_registered_share(scene, table, settings.min_registered_share)
     table = write_table(table, poses_path, POSES_INITIAL_SCHEMA)
     n_ok = int((table.status == "registered").sum())
     log.info("scene %s: %d/%d blurry frames registered in %.1f s", scene, n_ok, len(table), time.perf_counter() - t0)
