@@ -176,13 +176,24 @@ def copy_build(built: Path, tmp_path: Path) -> Path:
 def assert_same_dataset(a: Path, b: Path, rtol: float = 1e-3, max_pixel_step: int = 2) -> None:
     """Two builds' datasets: same rows, verdicts and files; numbers and pixels equal up to float rounding.
 
-    CPU float results are not bit-identical between processes (see test_splat_train), so floats are
-    compared with ``rtol`` and 8-bit images to within ``max_pixel_step`` levels."""
+    CPU float results are not always bit-identical between processes (see test_splat_train; renders now
+    and then differ by one 8-bit level in ~0.1% of pixels), so floats are compared with ``rtol`` and images
+    to within ``max_pixel_step`` levels. The blur statistics of score come from a regularised deconvolution
+    that amplifies such differences (measured: 0.6% on the magnitude, and the orientation of the near-round
+    kernels of a 30-step 3DGS, minor/major 0.9, moved 10 degrees): magnitudes are compared at 3%, the
+    orientation only for elongated kernels (minor/major < 0.7), within 5 degrees."""
     import cv2
 
     ma, mb = (pd.read_parquet(w / "results/dataset/manifest.parquet") for w in (a, b))
     assert list(ma.columns) == list(mb.columns) and len(ma) == len(mb) > 0
+    for col in ("blur_magnitude_px", "blur_minor_px"):
+        np.testing.assert_allclose(ma[col].to_numpy(float), mb[col].to_numpy(float), rtol=0.03, equal_nan=True, err_msg=col)
+    elongated = (ma.blur_minor_px / ma.blur_magnitude_px < 0.7).to_numpy()
+    turn = np.abs(ma.blur_orientation_deg.to_numpy(float) - mb.blur_orientation_deg.to_numpy(float))[elongated] % 180
+    assert (np.minimum(turn, 180 - turn) <= 5).all(), "blur_orientation_deg"
     for col in ma.columns:
+        if col.startswith("blur_"):
+            continue
         if pd.api.types.is_float_dtype(ma[col]):
             np.testing.assert_allclose(ma[col].to_numpy(float), mb[col].to_numpy(float), rtol=rtol, atol=1e-4, equal_nan=True, err_msg=col)
         else:
