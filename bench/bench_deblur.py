@@ -22,6 +22,8 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+from output import write_results  # noqa: E402
 sys.path.insert(0, str(ROOT / "src"))
 
 MODELS = {
@@ -83,14 +85,9 @@ def main() -> None:
         print(f"{m:5s} batch {b} x {c}^2: {row['seconds_per_iteration']:.3f} s/it ({row['images_per_s']:.1f} images/s), "
               f"inference {row['inference_s_per_megapixel']:.2f} s/MP, peak {row['peak_rss_mb']:.0f} MB", flush=True)
     result = {"benchmark": "deblur", "threads": int(os.environ.get("BENCH_THREADS", "2")), "machine": platform.platform(), "cpus": os.cpu_count(), "rows": rows}
-    out_dir = ROOT / "results" / "bench"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "deblur.json").write_text(json.dumps(result, indent=2))
-    lines = ["| model | parameters | batch x crop | s / iteration | iterations/s | images/s | inference s / MP | peak RSS (MB) |", "|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['model']} | {r['parameters'] / 1e6:.2f} M | {r['batch']} x {r['crop']}² | {r['seconds_per_iteration']:.3f} | {r['iterations_per_s']:.2f} | "
-              f"{r['images_per_s']:.1f} | {r['inference_s_per_megapixel']:.2f} | {r['peak_rss_mb']:.0f} |" for r in rows]
-    (out_dir / "deblur.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results("deblur", result, ["model", "parameters", "batch x crop", "s / iteration", "iterations/s", "images/s", "inference s / MP", "peak RSS (MB)"],
+                  [f"| {r['model']} | {r['parameters'] / 1e6:.2f} M | {r['batch']} x {r['crop']}² | {r['seconds_per_iteration']:.3f} | {r['iterations_per_s']:.2f} | "
+              f"{r['images_per_s']:.1f} | {r['inference_s_per_megapixel']:.2f} | {r['peak_rss_mb']:.0f} |" for r in rows])
 
 
 if __name__ == "__main__":

@@ -24,6 +24,8 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+from output import write_results  # noqa: E402
 sys.path.insert(0, str(ROOT / "src"))
 
 
@@ -132,14 +134,9 @@ def main() -> None:
                 ratios[f"{impl} {n}@160x120"] = (ref["forward_s"] + ref["backward_s"]) / (new["forward_s"] + new["backward_s"])
     result = {"benchmark": "raster", "threads": int(os.environ.get("BENCH_THREADS", "2")), "machine": platform.platform(), "cpus": os.cpu_count(),
               "rows": rows, "speedup_vs_naive_tile_loop": ratios}
-    out_dir = ROOT / "results" / "bench"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "raster.json").write_text(json.dumps(result, indent=2))
-    lines = ["| impl | Gaussians | size | forward (s) | backward (s) | peak RSS (MB) |", "|---|---|---|---|---|---|"]
-    lines += [f"| {r['impl']} | {r['gaussians']} | {r['width']}x{r['height']} | {r['forward_s']:.3f} | {r['backward_s']:.3f} | {r['peak_rss_mb']:.0f} |" for r in rows]
-    lines += ["", "Speed-up over the naive tile loop (forward + backward): " + ", ".join(f"{k}: {v:.1f}x" for k, v in ratios.items())]
-    (out_dir / "raster.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results("raster", result, ["impl", "Gaussians", "size", "forward (s)", "backward (s)", "peak RSS (MB)"],
+                  [f"| {r['impl']} | {r['gaussians']} | {r['width']}x{r['height']} | {r['forward_s']:.3f} | {r['backward_s']:.3f} | {r['peak_rss_mb']:.0f} |" for r in rows],
+                  ["Speed-up over the naive tile loop (forward + backward): " + ", ".join(f"{k}: {v:.1f}x" for k, v in ratios.items())])
 
 
 if __name__ == "__main__":

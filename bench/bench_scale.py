@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import platform
 import subprocess
@@ -28,6 +27,8 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+from output import write_results  # noqa: E402
 sys.path.insert(0, str(ROOT / "tests"))
 
 
@@ -88,14 +89,10 @@ def main() -> None:
     base = next(r for r in rows if r["scenes"] == 1 and r["blurry_frames"] is None and r["frame_shards"] == 1)
     for r in rows:
         r["wall_vs_one_scene"] = r["wall_s"] / base["wall_s"]
-    out = ROOT / "results" / "bench"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "scale.json").write_text(json.dumps({"benchmark": "scale", "machine": platform.platform(), "cpus": os.cpu_count(),
-                                                "config": "shipped demo" if args.full else "fast test config", "rows": rows}, indent=2))
-    lines = ["| scenes | blurry frames / scene | frame shards | wall (s) | x one scene | job-seconds | peak job RSS (MB) |", "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['scenes']} | {r['blurry_frames'] or 'default'} | {r['frame_shards']} | {r['wall_s']:.0f} | {r['wall_vs_one_scene']:.2f} | {r['job_seconds']:.0f} | {r['peak_job_rss_mb']:.0f} |" for r in rows]
-    (out / "scale.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results("scale", {"benchmark": "scale", "machine": platform.platform(), "cpus": os.cpu_count(),
+                            "config": "shipped demo" if args.full else "fast test config", "rows": rows},
+                  ["scenes", "blurry frames / scene", "frame shards", "wall (s)", "x one scene", "job-seconds", "peak job RSS (MB)"],
+                  [f"| {r['scenes']} | {r['blurry_frames'] or 'default'} | {r['frame_shards']} | {r['wall_s']:.0f} | {r['wall_vs_one_scene']:.2f} | {r['job_seconds']:.0f} | {r['peak_job_rss_mb']:.0f} |" for r in rows])
 
 
 if __name__ == "__main__":

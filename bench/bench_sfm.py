@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+from output import write_results  # noqa: E402
 
 
 def one(width: int, height: int, sharp: int, blurry: int, work: Path) -> dict:
@@ -70,13 +72,8 @@ def main() -> None:
             rows.append(row)
             print(f"{w}x{h} {s:3d} sharp: reconstruct {row['reconstruct_s']:6.1f} s ({row['matching']}), estimate_pose {row['estimate_pose_s']:5.1f} s, peak {row['peak_rss_mb']:.0f} MB", flush=True)
     result = {"benchmark": "sfm", "machine": {"cpus": __import__("os").cpu_count(), "platform": platform.platform()}, "rows": rows}
-    out_dir = ROOT / "results" / "bench"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "sfm.json").write_text(json.dumps(result, indent=2))
-    lines = ["| size | sharp frames | matching | reconstruct (s) | estimate_pose (s/frame) | peak RSS (MB) |", "|---|---|---|---|---|---|"]
-    lines += [f"| {r['width']}x{r['height']} | {r['sharp_frames']} | {r['matching']} | {r['reconstruct_s']:.1f} | {r['estimate_pose_s_per_frame']:.2f} | {r['peak_rss_mb']:.0f} |" for r in rows]
-    (out_dir / "sfm.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results("sfm", result, ["size", "sharp frames", "matching", "reconstruct (s)", "estimate_pose (s/frame)", "peak RSS (MB)"],
+                  [f"| {r['width']}x{r['height']} | {r['sharp_frames']} | {r['matching']} | {r['reconstruct_s']:.1f} | {r['estimate_pose_s_per_frame']:.2f} | {r['peak_rss_mb']:.0f} |" for r in rows])
 
 
 if __name__ == "__main__":

@@ -18,6 +18,8 @@ import pandas as pd
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+from output import write_results  # noqa: E402
 
 
 def main() -> None:
@@ -42,13 +44,8 @@ def main() -> None:
         "psnr_vs_time": [{"step": int(r.step), "elapsed_s": float(r.elapsed_s), "holdout_psnr": float(r.holdout_psnr), "gaussians": int(r.num_gaussians)} for r in evals.itertuples()],
         "final": gate, "steps_per_s": float(log.step.iloc[-1] / log.elapsed_s.iloc[-1]),
     }
-    bench = ROOT / "results" / "bench"
-    bench.mkdir(parents=True, exist_ok=True)
-    (bench / "train.json").write_text(json.dumps(result, indent=2))
-    lines = ["| step | training wall time (s) | held-out PSNR (dB) | Gaussians |", "|---|---|---|---|"]
-    lines += [f"| {p['step']} | {p['elapsed_s']:.0f} | {p['holdout_psnr']:.2f} | {p['gaussians']} |" for p in result["psnr_vs_time"]]
-    (bench / "train.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results("train", result, ["step", "training wall time (s)", "held-out PSNR (dB)", "Gaussians"],
+                  [f"| {p['step']} | {p['elapsed_s']:.0f} | {p['holdout_psnr']:.2f} | {p['gaussians']} |" for p in result["psnr_vs_time"]])
 
 
 if __name__ == "__main__":
