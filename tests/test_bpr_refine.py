@@ -88,16 +88,22 @@ def test_direct_low_resolution_splatting_is_biased(plane_scene):
     assert losses[1.0] < 1e-3 < losses[0.25]
 
 
+def registered_frames(scene, folder, frames, samples):
+    """Blurry frames of the plane scene as poses_initial rows: one (blur degrees, pose offset degrees) per
+    frame, each blurred about the true pose and registered at that offset (tx = 0.01)."""
+    rows = []
+    for i, (blur_deg, offset_deg) in enumerate(frames):
+        path = folder / f"{i:06d}.png"
+        write_image(path, blurry_frame(scene, np.eye(3), np.zeros(3), np.radians(blur_deg), samples=samples).numpy())
+        q = rotmat_to_quat(so3_exp(np.radians(offset_deg)))
+        rows.append({"index": i, "name": path.name, "status": "registered", "qw": q[0], "qx": q[1], "qy": q[2], "qz": q[3], "tx": 0.01, "ty": 0.0, "tz": 0.0, "undistorted_path": str(path)})
+    return rows
+
+
 def test_poisoned_render_is_flagged_and_the_rest_refined(plane_scene, tmp_path):
     """A NaN render (test hook) in one frame: that frame keeps its best pose and is flagged; the others refine."""
     ply, cam = plane_scene
-    scene = FrozenScene(ply, cam, "torch")
-    rows = []
-    for i in range(2):
-        path = tmp_path / f"{i:06d}.png"
-        write_image(path, blurry_frame(scene, np.eye(3), np.zeros(3), np.radians(3.0), samples=8).numpy())
-        q = rotmat_to_quat(so3_exp(np.radians([0.3, -0.4, 0.0])))
-        rows.append({"index": i, "name": path.name, "status": "registered", "qw": q[0], "qx": q[1], "qy": q[2], "qz": q[3], "tx": 0.01, "ty": 0.0, "tz": 0.0, "undistorted_path": str(path)})
+    rows = registered_frames(FrozenScene(ply, cam, "torch"), tmp_path, [(3.0, [0.3, -0.4, 0.0])] * 2, samples=8)
     rows.append({"index": 2, "name": "000002.png", "status": "failed", **{k: np.nan for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")}, "undistorted_path": ""})
     cams = pd.DataFrame([{"width": W, "height": H, "fx": F_PX, "fy": F_PX, "cx": W / 2, "cy": H / 2}])
 
@@ -127,13 +133,7 @@ def test_poisoned_render_is_flagged_and_the_rest_refined(plane_scene, tmp_path):
 
 def test_a_killed_refinement_resumes_and_gives_the_uninterrupted_table(plane_scene, tmp_path):
     ply, cam = plane_scene
-    scene = FrozenScene(ply, cam, "torch")
-    rows = []
-    for i in range(3):
-        path = tmp_path / f"{i:06d}.png"
-        write_image(path, blurry_frame(scene, np.eye(3), np.zeros(3), np.radians(2.0 + i), samples=6).numpy())
-        q = rotmat_to_quat(so3_exp(np.radians([0.2, -0.3, 0.1 * i])))
-        rows.append({"index": i, "name": path.name, "status": "registered", "qw": q[0], "qx": q[1], "qy": q[2], "qz": q[3], "tx": 0.01, "ty": 0.0, "tz": 0.0, "undistorted_path": str(path)})
+    rows = registered_frames(FrozenScene(ply, cam, "torch"), tmp_path, [(2.0 + i, [0.2, -0.3, 0.1 * i]) for i in range(3)], samples=6)
     poses = pd.DataFrame(rows)
     cams = pd.DataFrame([{"width": W, "height": H, "fx": F_PX, "fy": F_PX, "cx": W / 2, "cy": H / 2}])
     s = settings(iterations=6)
