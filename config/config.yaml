@@ -223,6 +223,7 @@ blur_stats:
   kernel_size: 41
   kernel_lambda: 1000.0
   downscale: 1
+  num_threads: 2
 
 # Pose-error benchmark on GS-Blur-style synthetic blur (rule pose_benchmark).
 pose_benchmark:

@@ -216,3 +216,4 @@ blur_stats:
   kernel_size: 101
   kernel_lambda: 1000.0
   downscale: 2
+  num_threads: 16

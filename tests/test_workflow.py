@@ -218,12 +218,14 @@ def test_three_frame_shards_give_the_same_dataset_as_one(built, tmp_path):
     for table in ("poses_initial", "poses_refined", "scores"):
         one, three = (pd.read_parquet(w / f"results/scenes/demo/{table}.parquet") for w in (built, work))
         assert one["index"].tolist() == three["index"].tolist()
-    # registration and BPR are per frame: the same poses whatever the sharding (up to CPU float rounding,
-    # which differs between processes in the last bits and which BPR's iterations carry on to ~1e-5)
-    one, three = (pd.read_parquet(w / "results/scenes/demo/poses_refined.parquet") for w in (built, work))
+    # registration and BPR are per frame: the same poses whatever the sharding, in whichever process a
+    # frame lands (gsrealblur.tensors: a first-call race in MKL's vector math once made one frame 4e-3 off)
     pose_cols = ["qw", "qx", "qy", "qz", "tx", "ty", "tz"]
-    assert (one.status == three.status).all()
-    np.testing.assert_allclose(one[pose_cols].to_numpy(float), three[pose_cols].to_numpy(float), atol=2e-4, equal_nan=True)
+    for table in ("poses_initial", "poses_refined"):
+        one, three = (pd.read_parquet(w / f"results/scenes/demo/{table}.parquet") for w in (built, work))
+        assert (one.status == three.status).all(), table
+        np.testing.assert_allclose(one[pose_cols].to_numpy(float), three[pose_cols].to_numpy(float), atol=2e-4, equal_nan=True,
+                                   err_msg=f"{table}; loss traces: {one.get('loss_trace', pd.Series()).tolist()} vs {three.get('loss_trace', pd.Series()).tolist()}")
     assert_same_dataset(built, work)
 
 

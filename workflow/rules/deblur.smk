@@ -84,6 +84,7 @@ rule blur_stats:
         "results/logs/blur_stats/blur_stats.log",
     benchmark:
         "results/benchmarks/blur_stats/blur_stats.tsv"
+    threads: config["blur_stats"]["num_threads"]
     resources:
         mem_mb=4000,
         runtime=60,

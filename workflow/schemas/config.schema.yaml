@@ -275,6 +275,7 @@ properties:
       kernel_size: {type: integer, minimum: 3}
       kernel_lambda: {type: number, minimum: 0}
       downscale: {type: integer, minimum: 1}
+      num_threads: {type: integer, minimum: 1}
   pose_benchmark:
     type: object
     additionalProperties: false

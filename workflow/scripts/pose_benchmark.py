@@ -10,9 +10,9 @@ from gsrealblur.sfm.model import CAMERAS_SCHEMA, SHARP_POSES_SCHEMA
 from gsrealblur.sfm.register import RegisterSettings
 
 with script_logging(snakemake.log[0], f"pose_benchmark scene '{snakemake.params.scene}'"):
-    import torch
+    from gsrealblur.tensors import set_torch_threads
 
-    torch.set_num_threads(snakemake.threads)
+    set_torch_threads(snakemake.threads)
     sharp = read_table(snakemake.input.sharp_poses, SHARP_POSES_SCHEMA)
     work = Path(snakemake.params.work)
     bench = run_pose_benchmark(

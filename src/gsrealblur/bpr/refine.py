@@ -41,6 +41,7 @@ from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path, read
 from ..splat.gaussians import activated
 from ..splat.ply import load_ply
 from ..splat.rasterize import rasterize
+from ..tensors import set_torch_threads
 from .kernel import centroid, estimate_kernel, geometric_centre, kernel_stats
 
 log = logging.getLogger(__name__)
@@ -288,7 +289,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
     ``progress_path``: refined rows are saved there after every frame (with a digest of the inputs and
     settings); a killed run that is started again skips the frames already done and gives the same table.
     ``render_hook(index, objective)`` may wrap a frame's objective (a test hook to poison renders)."""
-    torch.set_num_threads(settings.num_threads)
+    set_torch_threads(settings.num_threads)
     progress_path = Path(progress_path) if progress_path is not None else None
     digest = _progress_digest(poses_initial, ply, gate, scene_scale, settings) if progress_path is not None else ""
     previous = _load_progress(progress_path, digest)

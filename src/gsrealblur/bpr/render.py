@@ -13,6 +13,7 @@ import torch
 
 from ..geometry import quat_to_rotmat
 from ..io import RENDERS_SCHEMA, atomic_dir, read_image, write_image, write_table  # noqa: F401 (schema re-exported)
+from ..tensors import set_torch_threads
 from .refine import Camera, FrozenScene, _viewmat
 
 log = logging.getLogger(__name__)
@@ -26,7 +27,7 @@ def anaglyph(blurry: np.ndarray, render: np.ndarray) -> np.ndarray:
 
 
 def render_scene(scene: str, refined: pd.DataFrame, poses_initial: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, out_dir: str | Path, table_path: str | Path, backend: str = "auto", num_threads: int = 2) -> pd.DataFrame:
-    torch.set_num_threads(num_threads)
+    set_torch_threads(num_threads)
     out_dir = Path(out_dir)
     cam = cameras.iloc[0]
     frozen = None

@@ -27,6 +27,7 @@ from ..deblur.metrics import psnr
 from ..geometry import camera_center, quat_to_rotmat
 from ..geometry.align import mean_spacing
 from ..io import SCORES_SCHEMA, read_image, write_table  # noqa: F401 (schema re-exported)
+from ..tensors import set_torch_threads
 from .quality import make_scorer
 
 log = logging.getLogger(__name__)
@@ -67,7 +68,7 @@ def lowfreq_psnr(render: np.ndarray, blurry: np.ndarray, factor: int = 4) -> flo
 
 
 def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_poses: pd.DataFrame, settings: ScoreSettings, out_path) -> pd.DataFrame:
-    torch.set_num_threads(settings.num_threads)
+    set_torch_threads(settings.num_threads)
     scorer = make_scorer(settings.scorer, settings.weights)
     train = sharp_poses[sharp_poses.registered & ~sharp_poses.held_out].sort_values("index")
     train_centres = camera_centres(train)

@@ -45,6 +45,7 @@ class BlurStatsSettings:
     kernel_size: int = 41  # at the analysed resolution (odd)
     kernel_lambda: float = 1e3
     downscale: int = 1  # area-downscale both images by this factor first (4K data)
+    num_threads: int = 2
 
     @classmethod
     def from_config(cls, cfg: dict) -> "BlurStatsSettings":

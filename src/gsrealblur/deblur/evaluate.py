@@ -21,6 +21,7 @@ import torch
 
 from ..curate.quality import import_pyiqa, make_scorer
 from ..io import read_image, write_image, write_table
+from ..tensors import set_torch_threads
 from .data import PairRecord, folder_pairs, manifest_pairs
 from .metrics import full_reference
 from .train import deblur_image, load_model, pick_device
@@ -113,7 +114,7 @@ class Lpips:
 
 def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str | Path, out_summary: str | Path, out_markdown: str | Path,
              outputs_dir: str | Path | None = None) -> pd.DataFrame:
-    torch.set_num_threads(settings.num_threads)
+    set_torch_threads(settings.num_threads)
     device = pick_device(settings.device)
     model = load_model(model_path, device)
     scorer = make_scorer(settings.noref_scorer, settings.noref_weights)

@@ -23,6 +23,7 @@ import pyarrow as pa
 import torch
 
 from ..io import atomic_path, read_image, write_table
+from ..tensors import set_torch_threads
 from .cutmix import PatchBank, paste, plain_cutmix_patch
 from .data import PairCache, PairRecord, augment, to_tensor
 from .metrics import full_reference
@@ -261,7 +262,7 @@ def _plot(log_table: pd.DataFrame, path: Path) -> None:
 
 def train_deblur(train_pairs: list[PairRecord], val_pairs: list[PairRecord], bank_dir: str | Path | None, settings: TrainDeblurSettings,
                  model_path: str | Path, log_path: str | Path, plot_path: str | Path, checkpoint: str | Path) -> dict:
-    torch.set_num_threads(settings.num_threads)
+    set_torch_threads(settings.num_threads)
     trainer = DeblurTrainer(train_pairs, val_pairs, bank_dir, settings)
     log.info("NAFNet width %d, %s/%d/%s blocks: %.2f M parameters, %d training pairs, %d validation images, device %s, cutmix %s (bank: %s)",
              settings.model.width, settings.model.enc_blocks, settings.model.middle_blocks, settings.model.dec_blocks,

@@ -23,6 +23,7 @@ import torch
 from ..capture.frames import unreadable_frames
 from ..config import settings_from_config
 from ..io import atomic_dir, write_table
+from ..tensors import set_torch_threads
 from .checks import DEFAULT_MIN_REGISTERED_SHARE, RegistrationError, check_registered_share  # noqa: F401 (RegistrationError re-exported)
 from .model import NAN_POSE, POSES_INITIAL_SCHEMA, pose_of
 from .reconstruct import SfMSettings, extract_sift
@@ -202,6 +203,7 @@ def estimate_scene_poses(
     shard holds only part of the scene; the shards' merge checks the whole)."""
     if settings.mode != "register":
         raise NotImplementedError(f"estimate_pose.mode {settings.mode!r} is not available yet; use 'register'")
+    set_torch_threads(settings.num_threads)
     sfm_dir, undistorted_dir = Path(sfm_dir), Path(undistorted_dir)
     rec = pycolmap.Reconstruction(str(sfm_dir / "sparse"))
     (cam_id, camera), = rec.cameras.items()

@@ -26,6 +26,7 @@ import torch
 
 from ..config import settings_from_config
 from ..io import atomic_path, read_image, write_image, write_table
+from ..tensors import set_torch_threads
 from .gaussians import PARAM_NAMES, activated, init_from_points
 from .losses import photometric_loss, psnr, ssim
 from .ply import save_ply
@@ -319,7 +320,7 @@ def train_scene(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, out_
     """Train, evaluate and gate one scene. Writes scene.ply, holdout.parquet, gate.json, train_log.parquet,
     training.png and holdout.png into ``out_dir``; returns the gate record. A failed gate is a result, not
     an error: later stages skip the scene and the report says why."""
-    torch.set_num_threads(settings.num_threads)
+    set_torch_threads(settings.num_threads)
     out_dir, checkpoint = Path(out_dir), Path(checkpoint)
     data = load_scene(sfm_dir, sharp_poses, scene)
     log.info("scene %s: %d training / %d held-out views at %dx%d, %d SfM points, scene scale %.3f", scene, len(data.train), len(data.holdout), data.width, data.height, len(data.points), data.scene_scale)
