@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-# torch's unary ops backed by MKL's vector math (ATen/cpu/vml.h), in float32 and float64
+# torch's float unary ops that may call MKL's vector math (ATen/cpu/vml.h); warmed up in float32 and float64
 _VECTOR_MATH = ("exp", "expm1", "log", "log1p", "log2", "log10", "sqrt", "rsqrt", "sin", "cos", "tan", "tanh",
                 "asin", "acos", "atan", "erf", "erfc", "erfinv", "lgamma", "trunc", "sigmoid", "reciprocal")
 
