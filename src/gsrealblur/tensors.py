@@ -11,8 +11,8 @@ level in a few pixels, and BPR's Adam steps and best-iterate choice made that a 
 two builds of the same scene.
 
 :func:`warm_up_vector_math` calls each of those functions once on a few elements (torch runs them on
-one thread); importing this module does it, and :func:`set_torch_threads`, the one place stages set
-their thread count, does it again before raising the thread count.
+one thread); :func:`set_torch_threads`, the one place stages set their thread count, does it before
+raising the thread count, so every stage starts its torch work with MKL already initialised.
 """
 
 from __future__ import annotations
@@ -36,6 +36,3 @@ def set_torch_threads(n: int) -> None:
     """``torch.set_num_threads(n)`` once MKL's vector math is initialised (see the module notes)."""
     warm_up_vector_math()
     torch.set_num_threads(n)
-
-
-warm_up_vector_math()
