@@ -101,8 +101,10 @@ train_3dgs:
   checkpoint_every: 250
   log_every: 50
   seed: 0
-  num_threads: 2
+  num_threads: 2              # the job's threads (Snakemake's threads:, at most --cores); changing it reruns nothing
+  device: auto                # auto = CUDA when torch sees one, else the CPU | cpu | cuda
   backend: auto               # gsplat on CUDA when installed, else the project's torch rasterizer
+  pin_frames: true            # page-locked uint8 frames on the host when the device is CUDA
 
 # Blur-aware pose refinement of the blurry frames in the frozen 3DGS model (rule refine_bpr).
 refine_bpr:
@@ -125,12 +127,14 @@ refine_bpr:
   divergence_factor: 3.0
   seed: 0
   num_threads: 2
+  device: auto
   backend: auto
 
 # Sharp counterparts at the refined poses (rule render).
 render:
   backend: auto
   num_threads: 2
+  device: auto
 
 # Image quality and reliability indicators of every pair (rule score).
 score:
@@ -140,6 +144,7 @@ score:
   kernel_size: 31               # blur-kernel window for the blur magnitude / orientation (px)
   kernel_lambda: 1000.0
   num_threads: 2
+  device: auto                  # where the blur-kernel estimate runs
 
 # Keep or reject every pair (rule filter); a null threshold turns that gate off.
 # Manual decisions: config/reviews/<scene>.tsv (written by `snakemake review --config scene=NAME`).
@@ -201,8 +206,10 @@ train_deblur:
   checkpoint_every: 250
   log_every: 100
   seed: 0
-  num_threads: 2
+  num_threads: 2                # the job's threads (split over the processes)
   device: auto
+  processes: 1                  # DDP training processes (one GPU each); batch_size must be a multiple
+  cache: memory                 # decoded training pairs (uint8): memory | disk (memory-mapped .npy in results/deblur/pair_cache)
 
 # Deblurring benchmarks (rule evaluate): {name, dataset[, split]} or {name, blurry[, sharp]}; protocol realblur | plain.
 evaluate:
@@ -224,6 +231,7 @@ blur_stats:
   kernel_lambda: 1000.0
   downscale: 1
   num_threads: 2
+  device: auto
 
 # Pose-error benchmark on GS-Blur-style synthetic blur (rule pose_benchmark).
 pose_benchmark:
@@ -234,3 +242,4 @@ pose_benchmark:
   rotation_range: 0.0094248     # 0.003 pi rad per axis
   noise: 0.0
   seed: 0
+  device: auto

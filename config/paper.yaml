@@ -95,7 +95,9 @@ train_3dgs:
   log_every: 500
   seed: 0
   num_threads: 16
+  device: auto
   backend: auto
+  pin_frames: true
 
 refine_bpr:
   alpha: 0.1
@@ -117,11 +119,13 @@ refine_bpr:
   divergence_factor: 3.0
   seed: 0
   num_threads: 16
+  device: auto
   backend: auto
 
 render:
   backend: auto
   num_threads: 16
+  device: auto
 
 pose_benchmark:
   views: 50
@@ -131,6 +135,7 @@ pose_benchmark:
   rotation_range: 0.0094248
   noise: 0.0
   seed: 0
+  device: auto
 
 score:
   scorer: musiq
@@ -139,6 +144,7 @@ score:
   kernel_size: 101
   kernel_lambda: 1000.0
   num_threads: 16
+  device: auto
 
 filter:
   scene_gate: true
@@ -194,6 +200,8 @@ train_deblur:
   seed: 0
   num_threads: 16
   device: auto
+  processes: 1                   # DDP processes, one GPU each (e.g. 4 with batch_size 8: 2 crops per GPU)
+  cache: disk                    # decoded pairs as memory-mapped uint8 .npy (results/deblur/pair_cache)
 
 evaluate:
   benchmarks:
@@ -217,3 +225,4 @@ blur_stats:
   kernel_lambda: 1000.0
   downscale: 2
   num_threads: 16
+  device: auto

@@ -4,7 +4,7 @@ channels:
   - conda-forge
   - nodefaults
 dependencies:
-  - python=3.11
+  - python>=3.11,<3.13
   - pip
   - pip:
       # CPU wheel pinned: a bare `torch` pulls a multi-GB CUDA build.

@@ -35,6 +35,9 @@ SMALL_DEMO = {
     "blur_samples": 24, "blur_min_px": 3.0, "blur_max_px": 10.0, "sharp_supersample": 2,
 }
 
+# Config sections whose num_threads feeds a rule's threads: (torch and COLMAP stages).
+THREADED_SECTIONS = ("reconstruct", "estimate_pose", "train_3dgs", "refine_bpr", "render", "score", "train_deblur", "evaluate", "blur_stats")
+
 # Settings that keep a whole workflow build of SMALL_DEMO to about a minute (the stages still run for real).
 FAST_WORKFLOW = {
     "train_3dgs.max_steps": 30, "train_3dgs.eval_every": 30, "train_3dgs.checkpoint_every": 10, "train_3dgs.gate_psnr": 10.0,
@@ -45,6 +48,8 @@ FAST_WORKFLOW = {
     "filter.patches.size": 64, "filter.patches.stride": 64,
     "train_deblur.iterations": 6, "train_deblur.batch_size": 2, "train_deblur.crop_size": 32, "train_deblur.val_every": 3,
     "train_deblur.checkpoint_every": 2, "train_deblur.log_every": 2, "train_deblur.val_images": 1,
+    # more threads than --cores 2: Snakemake grants 2 and the jobs must use what it granted (test_workflow)
+    **{f"{section}.num_threads": 16 for section in THREADED_SECTIONS},
 }
 
 

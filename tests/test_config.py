@@ -31,6 +31,10 @@ def test_shipped_configs_are_valid(name):
         (lambda c: c["demo"].update(width=321), r"key 'demo.width': 321 is not a multiple of 2"),
         (lambda c: c["extract"].update(downscale=0.5), r"key 'extract.downscale': 0.5 is less than the minimum of 1"),
         (lambda c: c.pop("demo"), r"'demo' is a required property"),
+        (lambda c: c["render"].update(device="cpu", backend="gsplat"), r"key 'render.backend' is gsplat, which runs on CUDA only, but 'render.device' is cpu"),
+        (lambda c: (c["refine_bpr"].update(backend="gsplat"), c["pose_benchmark"].update(device="cpu")),
+         r"key 'refine_bpr.backend' is gsplat.*'pose_benchmark.device' is cpu"),
+        (lambda c: c["train_3dgs"].update(device="tpu"), r"key 'train_3dgs.device': 'tpu' is not one of \['auto', 'cpu', 'cuda'\]"),
     ],
 )
 def test_config_errors_name_the_key_and_file(edit, message):

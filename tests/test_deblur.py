@@ -17,6 +17,15 @@ from gsrealblur.io import write_image
 TINY = NAFNetConfig(width=8, enc_blocks=[1, 1], middle_blocks=1, dec_blocks=[1, 1])
 
 
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """These models are tiny: one thread is as fast, and two on busy cores spin (seconds per step, not ms)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def test_nafnet_is_the_identity_at_initialisation_and_keeps_odd_sizes():
     torch.manual_seed(0)
     model = NAFNet(TINY)
@@ -176,3 +185,33 @@ def test_blur_stats_recovers_a_known_motion_blur(tmp_path):
     # a 9-px horizontal box: std 2.58 px -> 2-sigma extent ~10 px; orientation 0 (or 180)
     assert 8 < st["magnitude_px"] < 12 and st["minor_px"] < 3
     assert min(st["orientation_deg"], 180 - st["orientation_deg"]) < 5
+
+
+def test_train_evaluate_and_blur_stats_take_snakemakes_threads_and_record_their_device(tmp_path, monkeypatch):
+    import pandas as pd
+
+    from gsrealblur.deblur import blur_stats as blur_stats_module, evaluate as evaluate_module, train as train_module
+    from gsrealblur.deblur.blur_stats import blur_stats
+    from gsrealblur.deblur.evaluate import EvaluateSettings, evaluate
+    from gsrealblur.deblur.train import train_deblur
+
+    for cls in (TrainDeblurSettings, EvaluateSettings, BlurStatsSettings):
+        with pytest.raises(KeyError, match="num_threads"):  # threads reach a stage through its rule's threads:, not its settings
+            cls.from_config({"num_threads": 2})
+    threads = []
+    for module in (train_module, evaluate_module, blur_stats_module):
+        monkeypatch.setattr(module, "set_torch_threads", threads.append)
+    pairs = make_pairs(tmp_path, n=1)
+    s = TrainDeblurSettings(model=TINY, iterations=2, batch_size=2, crop_size=32, val_every=0, checkpoint_every=0, log_every=1, device="cpu")
+    info = train_deblur(pairs, pairs, None, s, tmp_path / "nafnet.pt", tmp_path / "log.parquet", tmp_path / "plot.png", tmp_path / "ckpt.pt",
+                        num_threads=3)
+    assert info["device"] == "cpu" and info["processes"] == 1
+    bench = EvaluateSettings(benchmarks=[{"name": "tiny", "blurry": str(tmp_path / "blurry"), "sharp": str(tmp_path / "sharp"), "protocol": "plain"}],
+                             noref_scorer="piqe", save_outputs=False, device="cpu")
+    evaluate(tmp_path / "nafnet.pt", bench, tmp_path / "metrics.parquet", tmp_path / "summary.parquet", tmp_path / "summary.md", num_threads=3)
+    assert (pd.read_parquet(tmp_path / "summary.parquet").device == "cpu").all()
+    assert "Device: cpu." in (tmp_path / "summary.md").read_text()
+    table = blur_stats({"tiny": pairs}, BlurStatsSettings(kernel_size=21, device="cpu"), tmp_path / "stats.parquet", tmp_path / "stats.png",
+                       tmp_path / "stats.md", num_threads=3)
+    assert (table.device == "cpu").all() and "Kernels estimated on cpu." in (tmp_path / "stats.md").read_text()
+    assert threads == [3, 3, 3]  # the one entry point, with the job's count

@@ -33,3 +33,14 @@ def test_every_job_declares_threads_memory_runtime_and_gpu_under_the_slurm_profi
         else:
             assert "gpu" not in res and res["slurm_partition"] == "cpu", rule
     assert GPU_RULES | {"extract", "reconstruct", "estimate_pose", "score", "filter", "pack", "dynamic_bank", "blur_stats"} <= seen
+
+
+def test_paper_config_under_two_cores_plans_no_job_with_more_than_two_threads(tmp_path):
+    """paper.yaml asks 16 threads per stage; with --cores 2 every job gets at most 2 (its scripts use them)."""
+    work = make_workdir(tmp_path)
+    out = run_snakemake(work, "-n", "--configfile", "config/paper.yaml").stdout
+    threads = [int(n) for n in re.findall(r"^\s+threads: (\d+)", out, flags=re.M)]
+    assert len(threads) > 10 and max(threads) == 2
+    mem = {rule: int(m) for rule, m in re.findall(r"^rule (\w+):\n(?:.*\n)*?\s+resources: .*?mem_mb=(\d+)", out, flags=re.M)}
+    # before any frame exists, train_3dgs is sized for paper.yaml's bound: 300 sharp 4K frames as uint8 (7.4 GB) and more
+    assert mem["train_3dgs"] >= 300 * 3840 * 2160 * 3 / 2**20

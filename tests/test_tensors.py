@@ -24,3 +24,38 @@ def test_the_warm_up_ops_are_real_torch_ops_with_finite_results():
     x = torch.linspace(0.1, 0.9, 64, dtype=torch.float64)
     for name in tensors._VECTOR_MATH:
         assert torch.isfinite(getattr(torch, name)(x)).all(), name
+
+
+# ---------------------------------------------------------------------------------------------- devices
+def test_auto_device_and_backend_on_this_machine():
+    device = tensors.pick_device("auto", "x.device")
+    assert device.type == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert tensors.pick_device("cpu", "x.device") == torch.device("cpu")
+    assert tensors.pick_backend("auto", torch.device("cpu"), "x.backend") == "torch"
+    assert tensors.pick_backend("torch", torch.device("cpu"), "x.backend") == "torch"
+    assert tensors.describe_device(torch.device("cpu")) == "cpu"
+
+
+def test_device_and_backend_errors_name_the_key():
+    import pytest
+
+    with pytest.raises(tensors.DeviceError, match=r"train_3dgs.device must be one of auto, cpu, cuda, not 'gpu'"):
+        tensors.pick_device("gpu", "train_3dgs.device")
+    with pytest.raises(tensors.DeviceError, match=r"refine_bpr.backend is 'gsplat', which runs on CUDA only.*device is cpu"):
+        tensors.pick_backend("gsplat", torch.device("cpu"), "refine_bpr.backend")
+    with pytest.raises(tensors.DeviceError, match=r"render.backend must be one of auto, torch, gsplat"):
+        tensors.pick_backend("opengl", torch.device("cpu"), "render.backend")
+    if not torch.cuda.is_available():
+        with pytest.raises(tensors.DeviceError, match=r"score.device is 'cuda' but torch sees no CUDA device.*set score.device: auto or cpu"):
+            tensors.pick_device("cuda", "score.device")
+
+
+def test_a_gsplat_backend_without_gsplat_names_the_extra(monkeypatch):
+    import pytest
+
+    monkeypatch.setattr(tensors, "gsplat_importable", lambda: False)
+    with pytest.raises(tensors.DeviceError, match=r"train_3dgs.backend is 'gsplat' but gsplat does not import.*\[cuda\]"):
+        tensors.pick_backend("gsplat", torch.device("cuda"), "train_3dgs.backend")
+    assert tensors.pick_backend("auto", torch.device("cuda"), "train_3dgs.backend") == "torch"  # the fallback
+    monkeypatch.setattr(tensors, "gsplat_importable", lambda: True)
+    assert tensors.pick_backend("auto", torch.device("cuda"), "train_3dgs.backend") == "gsplat"

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import edit_config, kill_build_when, make_workdir, planned_jobs, run_snakemake, write_sheet
+from conftest import THREADED_SECTIONS, edit_config, kill_build_when, make_workdir, planned_jobs, run_snakemake, write_sheet
 
 pytestmark = pytest.mark.slow
 
@@ -63,7 +63,15 @@ def test_demo_build_outputs(built):
     # (a 30-step 3DGS renders too poorly for its synthetic frames to register reliably: only the table's form is checked here;
     # the benchmark's numbers come from the demo build)
     bench = pd.read_parquet(built / "results/scenes/demo/pose_benchmark/errors.parquet")
-    assert list(bench.columns) == ["scene", "view", "variant", "reference", "rotation_error_deg", "translation_error", "translation_error_spacing", "blur_px"]
+    assert list(bench.columns) == ["scene", "view", "variant", "reference", "rotation_error_deg", "translation_error", "translation_error_spacing", "blur_px",
+                                   "device", "backend"]
+    # every torch stage records where it ran (this machine: the CPU and the project's rasterizer)
+    done = refined[refined.status != "skipped"]
+    assert len(done) and (done.device == "cpu").all() and (done.backend == "torch").all()
+    assert (renders.device == "cpu").all() and (renders.backend == "torch").all()
+    assert (pd.read_parquet(built / "results/scenes/demo/scores.parquet").device == "cpu").all()
+    assert (gate["device"], gate["backend"]) == ("cpu", "torch")
+    assert bench.empty or (bench.device == "cpu").all()
     assert (built / "results/scenes/demo/pose_benchmark/summary.md").read_text().startswith("# Pose benchmark: demo")
     assert "refined" in (built / "results/scenes/demo/bpr_accuracy.md").read_text()
     # curated and packed: one manifest row per blurry frame, every one with its verdict
@@ -133,6 +141,26 @@ def test_adding_a_scene_runs_only_its_jobs_and_the_dataset_rules(built):
     finally:
         sheet.write_text(original)
     assert planned_jobs(built) == {}
+
+
+def test_jobs_use_the_threads_snakemake_granted_and_a_thread_change_reruns_nothing(built):
+    """FAST_WORKFLOW asks 16 threads of every torch/COLMAP stage; under --cores 2 Snakemake grants 2, and
+    each job's log says how many torch / COLMAP threads it started."""
+    import re
+
+    logs = {p: p.read_text() for p in (built / "results/logs").rglob("*.log")}
+    used = {p.relative_to(built / "results/logs").parts[0]: [int(n) for n in re.findall(r"(?:torch|COLMAP) threads: (\d+)", text)] for p, text in logs.items()}
+    torch_rules = {"estimate_pose", "train_3dgs", "refine_bpr", "render", "score", "pose_benchmark", "train_deblur", "evaluate", "blur_stats", "reconstruct"}
+    assert torch_rules <= {rule for rule, counts in used.items() if counts}, sorted(used)
+    assert max(n for counts in used.values() for n in counts) == 2
+    config = built / "config" / "config.yaml"
+    original = config.read_text()
+    try:
+        for section in THREADED_SECTIONS:
+            edit_config(built, f"{section}.num_threads", 1)
+        assert planned_jobs(built) == {}
+    finally:
+        config.write_text(original)
 
 
 def test_dry_run_and_rulegraph(tmp_path):

@@ -69,6 +69,30 @@ def validate_config(config: dict, schema_path: str | Path, config_files: list[st
     from snakemake.utils import validate
 
     validate(config, str(schema_path), set_default=True)
+    problems = cross_checks(config)
+    if problems:
+        raise ConfigError(f"invalid configuration ({', '.join(config_files) or 'config'}):\n  " + "\n  ".join(problems))
+
+
+# (section whose device runs it, section whose backend it uses): the stages that rasterize
+_RASTER_STAGES = (("train_3dgs", "train_3dgs"), ("refine_bpr", "refine_bpr"), ("render", "render"), ("pose_benchmark", "refine_bpr"))
+
+
+def cross_checks(config: dict) -> list[str]:
+    """Combinations of keys that can only fail late (in a job, after the stages before it ran): one line each."""
+    problems = []
+    for dev_key, backend_key in _RASTER_STAGES:
+        device = config.get(dev_key, {}).get("device", "auto")
+        backend = config.get(backend_key, {}).get("backend", "auto")
+        if backend == "gsplat" and device == "cpu":
+            problems.append(f"key '{backend_key}.backend' is gsplat, which runs on CUDA only, but '{dev_key}.device' is cpu; "
+                            "set the backend to auto or torch, or the device to auto or cuda")
+    deblur = config.get("train_deblur", {})
+    processes, batch = int(deblur.get("processes", 1)), int(deblur.get("batch_size", 8))
+    if processes > 1 and batch % processes:
+        problems.append(f"key 'train_deblur.batch_size' ({batch}) must be a multiple of 'train_deblur.processes' ({processes}): "
+                        "every process takes an equal slice of each global batch")
+    return problems
 
 
 def load_scene_sheet(path: str | Path, schema_path: str | Path, workdir: str | Path = ".") -> pd.DataFrame:

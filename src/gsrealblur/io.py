@@ -109,6 +109,8 @@ POSES_REFINED_SCHEMA = pa.schema(
         pa.field("kernel_magnitude_px", pa.float64()),
         pa.field("kernel_orientation_deg", pa.float64()),
         pa.field("loss_trace", pa.list_(pa.float64())),
+        pa.field("device", pa.string()),  # where BPR ran: cpu, cuda:0 (card name); empty when skipped
+        pa.field("backend", pa.string()),  # rasterizer: torch | gsplat; empty when skipped
     ]
 )
 
@@ -125,6 +127,8 @@ RENDERS_SCHEMA = pa.schema(
         pa.field("alpha_path", pa.string()),  # coverage, 8-bit PNG
         pa.field("inspect_path", pa.string()),  # anaglyph
         pa.field("coverage", pa.float64()),  # share of pixels with alpha > 0.5
+        pa.field("device", pa.string()),  # where the render ran
+        pa.field("backend", pa.string()),  # rasterizer: torch | gsplat
     ]
 )
 
@@ -143,6 +147,7 @@ SCORES_SCHEMA = pa.schema(
         pa.field("blur_magnitude_px", pa.float64()),
         pa.field("blur_minor_px", pa.float64()),
         pa.field("blur_orientation_deg", pa.float64()),
+        pa.field("device", pa.string()),  # where the kernel estimate ran
     ]
 )
 
@@ -209,12 +214,24 @@ def write_image(path: str | Path, image: np.ndarray) -> None:
         raise OSError(f"{path}: could not write image")
 
 
-def read_image(path: str | Path) -> np.ndarray:
-    """Read an image file as float32 sRGB RGB (H, W, 3) in [0, 1]; honours EXIF orientation."""
+def read_image_uint8(path: str | Path) -> np.ndarray:
+    """Read an image file as uint8 sRGB RGB (H, W, 3); honours EXIF orientation. 1 byte per channel:
+    what a stage keeps on the host for many frames (see :func:`uint8_to_float`)."""
     data = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if data is None:
         raise OSError(f"{path}: not a readable image (corrupt or unsupported format)")
-    return cv2.cvtColor(data, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
+    return cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image file as float32 sRGB RGB (H, W, 3) in [0, 1]; honours EXIF orientation."""
+    return read_image_uint8(path).astype(np.float32) / 255.0
+
+
+def uint8_to_float(image: "torch.Tensor") -> "torch.Tensor":
+    """uint8 tensor -> float32 in [0, 1] on the tensor's device, bit-identical to :func:`read_image`
+    (IEEE float32 division by 255, as numpy's)."""
+    return image.float() / 255
 
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:

@@ -17,7 +17,11 @@ raising the thread count, so every stage starts its torch work with MKL already 
 
 from __future__ import annotations
 
+import logging
+
 import torch
+
+log = logging.getLogger(__name__)
 
 # torch's float unary ops that may call MKL's vector math (ATen/cpu/vml.h); warmed up in float32 and float64
 _VECTOR_MATH = ("exp", "expm1", "log", "log1p", "log2", "log10", "sqrt", "rsqrt", "sin", "cos", "tan", "tanh",
@@ -36,3 +40,66 @@ def set_torch_threads(n: int) -> None:
     """``torch.set_num_threads(n)`` once MKL's vector math is initialised (see the module notes)."""
     warm_up_vector_math()
     torch.set_num_threads(n)
+    log.info("torch threads: %d", n)  # the job's granted threads (tests read this line from job logs)
+
+
+DEVICE_CHOICES = ("auto", "cpu", "cuda")
+
+
+class DeviceError(RuntimeError):
+    """A stage's ``device`` or ``backend`` setting cannot be honoured on this machine; names the key."""
+
+
+def pick_device(name: str, key: str) -> torch.device:
+    """The torch device of a stage from its ``device`` setting (config key ``key``, e.g. ``train_3dgs.device``).
+
+    ``auto``: CUDA when ``torch.cuda.is_available()``, else the CPU; ``cuda``: CUDA, or a :class:`DeviceError`
+    naming the key when this machine (or this torch build) has none; ``cpu``: the CPU. ``cuda:1`` etc. are
+    accepted as given."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise DeviceError(f"{key} is {name!r} but torch sees no CUDA device here (torch {torch.__version__}, "
+                              f"CUDA build: {torch.version.cuda or 'no'}); set {key}: auto or cpu, or run on a GPU node")
+        return torch.device(name)
+    if name == "cpu":
+        return torch.device("cpu")
+    raise DeviceError(f"{key} must be one of auto, cpu, cuda, not {name!r}")
+
+
+def gsplat_importable() -> bool:
+    """True when the ``gsplat`` package (the ``cuda`` extra) imports."""
+    try:
+        import gsplat  # noqa: F401
+    except Exception:
+        return False
+    return True
+
+
+def pick_backend(name: str, device: torch.device, key: str) -> str:
+    """The rasterizer backend of a stage (config key ``key``) for tensors on ``device``.
+
+    ``auto``: gsplat on CUDA when it imports, else the project's torch rasterizer (on the CPU always);
+    ``torch``: the project's rasterizer on any device; ``gsplat``: gsplat, which needs CUDA tensors and the
+    package: a :class:`DeviceError` naming the key otherwise."""
+    if name == "auto":
+        return "gsplat" if device.type == "cuda" and gsplat_importable() else "torch"
+    if name == "torch":
+        return "torch"
+    if name == "gsplat":
+        if device.type != "cuda":
+            raise DeviceError(f"{key} is 'gsplat', which runs on CUDA only, but the stage's device is {device}; "
+                              "set the backend to auto or torch, or the device to cuda")
+        if not gsplat_importable():
+            raise DeviceError(f"{key} is 'gsplat' but gsplat does not import here; pip install -e '.[cuda]' or set it to auto")
+        return "gsplat"
+    raise DeviceError(f"{key} must be one of auto, torch, gsplat, not {name!r}")
+
+
+def describe_device(device: torch.device) -> str:
+    """``cpu`` or ``cuda:0 (NVIDIA H100 80GB HBM3)``: what a stage logs and records."""
+    if device.type == "cuda":
+        index = device.index if device.index is not None else torch.cuda.current_device()
+        return f"cuda:{index} ({torch.cuda.get_device_name(index)})"
+    return str(device)

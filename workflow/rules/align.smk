@@ -14,7 +14,7 @@ rule refine_bpr:
     params:
         scene="{scene}",
         shard="{shard}",
-        settings=stable(config["refine_bpr"]),
+        settings=stage_settings("refine_bpr"),
         progress="results/scenes/{scene}/shards/{shard}/poses_refined.progress.parquet",  # per-frame resume after a kill
     log:
         "results/logs/refine_bpr/{scene}/{shard}.log",
@@ -22,7 +22,7 @@ rule refine_bpr:
         "results/benchmarks/refine_bpr/{scene}/{shard}.tsv"
     threads: config["refine_bpr"]["num_threads"]
     resources:
-        mem_mb=8000,
+        mem_mb=frame_stage_mem_mb("refine_bpr"),
         runtime=240,
         gpu=1,
     script:
@@ -41,14 +41,14 @@ rule render:
         table="results/scenes/{scene}/shards/{shard}/renders.parquet",
     params:
         scene="{scene}",
-        settings=stable(config["render"]),
+        settings=stage_settings("render"),
     log:
         "results/logs/render/{scene}/{shard}.log",
     benchmark:
         "results/benchmarks/render/{scene}/{shard}.tsv"
     threads: config["render"]["num_threads"]
     resources:
-        mem_mb=8000,
+        mem_mb=frame_stage_mem_mb("render"),
         runtime=60,
         gpu=1,
     script:
@@ -68,9 +68,9 @@ rule pose_benchmark:
         markdown="results/scenes/{scene}/pose_benchmark/summary.md",
     params:
         scene="{scene}",
-        settings=stable(config["pose_benchmark"]),
-        bpr=stable(config["refine_bpr"]),
-        register=stable(config["estimate_pose"]),
+        settings=stage_settings("pose_benchmark"),
+        bpr=stage_settings("refine_bpr"),
+        register=stage_settings("estimate_pose"),
         work="results/scenes/{scene}/pose_benchmark/work",
     log:
         "results/logs/pose_benchmark/{scene}.log",
@@ -78,7 +78,7 @@ rule pose_benchmark:
         "results/benchmarks/pose_benchmark/{scene}.tsv"
     threads: config["refine_bpr"]["num_threads"]
     resources:
-        mem_mb=8000,
+        mem_mb=frame_stage_mem_mb("pose_benchmark"),
         runtime=240,
         gpu=1,
     script:

@@ -1,6 +1,9 @@
 # Start-up checks and helpers shared by all rules. Nothing here reads config inside a job:
 # every setting a rule uses reaches its script through `params:`.
 import json
+import os
+
+from gsrealblur import memory
 
 from gsrealblur.capture.demo import scene_seed
 from gsrealblur.config import DEMO_PATH, ConfigError, load_scene_sheet, validate_config
@@ -25,6 +28,80 @@ wildcard_constraints:
 def stable(value):
     """Params in canonical form (sorted keys), so reruns trigger only on real changes."""
     return json.loads(json.dumps(value, sort_keys=True))
+
+
+def stage_settings(section):
+    """A stage's config section as its ``settings`` param, without ``num_threads``: thread counts reach a
+    job through ``threads:`` and its script reads ``snakemake.threads`` (the threads Snakemake granted, at
+    most ``--cores``), so changing one reruns nothing."""
+    return stable({k: v for k, v in config[section].items() if k != "num_threads"})
+
+
+def _scene_table(scene, name):
+    """A scene's table when an earlier job wrote it (resources are evaluated when a job is about to run), else None."""
+    import pandas as pd
+
+    path = f"results/scenes/{scene}/{name}.parquet"
+    return pd.read_parquet(path) if os.path.exists(path) else None
+
+
+def scene_frame_size(scene):
+    """(width, height) of the scene's undistorted frames when reconstructed, else a bound: the demo's size
+    for a demo scene, a 4K capture after extract.downscale otherwise (a dry run before extraction)."""
+    cams = _scene_table(scene, "cameras")
+    if cams is not None and len(cams):
+        return int(cams.width.iloc[0]), int(cams.height.iloc[0])
+    width, height = (config["demo"]["width"], config["demo"]["height"]) if demo_ground_truth(scene) else (3840, 2160)
+    scale = float(config["extract"].get("downscale", 1.0))
+    return int(width / scale), int(height / scale)
+
+
+def sharp_frame_bound(scene):
+    """At most this many sharp frames reach 3DGS (before extraction: extract.sharp.max_frames, else the
+    demo's video length for a demo scene, else 300 as paper.yaml)."""
+    cap = config["extract"]["sharp"].get("max_frames")
+    if cap:
+        return int(cap)
+    return int(config["demo"]["sharp_frames"]) if demo_ground_truth(scene) else 300
+
+
+def train_3dgs_mem_mb(wildcards, attempt):
+    """Host memory of train_3dgs from the registered sharp frames and their size (gsrealblur.memory);
+    more on a retry after running out."""
+    poses = _scene_table(wildcards.scene, "sharp_poses")
+    frames = int(poses.registered.sum()) if poses is not None else sharp_frame_bound(wildcards.scene)
+    s = config["train_3dgs"]
+    mb = memory.train_3dgs_mem_mb(frames, *scene_frame_size(wildcards.scene), int(s["densify"]["max_gaussians"]), s.get("device", "auto"))
+    return mb * attempt
+
+
+def frame_stage_mem_mb(section, with_gaussians=True):
+    """Resource function: host memory of a per-frame stage (one frame at a time and, for the stages that
+    render, the frozen Gaussians: at most train_3dgs.densify.max_gaussians)."""
+    def mem_mb(wildcards, attempt):
+        gaussians = int(config["train_3dgs"]["densify"]["max_gaussians"]) if with_gaussians else 0
+        return memory.frame_stage_mem_mb(*scene_frame_size(wildcards.scene), gaussians, config[section].get("device", "auto")) * attempt
+    return mem_mb
+
+
+def train_deblur_mem_mb(wildcards, attempt):
+    """Host memory of train_deblur from the packed train split (kept pairs x their size; before packing, a
+    bound of 200 pairs per scene at the scenes' frame size), x processes for the in-memory cache."""
+    import pandas as pd
+
+    s = config["train_deblur"]
+    path = "results/dataset/manifest.parquet"
+    if os.path.exists(path):
+        m = pd.read_parquet(path, columns=["kind", "kept", "split", "image_width", "image_height"])
+        train = m[(m.kind == "pair") & m.kept & (m.split == "train")]
+        pairs = len(train)
+        width, height = (int(train.image_width.max()), int(train.image_height.max())) if pairs else (1, 1)
+    else:
+        pairs = 200 * len(SCENES)
+        width, height = max(scene_frame_size(sc) for sc in SCENES)
+    per_process = memory.train_deblur_mem_mb(pairs, width, height, s.get("cache", "memory"))
+    copies = int(s.get("processes", 1)) if s.get("cache", "memory") == "memory" else 1
+    return (per_process * copies + (copies - 1) * memory.BASE_MB) * attempt
 
 
 def scene_input(scene, role):

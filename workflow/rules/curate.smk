@@ -18,14 +18,14 @@ rule score:
         scores="results/scenes/{scene}/shards/{shard}/scores.parquet",
     params:
         scene="{scene}",
-        settings=stable(config["score"]),
+        settings=stage_settings("score"),
     log:
         "results/logs/score/{scene}/{shard}.log",
     benchmark:
         "results/benchmarks/score/{scene}/{shard}.tsv"
     threads: config["score"]["num_threads"]
     resources:
-        mem_mb=4000,
+        mem_mb=frame_stage_mem_mb("score", with_gaussians=False),
         runtime=60,
     script:
         "../scripts/score.py"

@@ -1,6 +1,12 @@
 # The deblurring model: CutMix-Dynamic bank, NAFNet training, evaluation, blur statistics.
 
 
+def deblur_gpus():
+    """GPUs of train_deblur: one per process (train_deblur.processes), none on a CPU-only config."""
+    section = config["train_deblur"]
+    return 0 if section.get("device", "auto") == "cpu" else section.get("processes", 1)
+
+
 rule dynamic_bank:
     """Detect dynamic objects (9 COCO classes) in the blurry frames of paired data; bank aligned patch pairs."""
     input:
@@ -8,7 +14,7 @@ rule dynamic_bank:
     output:
         bank=directory("results/deblur/bank"),
     params:
-        settings=stable(config["dynamic_bank"]),
+        settings=stage_settings("dynamic_bank"),
     log:
         "results/logs/dynamic_bank/dynamic_bank.log",
     benchmark:
@@ -21,7 +27,8 @@ rule dynamic_bank:
 
 
 rule train_deblur:
-    """NAFNet on the dataset's train split (AdamW, cosine schedule, crops, flips, rot90, CutMix-Dynamic)."""
+    """NAFNet on the dataset's train split (AdamW, cosine schedule, crops, flips, rot90, CutMix-Dynamic);
+    DDP over train_deblur.processes ranks, one GPU each."""
     input:
         dataset="results/dataset",
         bank="results/deblur/bank",
@@ -30,17 +37,18 @@ rule train_deblur:
         log_table="results/deblur/train_log.parquet",
         plot=report("results/deblur/training.png", caption="../report/deblur_training.rst", category="Deblurring"),
     params:
-        settings=stable(config["train_deblur"]),
+        settings=stage_settings("train_deblur"),
         checkpoint="results/deblur/nafnet_checkpoint.pt",
+        cache_dir="results/deblur/pair_cache",  # cache: disk (decoded uint8 pairs, rebuilt when stale; not an output)
     log:
         "results/logs/train_deblur/train_deblur.log",
     benchmark:
         "results/benchmarks/train_deblur/train_deblur.tsv"
     threads: config["train_deblur"]["num_threads"]
     resources:
-        mem_mb=16000,
+        mem_mb=train_deblur_mem_mb,
         runtime=1440,
-        gpu=1,
+        gpu=deblur_gpus(),
     script:
         "../scripts/train_deblur.py"
 
@@ -56,7 +64,7 @@ rule evaluate:
         markdown=report("results/evaluate/summary.md", caption="../report/evaluate.rst", category="Deblurring"),
         outputs=directory("results/evaluate/outputs"),
     params:
-        settings=stable(config["evaluate"]),
+        settings=stage_settings("evaluate"),
     log:
         "results/logs/evaluate/evaluate.log",
     benchmark:
@@ -79,7 +87,7 @@ rule blur_stats:
         plot=report("results/blur_stats/blur_distribution.png", caption="../report/blur_stats.rst", category="Deblurring"),
         markdown="results/blur_stats/blur_stats.md",
     params:
-        settings=stable(config["blur_stats"]),
+        settings=stage_settings("blur_stats"),
     log:
         "results/logs/blur_stats/blur_stats.log",
     benchmark:

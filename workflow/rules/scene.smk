@@ -11,7 +11,7 @@ rule reconstruct:
         poses="results/scenes/{scene}/sharp_poses.parquet",
     params:
         scene="{scene}",
-        settings=stable(config["reconstruct"]),
+        settings=stage_settings("reconstruct"),
     log:
         "results/logs/reconstruct/{scene}.log",
     benchmark:
@@ -35,7 +35,7 @@ rule estimate_pose:
     params:
         scene="{scene}",
         shard="{shard}",
-        settings=stable(config["estimate_pose"]),
+        settings=stage_settings("estimate_pose"),
     log:
         "results/logs/estimate_pose/{scene}/{shard}.log",
     benchmark:
@@ -86,7 +86,7 @@ rule train_3dgs:
         plot=report("results/scenes/{scene}/3dgs/training.png", caption="../report/training.rst", category="3DGS"),
     params:
         scene="{scene}",
-        settings=stable(config["train_3dgs"]),
+        settings=stage_settings("train_3dgs"),
         # not an output: survives a killed job so that the rerun resumes
         checkpoint="results/scenes/{scene}/3dgs_checkpoint.pt",
     log:
@@ -95,7 +95,7 @@ rule train_3dgs:
         "results/benchmarks/train_3dgs/{scene}.tsv"
     threads: config["train_3dgs"]["num_threads"]
     resources:
-        mem_mb=16000,
+        mem_mb=train_3dgs_mem_mb,
         runtime=720,
         gpu=1,
     script:

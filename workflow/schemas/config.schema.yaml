@@ -111,8 +111,10 @@ properties:
       checkpoint_every: {type: integer, minimum: 0}
       log_every: {type: integer, minimum: 1}
       seed: {type: integer, minimum: 0}
-      num_threads: {type: integer, minimum: 1}
-      backend: {enum: [auto, torch, gsplat]}
+      num_threads: {type: integer, minimum: 1, default: 2, description: "threads of the job (its threads:, capped by --cores); the script reads snakemake.threads, so changing it reruns nothing"}
+      device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
+      backend: {enum: [auto, torch, gsplat], default: auto, description: "rasterizer; auto = gsplat on CUDA when it imports, else the project's torch rasterizer"}
+      pin_frames: {type: boolean, default: true, description: "page-lock the uint8 training frames on the host when the device is CUDA"}
   refine_bpr:
     type: object
     additionalProperties: false
@@ -135,14 +137,16 @@ properties:
       min_coverage: {type: number, minimum: 0, maximum: 1}
       divergence_factor: {type: number, exclusiveMinimum: 1}
       seed: {type: integer, minimum: 0}
-      num_threads: {type: integer, minimum: 1}
-      backend: {enum: [auto, torch, gsplat]}
+      num_threads: {type: integer, minimum: 1, default: 2, description: "threads of the job (its threads:, capped by --cores); the script reads snakemake.threads, so changing it reruns nothing"}
+      device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
+      backend: {enum: [auto, torch, gsplat], default: auto, description: "rasterizer; auto = gsplat on CUDA when it imports, else the project's torch rasterizer"}
   render:
     type: object
     additionalProperties: false
     properties:
-      backend: {enum: [auto, torch, gsplat]}
-      num_threads: {type: integer, minimum: 1}
+      backend: {enum: [auto, torch, gsplat], default: auto, description: "rasterizer; auto = gsplat on CUDA when it imports, else the project's torch rasterizer"}
+      num_threads: {type: integer, minimum: 1, default: 2, description: "threads of the job (its threads:, capped by --cores); the script reads snakemake.threads, so changing it reruns nothing"}
+      device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
   scene:
     description: the scene the review page opens (snakemake review --config scene=NAME)
     type: string
@@ -156,7 +160,8 @@ properties:
       hole_alpha: {type: number, minimum: 0, maximum: 1}
       kernel_size: {type: integer, minimum: 3}
       kernel_lambda: {type: number, minimum: 0}
-      num_threads: {type: integer, minimum: 1}
+      num_threads: {type: integer, minimum: 1, default: 2, description: "threads of the job (its threads:, capped by --cores); the script reads snakemake.threads, so changing it reruns nothing"}
+      device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
   filter:
     type: object
     additionalProperties: false
@@ -231,8 +236,21 @@ properties:
       checkpoint_every: {type: integer, minimum: 0}
       log_every: {type: integer, minimum: 1}
       seed: {type: integer, minimum: 0}
-      num_threads: {type: integer, minimum: 1}
+      num_threads: {type: integer, minimum: 1, description: "the job's threads (rule threads:), split over the processes"}
       device: {enum: [auto, cpu, cuda]}
+      processes:
+        type: integer
+        minimum: 1
+        default: 1
+        description: >-
+          training processes (DDP via torchrun; one GPU each on CUDA, gloo on the CPU); the job asks for this many GPUs;
+          batch_size must be a multiple (each process trains on its slice of the global batch)
+      cache:
+        enum: [memory, disk]
+        default: memory
+        description: >-
+          where the decoded training pairs (uint8) live: memory, or disk (one .npy per image under
+          results/deblur/pair_cache, read through memory maps; host memory need not hold the train split)
   evaluate:
     type: object
     additionalProperties: false
@@ -256,7 +274,7 @@ properties:
       noref_weights: {type: [string, "null"]}
       lpips_weights: {type: [string, "null"]}
       save_outputs: {type: boolean}
-      num_threads: {type: integer, minimum: 1}
+      num_threads: {type: integer, minimum: 1, description: "the job's threads (rule threads:)"}
       device: {enum: [auto, cpu, cuda]}
   blur_stats:
     type: object
@@ -275,7 +293,8 @@ properties:
       kernel_size: {type: integer, minimum: 3}
       kernel_lambda: {type: number, minimum: 0}
       downscale: {type: integer, minimum: 1}
-      num_threads: {type: integer, minimum: 1}
+      num_threads: {type: integer, minimum: 1, description: "the job's threads (rule threads:)"}
+      device: {enum: [auto, cpu, cuda], description: where the blur kernels are estimated}
   pose_benchmark:
     type: object
     additionalProperties: false
@@ -289,6 +308,7 @@ properties:
       initial_offset_spacing: {type: number, minimum: 0}
       initial_offset_deg: {type: number, minimum: 0}
       seed: {type: integer, minimum: 0}
+      device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
 $defs:
   pair_folders:
     type: object

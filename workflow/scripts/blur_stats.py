@@ -2,12 +2,10 @@
 from gsrealblur.deblur.blur_stats import BlurStatsSettings, blur_stats
 from gsrealblur.deblur.data import folder_pairs, manifest_pairs
 from gsrealblur.logs import script_logging
-from gsrealblur.tensors import set_torch_threads
 
 with script_logging(snakemake.log[0], "blur_stats"):
-    set_torch_threads(snakemake.threads)  # the rule's threads, not every core of the node
     s = BlurStatsSettings.from_config(snakemake.params.settings)
     sets = {"gs-realblur": manifest_pairs(snakemake.input.dataset, "train") + manifest_pairs(snakemake.input.dataset, "test")}
     for extra in s.datasets or []:
         sets[extra["name"]] = folder_pairs(extra["blurry"], extra["sharp"])
-    blur_stats(sets, s, snakemake.output.table, snakemake.output.plot, snakemake.output.markdown)
+    blur_stats(sets, s, snakemake.output.table, snakemake.output.plot, snakemake.output.markdown, num_threads=snakemake.threads)

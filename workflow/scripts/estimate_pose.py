@@ -15,4 +15,5 @@ with script_logging(snakemake.log[0], f"estimate_pose scene '{snakemake.params.s
         snakemake.output.undistorted,
         RegisterSettings.from_config(snakemake.params.settings),
         check_share=False,  # the scene-level share is checked when merge_shards joins the shards
+        num_threads=snakemake.threads,
     )

@@ -10,4 +10,5 @@ with script_logging(snakemake.log[0], "evaluate"):
         snakemake.output.summary,
         snakemake.output.markdown,
         snakemake.output.outputs,
+        num_threads=snakemake.threads,
     )

@@ -18,10 +18,11 @@ with script_logging(snakemake.log[0], f"pose_benchmark scene '{snakemake.params.
     bench = run_pose_benchmark(
         snakemake.params.scene, snakemake.input.sfm, sharp, read_table(snakemake.input.cameras, CAMERAS_SCHEMA), snakemake.input.ply,
         BPRSettings.from_config(snakemake.params.bpr), RegisterSettings.from_config(snakemake.params.register),
-        BenchmarkSettings.from_config(snakemake.params.settings), work, scene_scale_from_poses(sharp),
+        BenchmarkSettings.from_config(snakemake.params.settings), work, scene_scale_from_poses(sharp), num_threads=snakemake.threads,
     )
     write_table(bench, snakemake.output.table, BENCH_SCHEMA)
     summary = summary_table(bench)
     summary.to_parquet(snakemake.output.summary, index=False)
-    Path(snakemake.output.markdown).write_text(summary_markdown(snakemake.params.scene, summary))
+    ran_on = f"{bench.device.iloc[0]}, rasterizer {bench.backend.iloc[0]}" if len(bench) else ""
+    Path(snakemake.output.markdown).write_text(summary_markdown(snakemake.params.scene, summary, ran_on))
     shutil.rmtree(work, ignore_errors=True)

@@ -11,4 +11,5 @@ with script_logging(snakemake.log[0], f"reconstruct scene '{snakemake.params.sce
         snakemake.output.cameras,
         snakemake.output.poses,
         SfMSettings.from_config(snakemake.params.settings),
+        num_threads=snakemake.threads,
     )

@@ -20,4 +20,5 @@ with script_logging(snakemake.log[0], f"refine_bpr scene '{snakemake.params.scen
         BPRSettings.from_config(snakemake.params.settings),
         snakemake.output.poses,
         progress_path=snakemake.params.progress,
+        num_threads=snakemake.threads,
     )

@@ -15,5 +15,6 @@ with script_logging(snakemake.log[0], f"render scene '{snakemake.params.scene}' 
         snakemake.output.renders,
         snakemake.output.table,
         backend=snakemake.params.settings["backend"],
-        num_threads=snakemake.params.settings["num_threads"],
+        device=snakemake.params.settings["device"],
+        num_threads=snakemake.threads,
     )

@@ -14,4 +14,5 @@ with script_logging(snakemake.log[0], f"score scene '{snakemake.params.scene}' s
         read_table(snakemake.input.sharp_poses, SHARP_POSES_SCHEMA),
         ScoreSettings.from_config(snakemake.params.settings),
         snakemake.output.scores,
+        num_threads=snakemake.threads,
     )

@@ -14,4 +14,5 @@ with script_logging(snakemake.log[0], f"train_3dgs scene '{snakemake.params.scen
         Path(snakemake.output.ply).parent,
         snakemake.params.checkpoint,
         TrainSettings.from_config(snakemake.params.settings),
+        num_threads=snakemake.threads,
     )

@@ -1,4 +1,4 @@
-"""Rule train_deblur: NAFNet on the packed dataset."""
+"""Rule train_deblur: NAFNet on the packed dataset (on train_deblur.processes ranks when > 1)."""
 from gsrealblur.deblur.data import manifest_pairs
 from gsrealblur.deblur.train import TrainDeblurSettings, train_deblur
 from gsrealblur.logs import script_logging
@@ -13,4 +13,6 @@ with script_logging(snakemake.log[0], "train_deblur"):
         snakemake.output.log_table,
         snakemake.output.plot,
         snakemake.params.checkpoint,
+        num_threads=snakemake.threads,
+        cache_dir=snakemake.params.cache_dir,
     )

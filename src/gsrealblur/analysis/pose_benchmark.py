@@ -7,7 +7,8 @@ spacing of consecutive sharp cameras (in-plane x, y ~ U(-1, 1), z ~ U(-0.1, 0.1)
 Ground truth: the path's midpoint pose (t = 0.5), and also the mean pose over the path (what the kernel
 centroid measures). The frames are localised like real blurry frames (2D-3D registration into the fixed
 model) and refined four ways: none, appearance only, centroid only, both. Errors are in the SfM frame:
-rotation (deg), translation in scene units and in mean camera spacings.
+rotation (deg), translation in scene units and in mean camera spacings. Renders and refinement run on
+``device`` (auto = CUDA when available) with the rasterizer ``refine_bpr.backend`` resolves to there.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from ..bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, _view
 from ..geometry import camera_center, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
 from ..io import linear_to_srgb, read_image, srgb_to_linear, write_image
 from ..sfm.register import ObservationBank, RegisterSettings, register_frames
+from ..tensors import describe_device, pick_backend, pick_device
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +49,8 @@ BENCH_SCHEMA = pa.schema(
         pa.field("translation_error", pa.float64()),
         pa.field("translation_error_spacing", pa.float64()),
         pa.field("blur_px", pa.float64()),
+        pa.field("device", pa.string()),  # where renders and refinement ran
+        pa.field("backend", pa.string()),  # rasterizer: torch | gsplat
     ]
 )
 
@@ -66,6 +70,7 @@ class BenchmarkSettings:
     initial_offset_spacing: float = 0.0  # camera-centre offset, x mean camera spacing
     initial_offset_deg: float = 0.0  # rotation offset
     seed: int = 0
+    device: str = "auto"  # auto | cpu | cuda
 
     @classmethod
     def from_config(cls, cfg: dict) -> "BenchmarkSettings":
@@ -107,13 +112,19 @@ def _errors(rot, t, ref, spacing) -> tuple[float, float, float]:
 
 
 def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, bpr: BPRSettings,
-                       register: RegisterSettings, settings: BenchmarkSettings, work_dir: str | Path, scene_scale: float) -> pd.DataFrame:
+                       register: RegisterSettings, settings: BenchmarkSettings, work_dir: str | Path, scene_scale: float, num_threads: int = 2) -> pd.DataFrame:
+    """Synthesise, register and refine the benchmark frames (see the module notes); ``num_threads``: COLMAP's
+    threads for the registration (torch's are set by the caller)."""
     work_dir = Path(work_dir)
     (work_dir / "frames").mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(settings.seed)
     cam = cameras.iloc[0]
     camera = Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy))
-    frozen = FrozenScene(ply, camera, bpr.backend)
+    device = pick_device(settings.device, "pose_benchmark.device")
+    backend = pick_backend(bpr.backend, device, "refine_bpr.backend")
+    where = describe_device(device)
+    log.info("scene %s: pose benchmark on %s, rasterizer %s, %d torch threads", scene, where, backend, torch.get_num_threads())
+    frozen = FrozenScene(ply, camera, backend, device)
     ok = sharp_poses[sharp_poses.registered].sort_values("index")
     rots = quat_to_rotmat(ok[["qw", "qx", "qy", "qz"]].to_numpy())
     ts = ok[["tx", "ty", "tz"]].to_numpy()
@@ -133,7 +144,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
             with torch.no_grad():
                 for r, t in poses:
                     img, _ = frozen.render(_viewmat(torch.from_numpy(r).float(), torch.from_numpy(t).float()))
-                    acc += torch.from_numpy(srgb_to_linear(img.numpy()).astype(np.float32))
+                    acc += torch.from_numpy(srgb_to_linear(img.cpu().numpy()).astype(np.float32))
             lin = (acc / len(poses)).numpy()
             if settings.noise > 0:
                 lin = lin + rng.normal(0, settings.noise, lin.shape)
@@ -146,7 +157,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
     rec = pycolmap.Reconstruction(str(Path(sfm_dir) / "undistorted" / "sparse"))
     (_, pin_cam), = rec.cameras.items()
     bank = ObservationBank.build(pycolmap.Reconstruction(str(Path(sfm_dir) / "sparse")), Path(sfm_dir) / "database.db")
-    reg = register_frames(work_dir / "frames", names, rec, bank, pin_cam, register, work_dir)
+    reg = register_frames(work_dir / "frames", names, rec, bank, pin_cam, register, work_dir, num_threads)
     rows = []
     for res in reg:
         name = res["name"]
@@ -159,7 +170,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
             u, v = rng.normal(size=3), rng.normal(size=3)
             off = np.concatenate([np.deg2rad(settings.initial_offset_deg) * u / np.linalg.norm(u), settings.initial_offset_spacing * spacing * v / np.linalg.norm(v)])
             rot_i, t_i = offset_pose(rot_i, t_i, off)
-        blurry = torch.from_numpy(read_image(work_dir / "frames" / name))
+        blurry = torch.from_numpy(read_image(work_dir / "frames" / name)).to(device)
         for variant, switch in VARIANTS.items():
             if switch is None:
                 rot, t = rot_i, t_i
@@ -168,11 +179,11 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
                 obj = FrameObjective(frozen, blurry, torch.from_numpy(rot_i).float(), torch.from_numpy(t_i).float(), s)
                 out = refine_frame(obj, s, scene_scale)
                 r, tt = obj.pose(out["omega"], out["dt"])
-                rot, t = r.detach().double().numpy(), tt.detach().double().numpy()
+                rot, t = r.detach().cpu().double().numpy(), tt.detach().cpu().double().numpy()
             for ref in ("midpoint", "mean"):
                 er, et, es = _errors(rot, t, tr[ref], spacing)
                 rows.append({"scene": scene, "view": name, "variant": variant, "reference": ref, "rotation_error_deg": er, "translation_error": et,
-                             "translation_error_spacing": es, "blur_px": tr["blur_px"]})
+                             "translation_error_spacing": es, "blur_px": tr["blur_px"], "device": where, "backend": backend})
         log.info("benchmark frame %s: done", name)
     return pd.DataFrame(rows, columns=BENCH_SCHEMA.names)
 
@@ -195,8 +206,11 @@ def summary_table(bench: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def summary_markdown(scene: str, summary: pd.DataFrame) -> str:
+def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "") -> str:
+    """The summary as Markdown; ``ran_on`` (e.g. "cpu, rasterizer torch") is stated under the title."""
     lines = [f"# Pose benchmark: {scene}", "", "Errors of the localised synthetic blurry frames (GS-Blur-style paths) after each refinement variant.", ""]
+    if ran_on:
+        lines += [f"Ran on {ran_on}.", ""]
     for ref in summary.reference.unique():
         lines += [f"## Against the path's {ref} pose", "", "| refinement | frames | translation mean (spacings) | translation median | rotation mean (deg) | rotation median |", "|---|---|---|---|---|---|"]
         for _, r in summary[summary.reference == ref].iterrows():

@@ -82,7 +82,7 @@ def kernel_stats(kernel: torch.Tensor) -> dict[str, float]:
     """Magnitude (spread) and dominant orientation of a kernel: 2-sigma extent of its principal axes (px),
     orientation of the major axis in degrees [0, 180) (x right, y down), centroid offset (px)."""
     h, w = kernel.shape
-    k = kernel.detach().double()
+    k = kernel.detach().double().cpu()
     c = centroid(k)
     ys, xs = torch.meshgrid(torch.arange(h, dtype=k.dtype), torch.arange(w, dtype=k.dtype), indexing="ij")
     dx, dy = xs - c[0], ys - c[1]

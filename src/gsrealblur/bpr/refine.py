@@ -16,6 +16,10 @@ the optimum moves (measured: 2.3 px off on a synthetic plane with a sharp target
 full-resolution rendering); ``appearance_render_scale: 0.25`` keeps that option for speed. Adam with an exponential learning-rate decay; the best pose seen is kept;
 NaN/Inf or a loss that grows past ``divergence_factor`` x the initial one stops the frame and flags it;
 frames whose render covers less than ``min_coverage`` of the image are flagged and not refined.
+
+Device: the frozen Gaussians, the blurry frame (read as uint8, made float on the device), the pose
+parameters and every render live on ``device`` (auto = CUDA when available); the rasterizer is gsplat on
+CUDA when it imports, else the project's (``backend``). The refined table records both per frame.
 """
 
 from __future__ import annotations
@@ -37,11 +41,11 @@ import torch.nn.functional as F
 from ..config import settings_from_config
 from ..geometry import quat_to_rotmat, rotation_error_deg, rotmat_to_quat
 from ..geometry.lie import so3_exp_torch
-from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path, read_image, write_table  # noqa: F401 (schema re-exported)
+from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path, read_image_uint8, uint8_to_float, write_table  # noqa: F401 (schema re-exported)
 from ..splat.gaussians import activated
 from ..splat.ply import load_ply
 from ..splat.rasterize import rasterize
-from ..tensors import set_torch_threads
+from ..tensors import describe_device, pick_backend, pick_device, set_torch_threads
 from .kernel import centroid, estimate_kernel, geometric_centre, kernel_stats
 
 log = logging.getLogger(__name__)
@@ -73,8 +77,8 @@ class BPRSettings:
     min_coverage: float = 0.9
     divergence_factor: float = 3.0
     seed: int = 0
-    num_threads: int = 2
-    backend: str = "auto"
+    device: str = "auto"  # auto | cpu | cuda
+    backend: str = "auto"  # auto | torch | gsplat
 
     @classmethod
     def from_config(cls, cfg: dict) -> "BPRSettings":
@@ -90,8 +94,8 @@ class Camera:
     cx: float
     cy: float
 
-    def K(self, scale: float = 1.0) -> torch.Tensor:
-        return torch.tensor([[self.fx * scale, 0, self.cx * scale], [0, self.fy * scale, self.cy * scale], [0, 0, 1.0]], dtype=torch.float32)
+    def K(self, scale: float = 1.0, device: torch.device | str = "cpu") -> torch.Tensor:
+        return torch.tensor([[self.fx * scale, 0, self.cx * scale], [0, self.fy * scale, self.cy * scale], [0, 0, 1.0]], dtype=torch.float32, device=device)
 
     def size(self, scale: float = 1.0) -> tuple[int, int]:
         return max(1, int(round(self.width * scale))), max(1, int(round(self.height * scale)))
@@ -106,12 +110,15 @@ def area_downsample(img: torch.Tensor, factor: int) -> torch.Tensor:
 
 
 class FrozenScene:
-    """Trained Gaussians (no gradients) and the PINHOLE camera they were trained with."""
+    """Trained Gaussians (no gradients) on ``device`` and the PINHOLE camera they were trained with.
 
-    def __init__(self, ply: str | Path, camera: Camera, backend: str = "auto"):
+    ``backend`` is the rasterizer actually used (``torch`` or ``gsplat``: see ``tensors.pick_backend``)."""
+
+    def __init__(self, ply: str | Path, camera: Camera, backend: str = "torch", device: torch.device | str = "cpu"):
         raw = load_ply(ply)
         self.sh_degree = int(round((raw["shN"].shape[1] + 1) ** 0.5)) - 1
-        self.params = {k: v for k, v in activated(raw).items()}
+        self.device = torch.device(device)
+        self.params = {k: v.to(self.device) for k, v in activated(raw).items()}
         self.camera = camera
         self.backend = backend
 
@@ -125,7 +132,7 @@ class FrozenScene:
         mw, mh = margin * self.camera.width, margin * self.camera.height
         keep = (z > 0.01) & (u > -mw) & (u < self.camera.width + mw) & (v > -mh) & (v < self.camera.height + mh)
         sub = object.__new__(FrozenScene)
-        sub.sh_degree, sub.camera, sub.backend = self.sh_degree, self.camera, self.backend
+        sub.sh_degree, sub.camera, sub.backend, sub.device = self.sh_degree, self.camera, self.backend, self.device
         sub.params = {k: val[keep] for k, val in self.params.items()}
         return sub
 
@@ -136,21 +143,23 @@ class FrozenScene:
         onto the scaled grid's edges, which is exactly the grid of an s = 1/n area downsampling."""
         w, h = size if size is not None else self.camera.size(scale)
         p = self.params
-        K = self.camera.K(scale)
-        colors, alphas, _ = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], viewmat[None], K[None], w, h,
+        K = self.camera.K(scale, self.device)
+        colors, alphas, _ = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], viewmat[None].to(self.device), K[None], w, h,
                                       sh_degree=self.sh_degree, backend=self.backend)
         return colors[0].clamp(0, 1), alphas[0, ..., 0]
 
 
 def _viewmat(rot: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     top = torch.cat([rot, t[:, None]], dim=1)
-    return torch.cat([top, torch.tensor([[0.0, 0, 0, 1]], dtype=rot.dtype)], dim=0)
+    return torch.cat([top, torch.tensor([[0.0, 0, 0, 1]], dtype=rot.dtype, device=rot.device)], dim=0)
 
 
 class FrameObjective:
     """The BPR loss of one blurry frame as a function of (omega, dT)."""
 
     def __init__(self, scene: FrozenScene, blurry: torch.Tensor, rot0: torch.Tensor, t0: torch.Tensor, s: BPRSettings):
+        self.device = scene.device
+        rot0, t0, blurry = rot0.to(self.device), t0.to(self.device), blurry.to(self.device)
         self.s, self.rot0, self.t0 = s, rot0, t0
         self.scene = scene.visible_from(_viewmat(rot0, t0))  # the pose moves little: render only what it sees
         # Each term compares the blurry frame area-downsampled by an integer factor n (cropped to a multiple
@@ -210,18 +219,20 @@ class FrameObjective:
 def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) -> dict:
     """Optimise one frame; returns the best pose and its diagnostics."""
     g = torch.Generator().manual_seed(s.seed)
-    omega = (torch.randn(3, generator=g) * 1e-6).requires_grad_()  # not exactly zero (see NOTES: NaNs)
-    dt = torch.zeros(3, requires_grad=True)
+    device = getattr(objective, "device", torch.device("cpu"))  # a wrapped objective (test hook) runs on the CPU
+    omega = (torch.randn(3, generator=g) * 1e-6).to(device).requires_grad_()  # not exactly zero (see NOTES: NaNs); same draw on every device
+    dt = torch.zeros(3, device=device, requires_grad=True)
+    zero = torch.zeros(3, device=device)
     opt = torch.optim.Adam([{"params": [omega], "lr": s.lr_rotation}, {"params": [dt], "lr": s.lr_translation * scene_scale}], eps=1e-15)
     gamma = s.lr_final_factor ** (1.0 / max(1, s.iterations))
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
     flags: list[str] = []
     trace: list[float] = []
     with torch.no_grad():
-        first = objective(torch.zeros(3), torch.zeros(3))
+        first = objective(zero, zero)
     init_loss = float(first["loss"])
     result = {"loss_initial": init_loss, "coverage": first["coverage"], "centroid_initial": float(first.get("centroid", float("nan")))}
-    best = (init_loss, torch.zeros(3), torch.zeros(3), first)
+    best = (init_loss, zero, zero, first)
     if first["coverage"] < s.min_coverage:
         flags.append("low_coverage")
         return {**result, "omega": best[1], "dt": best[2], "loss_final": init_loss, "centroid_final": result["centroid_initial"], "flags": flags, "iterations": 0, "trace": trace, "kernel": first.get("kernel")}
@@ -283,13 +294,17 @@ def _save_progress(path: Path, rows: list[dict], digest: str) -> None:
 
 
 def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, gate: dict, scene_scale: float, settings: BPRSettings,
-                 out_path: str | Path, render_hook=None, progress_path: str | Path | None = None) -> pd.DataFrame:
+                 out_path: str | Path, render_hook=None, progress_path: str | Path | None = None, num_threads: int = 1) -> pd.DataFrame:
     """Refine every registered blurry frame; write poses_refined.parquet (every frame, with status/flags).
 
     ``progress_path``: refined rows are saved there after every frame (with a digest of the inputs and
     settings); a killed run that is started again skips the frames already done and gives the same table.
-    ``render_hook(index, objective)`` may wrap a frame's objective (a test hook to poison renders)."""
-    set_torch_threads(settings.num_threads)
+    ``render_hook(index, objective)`` may wrap a frame's objective (a test hook to poison renders).
+    ``num_threads``: torch's CPU threads (the job's granted threads)."""
+    set_torch_threads(num_threads)
+    device = pick_device(settings.device, "refine_bpr.device")
+    backend = pick_backend(settings.backend, device, "refine_bpr.backend")
+    log.info("scene %s: BPR on %s, rasterizer %s, %d torch threads", scene, describe_device(device), backend, torch.get_num_threads())
     progress_path = Path(progress_path) if progress_path is not None else None
     digest = _progress_digest(poses_initial, ply, gate, scene_scale, settings) if progress_path is not None else ""
     previous = _load_progress(progress_path, digest)
@@ -297,7 +312,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
         log.info("scene %s: resuming BPR, %d frames already refined (%s)", scene, len(previous), progress_path)
     cam = cameras.iloc[0]
     camera = Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy))
-    frozen = FrozenScene(ply, camera, settings.backend) if gate.get("passed") else None
+    frozen = FrozenScene(ply, camera, backend, device) if gate.get("passed") else None
     rows = []
     t_scene = time.perf_counter()
     todo = poses_initial.sort_values("index")
@@ -309,7 +324,8 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
         row = {"scene": scene, "index": int(fr["index"]), "name": fr["name"], **{f"{k}_init": v for k, v in zip(POSE_COLUMNS, [*q0, *t0])},
                "delta_rotation_deg": float("nan"), "delta_translation": float("nan"), "loss_initial": float("nan"), "loss_final": float("nan"),
                "centroid_offset_initial_px": float("nan"), "centroid_offset_final_px": float("nan"), "coverage": float("nan"), "iterations": 0,
-               "seconds": 0.0, "kernel_magnitude_px": float("nan"), "kernel_orientation_deg": float("nan"), "loss_trace": []}
+               "seconds": 0.0, "kernel_magnitude_px": float("nan"), "kernel_orientation_deg": float("nan"), "loss_trace": [],
+               "device": "", "backend": ""}
         if fr.status != "registered":
             rows.append({**row, "status": "skipped", "flags": "not_registered", **NAN_POSE})
             continue
@@ -321,14 +337,14 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
             done += 1
             continue
         t_frame = time.perf_counter()
-        blurry = torch.from_numpy(read_image(fr.undistorted_path))
+        blurry = uint8_to_float(torch.from_numpy(read_image_uint8(fr.undistorted_path)).to(device))
         rot0 = torch.from_numpy(quat_to_rotmat(q0)).float()
         objective = FrameObjective(frozen, blurry, rot0, torch.from_numpy(t0).float(), settings)
         if render_hook is not None:
             objective = render_hook(int(fr["index"]), objective)
         res = refine_frame(objective, settings, scene_scale)
         rot, t = objective.pose(res["omega"], res["dt"])
-        rot, t = rot.detach().double().numpy(), t.detach().double().numpy()
+        rot, t = rot.detach().cpu().double().numpy(), t.detach().cpu().double().numpy()
         stats = kernel_stats(res["kernel"]) if res.get("kernel") is not None else {}
         q = rotmat_to_quat(rot)
         flags = res["flags"]
@@ -337,7 +353,8 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
                    loss_initial=res["loss_initial"], loss_final=res["loss_final"], centroid_offset_initial_px=res["centroid_initial"],
                    centroid_offset_final_px=res["centroid_final"], coverage=res["coverage"], iterations=res["iterations"],
                    seconds=time.perf_counter() - t_frame, kernel_magnitude_px=stats.get("magnitude_px", float("nan")),
-                   kernel_orientation_deg=stats.get("orientation_deg", float("nan")), loss_trace=res["trace"])
+                   kernel_orientation_deg=stats.get("orientation_deg", float("nan")), loss_trace=res["trace"],
+                   device=describe_device(device), backend=backend)
         rows.append(row)
         done += 1
         if progress_path is not None:

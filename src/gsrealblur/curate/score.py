@@ -8,7 +8,8 @@ Indicators (all per pair):
 - ``lowfreq_psnr``: PSNR (dB) between the x4 area-downsampled render and blurry frame (low frequencies
   agree when the pose and the exposure match; blur barely changes them);
 - ``blur_magnitude_px`` / ``blur_minor_px`` / ``blur_orientation_deg``: the kernel estimated between the
-  full-resolution render and the blurry frame (gsrealblur.bpr.kernel).
+  full-resolution render and the blurry frame (gsrealblur.bpr.kernel), on ``device`` (auto = CUDA when
+  available; recorded per pair).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from ..deblur.metrics import psnr
 from ..geometry import camera_center, quat_to_rotmat
 from ..geometry.align import mean_spacing
 from ..io import SCORES_SCHEMA, read_image, write_table  # noqa: F401 (schema re-exported)
-from ..tensors import set_torch_threads
+from ..tensors import describe_device, pick_device, set_torch_threads
 from .quality import make_scorer
 
 log = logging.getLogger(__name__)
@@ -43,7 +44,7 @@ class ScoreSettings:
     hole_alpha: float = 0.5
     kernel_size: int = 31
     kernel_lambda: float = 1e3
-    num_threads: int = 2
+    device: str = "auto"  # auto | cpu | cuda: where the kernel estimate runs
 
     @classmethod
     def from_config(cls, cfg: dict) -> "ScoreSettings":
@@ -67,8 +68,13 @@ def lowfreq_psnr(render: np.ndarray, blurry: np.ndarray, factor: int = 4) -> flo
     return psnr(area_downsample(to(blurry), factor).numpy(), area_downsample(to(render), factor).numpy())
 
 
-def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_poses: pd.DataFrame, settings: ScoreSettings, out_path) -> pd.DataFrame:
-    set_torch_threads(settings.num_threads)
+def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_poses: pd.DataFrame, settings: ScoreSettings, out_path,
+                num_threads: int = 2) -> pd.DataFrame:
+    """Score every pair of ``renders``; ``num_threads``: torch's CPU threads (the job's granted threads)."""
+    set_torch_threads(num_threads)
+    device = pick_device(settings.device, "score.device")
+    where = describe_device(device)
+    log.info("scene %s: scoring on %s, %d torch threads", scene, where, torch.get_num_threads())
     scorer = make_scorer(settings.scorer, settings.weights)
     train = sharp_poses[sharp_poses.registered & ~sharp_poses.held_out].sort_values("index")
     train_centres = camera_centres(train)
@@ -83,14 +89,14 @@ def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_
         alpha = alpha if alpha.ndim == 2 else alpha[..., 0]
         centre = pose_centre(r)
         dist = float(np.linalg.norm(train_centres - centre, axis=1).min() / spacing) if len(train_centres) and spacing > 0 else float("nan")
-        kernel = estimate_kernel(torch.from_numpy(render).permute(2, 0, 1).double(), torch.from_numpy(blurry).permute(2, 0, 1).double(),
+        kernel = estimate_kernel(torch.from_numpy(render).to(device).permute(2, 0, 1).double(), torch.from_numpy(blurry).to(device).permute(2, 0, 1).double(),
                                  size=settings.kernel_size, lam=settings.kernel_lambda)
         ks = kernel_stats(kernel)
         rows.append({
             "scene": scene, "index": int(pair.index), "name": pair.name, "quality": scorer.score(render), "quality_scorer": scorer.name,
             "hole_share": float((alpha < settings.hole_alpha).mean()), "camera_distance": dist,
             "centroid_offset_px": float(r["centroid_offset_final_px"]), "lowfreq_psnr": lowfreq_psnr(render, blurry),
-            "blur_magnitude_px": ks["magnitude_px"], "blur_minor_px": ks["minor_px"], "blur_orientation_deg": ks["orientation_deg"],
+            "blur_magnitude_px": ks["magnitude_px"], "blur_minor_px": ks["minor_px"], "blur_orientation_deg": ks["orientation_deg"], "device": where,
         })
         if (i + 1) % 10 == 0 or i + 1 == len(renders):
             log.info("scene %s: scored %d/%d pairs (%.1f s)", scene, i + 1, len(renders), time.perf_counter() - t0)

@@ -21,6 +21,7 @@ import torch
 
 from ..bpr.kernel import estimate_kernel, kernel_stats
 from ..io import read_image, write_table
+from ..tensors import describe_device, pick_device, set_torch_threads
 from .data import PairRecord
 
 log = logging.getLogger(__name__)
@@ -33,6 +34,7 @@ BLUR_STATS_SCHEMA = pa.schema(
         pa.field("minor_px", pa.float64()),
         pa.field("orientation_deg", pa.float64()),
         pa.field("centroid_offset_px", pa.float64()),
+        pa.field("device", pa.string()),  # where the kernel estimate ran
     ]
 )
 
@@ -45,7 +47,7 @@ class BlurStatsSettings:
     kernel_size: int = 41  # at the analysed resolution (odd)
     kernel_lambda: float = 1e3
     downscale: int = 1  # area-downscale both images by this factor first (4K data)
-    num_threads: int = 2
+    device: str = "auto"  # auto | cpu | cuda: where the kernels are estimated
 
     @classmethod
     def from_config(cls, cfg: dict) -> "BlurStatsSettings":
@@ -54,25 +56,32 @@ class BlurStatsSettings:
         return settings_from_config(cls, cfg, "blur_stats")
 
 
-def pair_kernel_stats(pair: PairRecord, s: BlurStatsSettings) -> dict:
+def pair_kernel_stats(pair: PairRecord, s: BlurStatsSettings, device: torch.device | str = "cpu") -> dict:
+    """Kernel statistics of one pair, the kernel estimated (in float64) on ``device``."""
     sharp, blurry = read_image(pair.sharp), read_image(pair.blurry)
     if sharp.shape != blurry.shape:
         raise ValueError(f"{pair.blurry} and {pair.sharp} differ in size")
     if s.downscale > 1:
         size = (sharp.shape[1] // s.downscale, sharp.shape[0] // s.downscale)
         sharp, blurry = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (sharp, blurry))
-    t = lambda x: torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).double()  # noqa: E731
+    t = lambda x: torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).to(device).double()  # noqa: E731
     st = kernel_stats(estimate_kernel(t(sharp), t(blurry), size=s.kernel_size, lam=s.kernel_lambda))
     f = float(s.downscale)
     return {"magnitude_px": st["magnitude_px"] * f, "minor_px": st["minor_px"] * f, "orientation_deg": st["orientation_deg"],
             "centroid_offset_px": st["centroid_offset_px"] * f}
 
 
-def blur_stats(datasets: dict[str, list[PairRecord]], s: BlurStatsSettings, out_table: str | Path, out_plot: str | Path, out_markdown: str | Path) -> pd.DataFrame:
+def blur_stats(datasets: dict[str, list[PairRecord]], s: BlurStatsSettings, out_table: str | Path, out_plot: str | Path, out_markdown: str | Path,
+               *, num_threads: int = 1) -> pd.DataFrame:
+    """Rule ``blur_stats``; ``num_threads``: torch's CPU threads (the job's). Table and summary record the device."""
+    set_torch_threads(num_threads)
+    device = pick_device(s.device, "blur_stats.device")
+    where = describe_device(device)
+    log.info("blur stats on %s, %d torch threads", where, torch.get_num_threads())
     rows = []
     for name, pairs in datasets.items():
         for i, p in enumerate(pairs):
-            rows.append({"dataset": name, "image": p.name, **pair_kernel_stats(p, s)})
+            rows.append({"dataset": name, "image": p.name, **pair_kernel_stats(p, s, device), "device": where})
             if (i + 1) % 25 == 0 or i + 1 == len(pairs):
                 log.info("blur stats %s: %d/%d pairs", name, i + 1, len(pairs))
     table = write_table(pd.DataFrame(rows, columns=BLUR_STATS_SCHEMA.names), out_table, BLUR_STATS_SCHEMA)
@@ -83,6 +92,7 @@ def blur_stats(datasets: dict[str, list[PairRecord]], s: BlurStatsSettings, out_
         hist, edges = np.histogram(g.orientation_deg, bins=12, range=(0, 180))
         lines.append(f"| {name} | {len(g)} | {g.magnitude_px.median():.1f} | {g.magnitude_px.quantile(0.9):.1f} | {g.minor_px.median():.1f} | "
                      f"{edges[hist.argmax()]:.0f}-{edges[hist.argmax() + 1]:.0f} |")
+    lines += ["", f"Kernels estimated on {where}."]
     Path(out_markdown).write_text("\n".join(lines) + "\n")
     return table
 

@@ -172,11 +172,18 @@ def paste(blurry: torch.Tensor, sharp: torch.Tensor, patch_blurry: torch.Tensor,
     return blurry, sharp, (x, y, w, h)
 
 
-def plain_cutmix_patch(other_blurry: torch.Tensor, other_sharp: torch.Tensor, crop: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """A random aligned box of another training pair (area share ~ U(0.1, 0.5) of the crop): plain CutMix."""
+def plain_cutmix_box(height: int, width: int, crop: int, rng: np.random.Generator) -> tuple[int, int, int, int]:
+    """A random box (y, x, h, w) of an image of ``height`` x ``width`` with area share ~ U(0.1, 0.5) of the
+    crop: plain CutMix's patch, chosen before any pixel is read (the trainer cuts it from uint8 storage)."""
     share = rng.uniform(0.1, 0.5)
     side = max(8, int(crop * np.sqrt(share)))
+    h, w = min(side, height), min(side, width)
+    y, x = int(rng.integers(height - h + 1)), int(rng.integers(width - w + 1))
+    return y, x, h, w
+
+
+def plain_cutmix_patch(other_blurry: torch.Tensor, other_sharp: torch.Tensor, crop: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """A random aligned box of another training pair (CHW; :func:`plain_cutmix_box`): plain CutMix."""
     _, H, W = other_blurry.shape
-    h, w = min(side, H), min(side, W)
-    y, x = int(rng.integers(H - h + 1)), int(rng.integers(W - w + 1))
+    y, x, h, w = plain_cutmix_box(H, W, crop, rng)
     return other_blurry[:, y : y + h, x : x + w], other_sharp[:, y : y + h, x : x + w]

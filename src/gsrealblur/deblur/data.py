@@ -1,11 +1,15 @@
 """Training and test pairs for the deblurring model, from a packed manifest or a folder of pairs.
 
-Images are float32 CHW sRGB in [0, 1]. Training samples are random aligned crops with random flips and
-rot90 (the same transform for input and target), optionally mixed with CutMix(-Dynamic).
+Training samples are random aligned crops with random flips and rot90 (the same transform for input and
+target), optionally mixed with CutMix(-Dynamic), as float32 CHW sRGB in [0, 1]. The decoded training
+pairs stay uint8 (1 byte per channel) until a crop is cut: in memory (``cache: memory``) or as uint8
+``.npy`` files read through memory maps (``cache: disk``), so host memory need not hold the split.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,7 +17,9 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..io import read_image
+from ..io import atomic_path, read_image_uint8, uint8_to_float
+
+CACHE_MODES = ("memory", "disk")
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -72,18 +78,84 @@ def augment(blurry: torch.Tensor, sharp: torch.Tensor, rng: np.random.Generator)
     return blurry, sharp
 
 
-class PairCache:
-    """Decoded training pairs kept in memory (the demo and moderate datasets), CHW float32."""
+def cached_image(source: str | Path, cache_dir: str | Path) -> np.ndarray:
+    """``source`` decoded once to uint8 (H, W, 3) as ``cache_dir/<key>.npy``, returned as a read-only memory map.
 
-    def __init__(self, pairs: list[PairRecord]):
+    ``<key>`` hashes the resolved source path; ``<key>.json`` beside it records the source's size, mtime
+    and the array's shape. A file whose record does not match the source (a rebuilt dataset), or does not
+    load with that shape, is decoded again; both files are written to temporary names and renamed, so
+    concurrent readers (training ranks) and killed jobs never see a partial one."""
+    source, cache_dir = Path(source), Path(cache_dir)
+    stat = source.stat()
+    expected = {"source": str(source.resolve()), "bytes": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+    key = hashlib.sha256(expected["source"].encode()).hexdigest()[:24]
+    npy, meta = cache_dir / f"{key}.npy", cache_dir / f"{key}.json"
+    try:
+        info = json.loads(meta.read_text())
+        if {k: info.get(k) for k in expected} == expected:
+            image = np.load(npy, mmap_mode="r")
+            if image.dtype == np.uint8 and list(image.shape) == info["shape"]:
+                return image
+    except (OSError, ValueError, KeyError, TypeError):  # missing, truncated or foreign: decode again
+        pass
+    image = read_image_uint8(source)
+    with atomic_path(npy) as tmp:  # the temporary name ends in .npy, so np.save keeps it
+        np.save(tmp, image)
+    with atomic_path(meta) as tmp:
+        tmp.write_text(json.dumps({**expected, "shape": list(image.shape)}))
+    return np.load(npy, mmap_mode="r")
+
+
+class PairCache:
+    """Decoded training pairs as uint8 (H, W, 3) arrays; crops come out as float32 CHW in [0, 1].
+
+    ``mode="memory"``: the arrays live in this process (``host_bytes()`` = their uint8 size).
+    ``mode="disk"``: each image is decoded once into ``cache_dir`` (:func:`cached_image`) and read through
+    a memory map: crops touch only their pages, which the OS may drop again (``host_bytes()`` = 0).
+    Conversion to float happens after cropping and equals :func:`gsrealblur.io.read_image` bit for bit."""
+
+    def __init__(self, pairs: list[PairRecord], mode: str = "memory", cache_dir: str | Path | None = None):
         if not pairs:
             raise ValueError("no training pairs: the dataset's train split is empty (check the filter gates and pack.test_share)")
+        if mode not in CACHE_MODES:
+            raise ValueError(f"train_deblur.cache must be one of {', '.join(CACHE_MODES)}, not {mode!r}")
+        if mode == "disk" and cache_dir is None:
+            raise ValueError("train_deblur.cache is 'disk' but no cache folder was given")
         self.records = pairs
-        self.images = [(to_tensor(read_image(p.blurry)), to_tensor(read_image(p.sharp))) for p in pairs]
+        self.mode = mode
+        load = read_image_uint8 if mode == "memory" else (lambda path: cached_image(path, cache_dir))
+        self.images: list[tuple[np.ndarray, np.ndarray]] = []
+        for p in pairs:
+            blurry, sharp = load(p.blurry), load(p.sharp)
+            if blurry.shape != sharp.shape:
+                raise ValueError(f"{p.blurry} {blurry.shape[:2]} and {p.sharp} {sharp.shape[:2]} differ in size: not an aligned pair")
+            self.images.append((blurry, sharp))
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def shape(self, i: int) -> tuple[int, int]:
+        """(H, W) of pair ``i``."""
+        return self.images[i][0].shape[:2]
+
+    def crop(self, i: int, y: int, x: int, h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The aligned box (x, y, w, h) of pair ``i`` as float32 CHW tensors in [0, 1]."""
+        return tuple(uint8_to_float(torch.from_numpy(np.array(img[y : y + h, x : x + w].transpose(2, 0, 1), order="C")))
+                     for img in self.images[i])
 
     def random_crop(self, crop: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        blurry, sharp = self.images[int(rng.integers(len(self.images)))]
-        h, w = blurry.shape[-2:]
+        """A random pair, then a random aligned ``crop`` x ``crop`` box of it (smaller images: all of it)."""
+        i = int(rng.integers(len(self.images)))
+        h, w = self.shape(i)
         ch, cw = min(crop, h), min(crop, w)
         y, x = int(rng.integers(h - ch + 1)), int(rng.integers(w - cw + 1))
-        return blurry[:, y : y + ch, x : x + cw], sharp[:, y : y + ch, x : x + cw]
+        return self.crop(i, y, x, ch, cw)
+
+    def stored_bytes(self) -> int:
+        """uint8 bytes of all decoded images (in memory or in the disk cache)."""
+        return sum(img.nbytes for pair in self.images for img in pair)
+
+    def host_bytes(self) -> int:
+        """Bytes of decoded pixels this process holds in its own memory: the uint8 images in memory mode,
+        0 in disk mode (memory-mapped pages belong to the OS page cache, which drops them under pressure)."""
+        return self.stored_bytes() if self.mode == "memory" else 0

@@ -21,10 +21,10 @@ import torch
 
 from ..curate.quality import import_pyiqa, make_scorer
 from ..io import read_image, write_image, write_table
-from ..tensors import set_torch_threads
+from ..tensors import describe_device, pick_device, set_torch_threads
 from .data import PairRecord, folder_pairs, manifest_pairs
 from .metrics import full_reference
-from .train import deblur_image, load_model, pick_device
+from .train import deblur_image, load_model
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +56,7 @@ SUMMARY_SCHEMA = pa.schema(
         pa.field("noref", pa.float64()),
         pa.field("noref_scorer", pa.string()),
         pa.field("seconds_per_megapixel", pa.float64()),
+        pa.field("device", pa.string()),  # where the model ran: cpu, cuda:0 (card name)
     ]
 )
 
@@ -71,8 +72,7 @@ class EvaluateSettings:
     noref_weights: str | None = None
     lpips_weights: str | None = None
     save_outputs: bool = True
-    num_threads: int = 2
-    device: str = "auto"
+    device: str = "auto"  # auto | cpu | cuda
 
     @classmethod
     def from_config(cls, cfg: dict) -> "EvaluateSettings":
@@ -113,9 +113,12 @@ class Lpips:
 
 
 def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str | Path, out_summary: str | Path, out_markdown: str | Path,
-             outputs_dir: str | Path | None = None) -> pd.DataFrame:
-    set_torch_threads(settings.num_threads)
-    device = pick_device(settings.device)
+             outputs_dir: str | Path | None = None, *, num_threads: int = 1) -> pd.DataFrame:
+    """Rule ``evaluate``; ``num_threads``: torch's CPU threads (the job's). The summary records the device."""
+    set_torch_threads(num_threads)
+    device = pick_device(settings.device, "evaluate.device")
+    where = describe_device(device)
+    log.info("evaluating %s on %s, %d torch threads", model_path, where, torch.get_num_threads())
     model = load_model(model_path, device)
     scorer = make_scorer(settings.noref_scorer, settings.noref_weights)
     lpips = Lpips(settings.lpips_weights, device) if settings.lpips_weights else None
@@ -157,6 +160,7 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
                .reset_index())
     summary["seconds_per_megapixel"] = summary.seconds_per_megapixel / summary.megapixels.where(summary.method == "nafnet")
     summary = summary.drop(columns="megapixels")
+    summary["device"] = where
     summary = write_table(summary[SUMMARY_SCHEMA.names], out_summary, SUMMARY_SCHEMA)
     Path(out_markdown).write_text(markdown_table(summary))
     for r in summary.itertuples():
@@ -186,4 +190,6 @@ def markdown_table(summary: pd.DataFrame) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     prot = ", ".join(f"{b}: {summary[summary.benchmark == b].protocol.iloc[0]}" for b in benches)
     lines += ["", f"Protocols: {prot}. `input` is the blurry image itself. LPIPS '-' = no LPIPS weights configured."]
+    if "device" in summary:
+        lines += ["", f"Device: {', '.join(dict.fromkeys(summary.device))}."]
     return "\n".join(lines) + "\n"

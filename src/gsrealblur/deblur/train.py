@@ -6,6 +6,11 @@ and rot90, batch ``batch_size``, AdamW (betas 0.9/0.999), cosine learning rate `
 sample gets a pasted patch pair: from the dynamic-object bank (``dynamic``) or from another training
 pair (``plain``). Validation PSNR/SSIM (plain protocol) on the test split every ``val_every``
 iterations; a checkpoint every ``checkpoint_every`` (a killed run resumes from it); seeded.
+
+``processes`` > 1 trains with DistributedDataParallel, one process per GPU (or CPU share): every rank
+draws the same global batch from the seeded RNG and trains on its ``batch_size / processes`` slice, the
+gradients are averaged, so the run takes the steps one process takes on the whole batch (to float
+rounding). Launching is :mod:`gsrealblur.deblur.distributed`'s job; only rank 0 writes files.
 """
 
 from __future__ import annotations
@@ -14,17 +19,18 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import torch
+import torch.distributed as dist
 
 from ..io import atomic_path, read_image, write_table
-from ..tensors import set_torch_threads
-from .cutmix import PatchBank, paste, plain_cutmix_patch
+from ..tensors import describe_device, pick_device, set_torch_threads
+from .cutmix import PatchBank, paste, plain_cutmix_box
 from .data import PairCache, PairRecord, augment, to_tensor
 from .metrics import full_reference
 from .nafnet import NAFNet, NAFNetConfig, count_parameters
@@ -69,8 +75,9 @@ class TrainDeblurSettings:
     checkpoint_every: int = 1000
     log_every: int = 100
     seed: int = 0
-    num_threads: int = 2
     device: str = "auto"  # auto | cpu | cuda
+    processes: int = 1  # DDP ranks (one GPU each on CUDA); batch_size must be a multiple
+    cache: str = "memory"  # decoded training pairs: memory | disk (uint8 .npy, memory-mapped)
 
     @classmethod
     def from_config(cls, cfg: dict) -> "TrainDeblurSettings":
@@ -84,9 +91,27 @@ class TrainDeblurSettings:
         return settings_from_config(cls, cfg, "train_deblur", model=model, cutmix=cutmix)
 
     def digest(self) -> str:
+        """What a checkpoint must match to be resumed. ``cache`` and ``processes`` are left out: where the pairs
+        are stored changes nothing, and a global batch split over ranks is the same batch."""
         from ..config import settings_digest
 
-        return settings_digest(self)
+        return settings_digest(replace(self, cache="memory", processes=1))
+
+
+def split_error(batch_size: int, processes: int) -> str | None:
+    """The message for a global batch that ``processes`` ranks cannot share equally, else None."""
+    if processes > 1 and batch_size % processes:
+        return (f"train_deblur.batch_size ({batch_size}) must be a multiple of train_deblur.processes ({processes}): "
+                "each process trains on an equal slice of the global batch")
+    return None
+
+
+def check_settings(config: dict) -> list[str]:
+    """Start-up checks of the workflow config's ``train_deblur`` section that its schema cannot express;
+    one message per problem (empty: fine)."""
+    section = config.get("train_deblur") or {}
+    error = split_error(int(section.get("batch_size", TrainDeblurSettings.batch_size)), int(section.get("processes", 1)))
+    return [error] if error else []
 
 
 def psnr_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -99,32 +124,41 @@ def cosine_lr(it: int, total: int, lr: float, lr_min: float) -> float:
     return lr_min + 0.5 * (lr - lr_min) * (1 + math.cos(math.pi * min(it, total) / max(total, 1)))
 
 
-def pick_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("train_deblur.device is cuda but no CUDA device is available; use auto or cpu")
-    return torch.device(name)
-
-
 class DeblurTrainer:
-    def __init__(self, train_pairs: list[PairRecord], val_pairs: list[PairRecord], bank_dir: str | Path | None, s: TrainDeblurSettings):
-        self.s = s
+    """NAFNet training on one process, or as rank ``rank`` of ``world`` (process group initialised).
+
+    ``device``: where the model and batches live (None: from ``s.device``); ``cache_dir``: the folder of
+    ``s.cache == "disk"``. All ranks start from the same seed, so they hold the same weights and draw the
+    same global batches; DistributedDataParallel (``self.net``) keeps them equal step by step."""
+
+    def __init__(self, train_pairs: list[PairRecord], val_pairs: list[PairRecord], bank_dir: str | Path | None, s: TrainDeblurSettings, *,
+                 device: torch.device | None = None, cache_dir: str | Path | None = None, rank: int = 0, world: int = 1):
+        error = split_error(s.batch_size, world)
+        if error:
+            raise ValueError(error)
+        self.s, self.rank, self.world = s, rank, world
         torch.manual_seed(s.seed)
         self.rng = np.random.default_rng(s.seed)
-        self.device = pick_device(s.device)
-        self.data = PairCache(train_pairs)
+        self.device = device if device is not None else pick_device(s.device, "train_deblur.device")
+        self.data = PairCache(train_pairs, s.cache, cache_dir)
         self.val = val_pairs[: s.val_images]
         self.bank = PatchBank(bank_dir) if (s.cutmix.mode == "dynamic" and bank_dir is not None) else None
         if s.cutmix.mode == "dynamic" and (self.bank is None or len(self.bank) == 0):
             log.warning("CutMix-Dynamic: the dynamic-object bank is empty; training without pasted patches")
         self.model = NAFNet(s.model).to(self.device)
+        self.net: torch.nn.Module = self.model  # what training calls: the model, or its DDP wrapper
+        if world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            self.net = DistributedDataParallel(self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=s.lr, betas=s.betas, weight_decay=s.weight_decay)
         self.iteration, self.elapsed, self.pasted = 0, 0.0, 0
         self.log_rows: list[dict] = []
 
     # ------------------------------------------------------------------ data
     def sample(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """This rank's slice of one global batch of ``batch_size`` samples. Every rank draws all of them, so
+        the shared RNG stays in step, and batches them at the global batch's common size."""
         s, xs, ys = self.s, [], []
         for _ in range(s.batch_size):
             b, t = self.data.random_crop(s.crop_size, self.rng)
@@ -133,8 +167,9 @@ class DeblurTrainer:
                 patch = None
                 if s.cutmix.mode == "dynamic" and self.bank is not None and len(self.bank):
                     patch = self.bank.patches[int(self.rng.integers(len(self.bank)))]
-                elif s.cutmix.mode == "plain":
-                    patch = plain_cutmix_patch(*self.data.images[int(self.rng.integers(len(self.data.images)))], s.crop_size, self.rng)
+                elif s.cutmix.mode == "plain":  # a box of another pair, cut from its uint8 storage
+                    other = int(self.rng.integers(len(self.data)))
+                    patch = self.data.crop(other, *plain_cutmix_box(*self.data.shape(other), s.crop_size, self.rng))
                 if patch is not None:
                     b, t, _ = paste(b, t, patch[0], patch[1], self.rng, s.cutmix.soft_border)
                     self.pasted += 1
@@ -142,7 +177,10 @@ class DeblurTrainer:
             ys.append(t)
         h = min(x.shape[-2] for x in xs)  # crops of images smaller than crop_size: batch at the common size
         w = min(x.shape[-1] for x in xs)
-        return torch.stack([x[:, :h, :w] for x in xs]).to(self.device), torch.stack([y[:, :h, :w] for y in ys]).to(self.device)
+        share = s.batch_size // self.world
+        mine = slice(self.rank * share, (self.rank + 1) * share)
+        return (torch.stack([x[:, :h, :w] for x in xs[mine]]).to(self.device),
+                torch.stack([y[:, :h, :w] for y in ys[mine]]).to(self.device))
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, path: Path) -> None:
@@ -157,7 +195,7 @@ class DeblurTrainer:
         if not path.exists():
             return False
         try:
-            state = torch.load(path, weights_only=True, map_location=self.device)
+            state = torch.load(path, weights_only=True, map_location="cpu")  # the RNG state must stay a CPU tensor
         except Exception as exc:  # truncated or foreign: start over
             log.warning("ignoring unreadable checkpoint %s (%s)", path, exc)
             return False
@@ -185,10 +223,25 @@ class DeblurTrainer:
         self.model.train()
         return float(np.mean([x["psnr"] for x in scores])), float(np.mean([x["ssim"] for x in scores]))
 
+    def validate_on_rank0(self) -> tuple[float, float]:
+        """:meth:`validate` on rank 0 (the unwrapped model) while the other ranks wait at a barrier (they get NaN)."""
+        val = self.validate() if self.rank == 0 else (float("nan"), float("nan"))
+        if self.world > 1:
+            dist.barrier()
+        return val
+
+    def mean_over_ranks(self, value: float) -> float:
+        """The mean of ``value`` over the ranks (the loss of the global batch); itself on one process."""
+        if self.world == 1:
+            return value
+        t = torch.tensor([value], dtype=torch.float64, device=self.device)
+        dist.all_reduce(t)
+        return float(t) / self.world
+
     def train(self, checkpoint: Path | None = None, until: int | None = None) -> None:
         """Train to ``s.iterations`` (or stop after iteration ``until``: what a kill looks like, for tests)."""
         s = self.s
-        self.model.train()
+        self.net.train()
         loss_fn = psnr_loss if s.loss == "psnr" else (lambda a, b: (a - b).abs().mean())
         t0, running = time.perf_counter() - self.elapsed, []
         while self.iteration < min(s.iterations, until or s.iterations):
@@ -196,7 +249,7 @@ class DeblurTrainer:
             for g in self.opt.param_groups:
                 g["lr"] = lr
             x, y = self.sample()
-            loss = loss_fn(self.model(x), y)
+            loss = loss_fn(self.net(x), y)  # a mean over the slice's images; DDP averages the ranks' gradients
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
             self.opt.step()
@@ -204,14 +257,15 @@ class DeblurTrainer:
             running.append(float(loss.detach()))
             self.elapsed = time.perf_counter() - t0
             last = self.iteration == s.iterations
-            val = self.validate() if (s.val_every > 0 and self.iteration % s.val_every == 0) or last else (None, None)
+            val = self.validate_on_rank0() if (s.val_every > 0 and self.iteration % s.val_every == 0) or last else (None, None)
             if self.iteration % s.log_every == 0 or val[0] is not None:
-                self.log_rows.append({"iteration": self.iteration, "elapsed_s": self.elapsed, "loss": float(np.mean(running)), "lr": lr,
+                mean_loss = self.mean_over_ranks(float(np.mean(running)))
+                self.log_rows.append({"iteration": self.iteration, "elapsed_s": self.elapsed, "loss": mean_loss, "lr": lr,
                                       "val_psnr": val[0], "val_ssim": val[1]})
-                log.info("iteration %d/%d: loss %.4f, lr %.2e, %.2f it/s%s", self.iteration, s.iterations, np.mean(running), lr,
+                log.info("iteration %d/%d: loss %.4f, lr %.2e, %.2f it/s%s", self.iteration, s.iterations, mean_loss, lr,
                          self.iteration / max(self.elapsed, 1e-9), f", val PSNR {val[0]:.2f} dB SSIM {val[1]:.4f}" if val[0] is not None else "")
                 running = []
-            if checkpoint is not None and s.checkpoint_every > 0 and self.iteration % s.checkpoint_every == 0 and not last:
+            if checkpoint is not None and self.rank == 0 and s.checkpoint_every > 0 and self.iteration % s.checkpoint_every == 0 and not last:
                 self.save_checkpoint(checkpoint)
 
 
@@ -261,24 +315,52 @@ def _plot(log_table: pd.DataFrame, path: Path) -> None:
 
 
 def train_deblur(train_pairs: list[PairRecord], val_pairs: list[PairRecord], bank_dir: str | Path | None, settings: TrainDeblurSettings,
-                 model_path: str | Path, log_path: str | Path, plot_path: str | Path, checkpoint: str | Path) -> dict:
-    set_torch_threads(settings.num_threads)
-    trainer = DeblurTrainer(train_pairs, val_pairs, bank_dir, settings)
-    log.info("NAFNet width %d, %s/%d/%s blocks: %.2f M parameters, %d training pairs, %d validation images, device %s, cutmix %s (bank: %s)",
+                 model_path: str | Path, log_path: str | Path, plot_path: str | Path, checkpoint: str | Path, *,
+                 num_threads: int = 1, cache_dir: str | Path | None = None) -> dict:
+    """Rule ``train_deblur``: train (resuming from ``checkpoint``), write the model, the log table and the plot.
+
+    ``num_threads``: torch's CPU threads (the job's; with ``processes`` > 1, ``num_threads // processes``
+    per rank, at least 1). ``cache_dir``: the folder of ``cache: disk`` (default: ``pair_cache`` beside the
+    checkpoint). Returns the info stored in the model file."""
+    set_torch_threads(num_threads)
+    cache_dir = Path(checkpoint).parent / "pair_cache" if cache_dir is None else Path(cache_dir)
+    if settings.processes > 1:
+        from .distributed import launch
+
+        return launch(train_pairs, val_pairs, bank_dir, settings, model_path, log_path, plot_path, checkpoint, num_threads=num_threads, cache_dir=cache_dir)
+    return run_training(train_pairs, val_pairs, bank_dir, settings, model_path, log_path, plot_path, checkpoint, cache_dir=cache_dir)
+
+
+def run_training(train_pairs: list[PairRecord], val_pairs: list[PairRecord], bank_dir: str | Path | None, settings: TrainDeblurSettings,
+                 model_path: str | Path, log_path: str | Path, plot_path: str | Path, checkpoint: str | Path, *,
+                 device: torch.device | None = None, cache_dir: str | Path | None = None, rank: int = 0, world: int = 1) -> dict:
+    """The training of :func:`train_deblur` in this process: alone, or as rank ``rank`` of ``world``. Every
+    rank resumes from the same checkpoint; rank 0 alone writes checkpoints and outputs."""
+    trainer = DeblurTrainer(train_pairs, val_pairs, bank_dir, settings, device=device, cache_dir=cache_dir, rank=rank, world=world)
+    where = describe_device(trainer.device)
+    log.info("NAFNet width %d, %s/%d/%s blocks: %.2f M parameters, %d training pairs (%s cache, %.1f MB in host memory), %d validation images, "
+             "device %s, %d process(es), %d torch threads, cutmix %s (bank: %s)",
              settings.model.width, settings.model.enc_blocks, settings.model.middle_blocks, settings.model.dec_blocks,
-             count_parameters(trainer.model) / 1e6, len(train_pairs), len(trainer.val), trainer.device, settings.cutmix.mode,
-             len(trainer.bank) if trainer.bank is not None else "none")
+             count_parameters(trainer.model) / 1e6, len(train_pairs), settings.cache, trainer.data.host_bytes() / 1e6, len(trainer.val), where,
+             world, torch.get_num_threads(), settings.cutmix.mode, len(trainer.bank) if trainer.bank is not None else "none")
     checkpoint = Path(checkpoint)
     trainer.load_checkpoint(checkpoint)
+    if world > 1:
+        dist.barrier()  # every rank has read the checkpoint before rank 0 may replace it
     trainer.train(checkpoint)
-    table = write_table(pd.DataFrame(trainer.log_rows, columns=TRAIN_LOG_SCHEMA.names), log_path, TRAIN_LOG_SCHEMA)
-    _plot(table, Path(plot_path))
+    devices = [where]
+    if world > 1:
+        devices = [None] * world
+        dist.all_gather_object(devices, where)
     info = {"iterations": trainer.iteration, "training_s": trainer.elapsed, "iterations_per_s": trainer.iteration / max(trainer.elapsed, 1e-9),
             "parameters": count_parameters(trainer.model), "pasted_patches": trainer.pasted, "settings": json.loads(json.dumps(asdict(settings), default=list)),
-            "device": str(trainer.device)}
-    with atomic_path(model_path) as tmp:
-        torch.save({"model": trainer.model.state_dict(), "config": json.dumps(asdict(settings.model)), "info": json.dumps(info)}, tmp)
-    checkpoint.unlink(missing_ok=True)
+            "device": where, "processes": world, "devices": devices}
+    if rank == 0:
+        table = write_table(pd.DataFrame(trainer.log_rows, columns=TRAIN_LOG_SCHEMA.names), log_path, TRAIN_LOG_SCHEMA)
+        _plot(table, Path(plot_path))
+        with atomic_path(model_path) as tmp:
+            torch.save({"model": trainer.model.state_dict(), "config": json.dumps(asdict(settings.model)), "info": json.dumps(info)}, tmp)
+        checkpoint.unlink(missing_ok=True)
     return info
 
 

@@ -47,7 +47,6 @@ class SfMSettings:
     min_registered_share: float = 0.8  # fail the scene below this share of sharp frames
     min_covisible_points: int = 15  # images sharing fewer 3D points are not connected
     seed: int = 0
-    num_threads: int = 2
 
     @classmethod
     def from_config(cls, cfg: dict) -> "SfMSettings":
@@ -58,14 +57,14 @@ def _camera_mode():
     return pycolmap.CameraMode.SINGLE
 
 
-def extract_sift(database: Path, image_dir: Path, names: list[str], settings: SfMSettings, camera_params: str = "") -> None:
-    """SIFT features of ``names`` (in ``image_dir``) into ``database``, one shared camera."""
+def extract_sift(database: Path, image_dir: Path, names: list[str], settings: SfMSettings, camera_params: str = "", num_threads: int = 2) -> None:
+    """SIFT features of ``names`` (in ``image_dir``) into ``database``, one shared camera, on ``num_threads`` threads."""
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = settings.camera_model
     if camera_params:
         reader.camera_params = camera_params
     extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = settings.num_threads
+    extraction.num_threads = num_threads
     extraction.max_image_size = settings.max_image_size
     extraction.sift.max_num_features = settings.max_num_features
     pycolmap.extract_features(
@@ -74,13 +73,13 @@ def extract_sift(database: Path, image_dir: Path, names: list[str], settings: Sf
     )
 
 
-def match(database: Path, n_frames: int, settings: SfMSettings) -> str:
+def match(database: Path, n_frames: int, settings: SfMSettings, num_threads: int = 2) -> str:
     """Match features: exhaustive for small sets, sequential (with overlap) for video. Returns the method."""
     method = settings.matching
     if method == "auto":
         method = "exhaustive" if n_frames <= settings.exhaustive_max_frames else "sequential"
     opts = pycolmap.FeatureMatchingOptions()
-    opts.num_threads = settings.num_threads
+    opts.num_threads = num_threads
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = settings.seed
     if method == "exhaustive":
@@ -96,22 +95,22 @@ def match(database: Path, n_frames: int, settings: SfMSettings) -> str:
     return method
 
 
-def run_mapper(kind: str, database: Path, image_dir: Path, out: Path, settings: SfMSettings) -> pycolmap.Reconstruction | None:
+def run_mapper(kind: str, database: Path, image_dir: Path, out: Path, settings: SfMSettings, num_threads: int = 2) -> pycolmap.Reconstruction | None:
     """Run GLOMAP (``global``) or incremental mapping; return the model with most registered images."""
     out.mkdir(parents=True, exist_ok=True)
     pycolmap.set_random_seed(settings.seed)
     if kind == "global":
         opts = pycolmap.GlobalPipelineOptions()
-        opts.num_threads = settings.num_threads
+        opts.num_threads = num_threads
         opts.random_seed = settings.seed
-        opts.mapper.num_threads = settings.num_threads
+        opts.mapper.num_threads = num_threads
         opts.mapper.random_seed = settings.seed
         opts.mapper.global_positioning.use_gpu = False
         opts.mapper.bundle_adjustment.ceres.use_gpu = False
         models = pycolmap.global_mapping(database, image_dir, out, opts)
     elif kind == "incremental":
         opts = pycolmap.IncrementalPipelineOptions()
-        opts.num_threads = settings.num_threads
+        opts.num_threads = num_threads
         opts.random_seed = settings.seed
         models = pycolmap.incremental_mapping(database, image_dir, out, opts)
     else:
@@ -157,8 +156,12 @@ def keep_largest_component(rec: pycolmap.Reconstruction, min_shared: int) -> lis
     return dropped
 
 
-def reconstruct_scene(scene: str, frames: pd.DataFrame, sfm_dir: str | Path, cameras_path: str | Path, poses_path: str | Path, settings: SfMSettings) -> dict:
-    """Reconstruct the sharp frames of ``frames`` (a frames.parquet table); see the module docstring."""
+def reconstruct_scene(scene: str, frames: pd.DataFrame, sfm_dir: str | Path, cameras_path: str | Path, poses_path: str | Path, settings: SfMSettings,
+                      num_threads: int = 2) -> dict:
+    """Reconstruct the sharp frames of ``frames`` (a frames.parquet table); see the module docstring.
+
+    ``num_threads``: COLMAP's threads (the job's granted threads). GLOMAP's solution can depend on it (a
+    different but equally valid model); changing it does not rerun the rule."""
     sfm_dir = Path(sfm_dir)
     sharp = frames[frames.role == "sharp"].sort_values("index")
     if len(sharp) < 3:
@@ -167,22 +170,23 @@ def reconstruct_scene(scene: str, frames: pd.DataFrame, sfm_dir: str | Path, cam
     image_dir = Path(sharp.path.iloc[0]).parent
     names = [Path(p).name for p in sharp.path]
     timings: dict[str, float] = {}
+    log.info("scene %s: COLMAP threads: %d", scene, num_threads)
     with atomic_dir(sfm_dir) as work:
         database = work / "database.db"
         t0 = time.perf_counter()
-        extract_sift(database, image_dir, names, settings)
+        extract_sift(database, image_dir, names, settings, num_threads=num_threads)
         timings["features_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        method = match(database, len(names), settings)
+        method = match(database, len(names), settings, num_threads)
         timings["matching_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        rec = run_mapper(settings.mapper, database, image_dir, work / "mapper" / settings.mapper, settings)
+        rec = run_mapper(settings.mapper, database, image_dir, work / "mapper" / settings.mapper, settings, num_threads)
         used = settings.mapper
         share = (rec.num_reg_images() if rec else 0) / len(names)
         fallback = None
         if settings.mapper == "global" and share < settings.fallback_share:
             log.info("global mapping registered %.0f%% of frames; trying incremental mapping", 100 * share)
-            alt = run_mapper("incremental", database, image_dir, work / "mapper" / "incremental", settings)
+            alt = run_mapper("incremental", database, image_dir, work / "mapper" / "incremental", settings, num_threads)
             alt_share = (alt.num_reg_images() if alt else 0) / len(names)
             fallback = {"global_share": share, "incremental_share": alt_share}
             if alt is not None and alt_share > share:
@@ -208,7 +212,7 @@ def reconstruct_scene(scene: str, frames: pd.DataFrame, sfm_dir: str | Path, cam
         rec.write_binary(str(model_dir))
         shutil.rmtree(work / "mapper")
         t0 = time.perf_counter()
-        pycolmap.undistort_images(str(work / "undistorted"), str(model_dir), str(image_dir), output_type="COLMAP", num_threads=settings.num_threads)
+        pycolmap.undistort_images(str(work / "undistorted"), str(model_dir), str(image_dir), output_type="COLMAP", num_threads=num_threads)
         timings["undistort_s"] = time.perf_counter() - t0
         undistorted = pycolmap.Reconstruction(str(work / "undistorted" / "sparse"))
 

@@ -44,7 +44,6 @@ class RegisterSettings:
     min_inlier_ratio: float = 0.2
     min_registered_share: float = DEFAULT_MIN_REGISTERED_SHARE  # the scene fails when fewer blurry frames register
     seed: int = 0
-    num_threads: int = 2
 
     @classmethod
     def from_config(cls, cfg: dict) -> "RegisterSettings":
@@ -124,7 +123,7 @@ def match_to_model(query: torch.Tensor, bank: ObservationBank, settings: Registe
 
 
 def register_frames(image_dir: Path, names: list[str], rec: pycolmap.Reconstruction, bank: ObservationBank, camera: pycolmap.Camera,
-                    settings: RegisterSettings, work_dir: Path) -> list[dict]:
+                    settings: RegisterSettings, work_dir: Path, num_threads: int = 2) -> list[dict]:
     """Register images ``names`` (in ``image_dir``, taken with ``camera``) against the fixed model.
 
     Returns one dict per image: status, reason, match statistics and, when registered, the pose columns
@@ -138,8 +137,8 @@ def register_frames(image_dir: Path, names: list[str], rec: pycolmap.Reconstruct
     refine.refine_extra_params = False
     query_db = work_dir / ".query_features.db"
     query_db.unlink(missing_ok=True)
-    feat = SfMSettings(camera_model=camera.model_name, max_num_features=settings.max_num_features, num_threads=settings.num_threads)
-    extract_sift(query_db, image_dir, names, feat, camera_params=camera.params_to_string())
+    feat = SfMSettings(camera_model=camera.model_name, max_num_features=settings.max_num_features)
+    extract_sift(query_db, image_dir, names, feat, camera_params=camera.params_to_string(), num_threads=num_threads)
     db = pycolmap.Database.open(str(query_db))
     rows = []
     try:
@@ -195,15 +194,17 @@ def register_frames(image_dir: Path, names: list[str], rec: pycolmap.Reconstruct
 
 def estimate_scene_poses(
     scene: str, frames: pd.DataFrame, sfm_dir: str | Path, poses_path: str | Path, undistorted_dir: str | Path, settings: RegisterSettings,
-    check_share: bool = True,
+    check_share: bool = True, num_threads: int = 2,
 ) -> pd.DataFrame:
     """Register every blurry frame of ``frames`` into the model in ``sfm_dir``; write poses_initial.parquet.
 
     ``check_share=False`` leaves the scene-level ``min_registered_share`` check to the caller (a frame
-    shard holds only part of the scene; the shards' merge checks the whole)."""
+    shard holds only part of the scene; the shards' merge checks the whole). ``num_threads``: COLMAP's and
+    torch's threads (the job's granted threads)."""
     if settings.mode != "register":
         raise NotImplementedError(f"estimate_pose.mode {settings.mode!r} is not available yet; use 'register'")
-    set_torch_threads(settings.num_threads)
+    set_torch_threads(num_threads)
+    log.info("scene %s: COLMAP threads: %d", scene, num_threads)
     sfm_dir, undistorted_dir = Path(sfm_dir), Path(undistorted_dir)
     rec = pycolmap.Reconstruction(str(sfm_dir / "sparse"))
     (cam_id, camera), = rec.cameras.items()
@@ -222,7 +223,7 @@ def estimate_scene_poses(
                      "num_keypoints": 0, "num_matches": 0, "num_inliers": 0, "inlier_ratio": 0.0, "reprojection_error": float("nan"),
                      **NAN_POSE, "retrieved": "", "undistorted_path": ""})
     with atomic_dir(undistorted_dir) as out_dir:
-        results = register_frames(Path(readable.path.iloc[0]).parent, names, rec, bank, camera, settings, out_dir) if len(readable) else []
+        results = register_frames(Path(readable.path.iloc[0]).parent, names, rec, bank, camera, settings, out_dir, num_threads) if len(readable) else []
         for (_, frame), res in zip(readable.iterrows(), results):
             pose = res.pop("cam_from_world")
             row = {"scene": scene, "index": int(frame["index"]), **res, "undistorted_path": ""}

@@ -7,6 +7,9 @@ gradient exceeds ``grow_grad2d`` are cloned if small (max scale <= grow_scale3d 
 in two (scales / 1.6, positions sampled from the Gaussian) if large; then Gaussians with opacity below
 ``prune_opacity`` (or, after the first reset, larger than ``prune_scale3d`` x scene scale) are removed.
 Every ``reset_every`` steps opacities are clamped to 2 x prune_opacity.
+
+Works on the device of the parameters (CPU or CUDA): statistics and new Gaussians are made there, and
+``meta`` may come from this project's rasterizer or from gsplat's (``radii`` (C, N, 2) or (C, N)).
 """
 
 from __future__ import annotations
@@ -52,14 +55,16 @@ class DensifyStrategy:
     def step_post_backward(self, params, optimizers, meta: dict, step: int) -> dict:
         """Accumulate statistics, then refine / reset when due. Returns counts of what changed."""
         n = params["means"].shape[0]
+        device = params["means"].device
         if self.grad2d is None or len(self.grad2d) != n:
-            self.grad2d = torch.zeros(n)
-            self.count = torch.zeros(n)
+            self.grad2d = torch.zeros(n, device=device)
+            self.count = torch.zeros(n, device=device)
         if step < self.s.refine_stop and meta["means2d"].grad is not None:
             grads = meta["means2d"].grad.clone()  # (C, N, 2)
             grads[..., 0] *= meta["width"] / 2.0 * meta["n_cameras"]
             grads[..., 1] *= meta["height"] / 2.0 * meta["n_cameras"]
-            seen = (meta["radii"] > 0).all(dim=-1)  # (C, N)
+            radii = meta["radii"]  # (C, N, 2) here and in gsplat >= 1.5, (C, N) in older gsplat
+            seen = (radii > 0).all(dim=-1) if radii.dim() == 3 else radii > 0  # (C, N)
             norms = grads.norm(dim=-1)
             self.grad2d += (norms * seen).sum(0)
             self.count += seen.sum(0).float()
@@ -67,8 +72,8 @@ class DensifyStrategy:
         if self.s.refine_start < step < self.s.refine_stop and step % self.s.refine_every == 0:
             report.update(self._grow(params, optimizers))
             report.update(self._prune(params, optimizers, step))
-            self.grad2d = torch.zeros(params["means"].shape[0])
-            self.count = torch.zeros(params["means"].shape[0])
+            self.grad2d = torch.zeros(params["means"].shape[0], device=device)
+            self.count = torch.zeros(params["means"].shape[0], device=device)
         if self.s.reset_every > 0 and step % self.s.reset_every == 0 and 0 < step < self.s.refine_stop:
             limit = torch.logit(torch.tensor(self.s.prune_opacity * 2.0))
             new = params["opacities"].clamp(max=limit.item())
@@ -92,11 +97,12 @@ class DensifyStrategy:
         n_clone, n_split = int(clone.sum()), int(split.sum())
         if n_clone:
             _append(params, optimizers, {k: params[k][clone] for k in PARAM_NAMES})
-            split = torch.cat([split, torch.zeros(n_clone, dtype=torch.bool)])
+            split = torch.cat([split, torch.zeros(n_clone, dtype=torch.bool, device=split.device)])
         if n_split:
             scales = torch.exp(params["scales"][split])
             rots = quat_to_rotmat(params["quats"][split])  # samples R diag(s) z ~ N(0, R diag(s)^2 R^T), no factorisation
-            samples = torch.einsum("nij,bnj->bni", rots, scales[None] * torch.randn(2, n_split, 3))
+            noise = torch.randn(2, n_split, 3, device=scales.device)  # the device's generator (the CPU's on the CPU)
+            samples = torch.einsum("nij,bnj->bni", rots, scales[None] * noise)
             new = {k: params[k][split].repeat(2, *[1] * (params[k].dim() - 1)) for k in PARAM_NAMES}
             new["means"] = (params["means"][split][None] + samples).reshape(-1, 3)
             new["scales"] = torch.log(scales / 1.6).repeat(2, 1)
@@ -132,7 +138,7 @@ def _swap(params, optimizers, name: str, value: torch.Tensor, state_fn) -> None:
 
 def _append(params, optimizers, new: dict) -> None:
     for k in PARAM_NAMES:
-        _swap(params, optimizers, k, torch.cat([params[k].data, new[k].detach()]), lambda s, k=k: torch.cat([s, torch.zeros(len(new[k]), *s.shape[1:])]))
+        _swap(params, optimizers, k, torch.cat([params[k].data, new[k].detach()]), lambda s, k=k: torch.cat([s, s.new_zeros(len(new[k]), *s.shape[1:])]))
 
 
 def _remove(params, optimizers, mask: torch.Tensor) -> None:

@@ -7,6 +7,12 @@ frame, see extract) are never trained on; their PSNR/SSIM decide the scene gate.
 SfM frame: no normalisation of the world, so poses and the PLY share COLMAP's coordinates.
 Images are sRGB in [0, 1]. A checkpoint is written every ``checkpoint_every`` steps; a rerun with the
 same settings resumes from it.
+
+Device and memory: the Gaussians, their optimisers and every per-step tensor live on the stage's device
+(``device``: auto = CUDA when available); the rasterizer is gsplat on CUDA when it imports, else the
+project's torch rasterizer (``backend``). The training frames stay on the host as uint8 (H, W, 3), pinned
+when the device is CUDA, and one frame at a time becomes float32 on the device: host memory grows by one
+byte per pixel and channel of each frame, not four.
 """
 
 from __future__ import annotations
@@ -25,8 +31,8 @@ import pycolmap
 import torch
 
 from ..config import settings_from_config
-from ..io import atomic_path, read_image, write_image, write_table
-from ..tensors import set_torch_threads
+from ..io import atomic_path, read_image_uint8, uint8_to_float, write_image, write_table
+from ..tensors import describe_device, pick_backend, pick_device, set_torch_threads
 from .gaussians import PARAM_NAMES, activated, init_from_points
 from .losses import photometric_loss, psnr, ssim
 from .ply import save_ply
@@ -83,8 +89,9 @@ class TrainSettings:
     checkpoint_every: int = 1000
     log_every: int = 100
     seed: int = 0
-    num_threads: int = 2
+    device: str = "auto"  # auto | cpu | cuda
     backend: str = "auto"  # auto | torch | gsplat
+    pin_frames: bool = True  # page-lock the uint8 frames on the host when the device is CUDA (faster copies)
 
     @classmethod
     def from_config(cls, cfg: dict) -> "TrainSettings":
@@ -102,9 +109,13 @@ class TrainSettings:
 class View:
     name: str
     index: int
-    image: torch.Tensor  # (H, W, 3) sRGB [0, 1]
+    image: torch.Tensor  # (H, W, 3) uint8 sRGB, on the host
     viewmat: torch.Tensor  # (4, 4) world-to-camera
     K: torch.Tensor  # (3, 3)
+
+    def target(self, device: torch.device) -> torch.Tensor:
+        """The frame as float32 sRGB [0, 1] (H, W, 3) on ``device`` (bit-identical to ``io.read_image``)."""
+        return uint8_to_float(self.image.to(device, non_blocking=True))
 
 
 @dataclass
@@ -116,6 +127,10 @@ class SceneData:
     width: int
     height: int
     scene_scale: float
+
+    def host_bytes(self) -> int:
+        """Bytes of the frames held on the host (uint8)."""
+        return sum(v.image.numel() * v.image.element_size() for v in self.train + self.holdout)
 
 
 def scene_data_digest(data: SceneData) -> str:
@@ -147,7 +162,7 @@ def load_scene(sfm_dir: str | Path, sharp_poses: pd.DataFrame, scene: str) -> Sc
         viewmat = torch.eye(4)
         viewmat[:3] = torch.from_numpy(np.asarray(cfw.matrix())).float()
         K = torch.tensor([[cam.focal_length_x, 0, cam.principal_point_x], [0, cam.focal_length_y, cam.principal_point_y], [0, 0, 1]], dtype=torch.float32)
-        view = View(img.name, int(index.get(img.name, -1)), torch.from_numpy(read_image(und / "images" / img.name)), viewmat, K)
+        view = View(img.name, int(index.get(img.name, -1)), torch.from_numpy(read_image_uint8(und / "images" / img.name)), viewmat, K)
         (holdout if held.get(img.name, False) else train).append(view)
     if not train:
         raise TrainingError(f"scene '{scene}': no registered training frames in {und}")
@@ -164,9 +179,15 @@ def load_scene(sfm_dir: str | Path, sharp_poses: pd.DataFrame, scene: str) -> Sc
 class Trainer:
     def __init__(self, data: SceneData, settings: TrainSettings, scene: str):
         self.data, self.s, self.scene = data, settings, scene
+        self.device = pick_device(settings.device, "train_3dgs.device")
+        self.backend = pick_backend(settings.backend, self.device, "train_3dgs.backend")
         self._data_digest: str | None = None
+        if self.device.type == "cuda" and settings.pin_frames:
+            for view in data.train + data.holdout:
+                view.image = view.image.pin_memory()
         torch.manual_seed(settings.seed)
-        self.params = init_from_points(data.points, data.colors, settings.sh_degree, settings.init_opacity, settings.init_scale)
+        init = init_from_points(data.points, data.colors, settings.sh_degree, settings.init_opacity, settings.init_scale)
+        self.params = torch.nn.ParameterDict({k: torch.nn.Parameter(v.detach().to(self.device)) for k, v in init.items()})
         lrs = {"means": settings.means_lr * data.scene_scale, "quats": settings.quats_lr, "scales": settings.scales_lr,
                "opacities": settings.opacities_lr, "sh0": settings.sh0_lr, "shN": settings.shN_lr}
         self.base_lr = lrs
@@ -190,9 +211,13 @@ class Trainer:
             "params": {k: v.detach() for k, v in self.params.items()},
             "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
             "strategy": self.strategy.state_dict(), "generator": self.generator.get_state(),
-            "torch_rng": torch.get_rng_state(), "order": torch.tensor(self.order, dtype=torch.long),
+            "torch_rng": torch.get_rng_state(), "device_rng": self._device_rng_state(), "order": torch.tensor(self.order, dtype=torch.long),
             "log": {k: torch.tensor([r[k] if r[k] is not None else float("nan") for r in self.log_rows], dtype=torch.float64) for k in TRAIN_LOG_SCHEMA.names},
         }
+
+    def _device_rng_state(self) -> torch.Tensor:
+        """The CUDA generator's state (densification samples on the device); empty on the CPU."""
+        return torch.cuda.get_rng_state(self.device) if self.device.type == "cuda" else torch.zeros(0, dtype=torch.uint8)
 
     def save_checkpoint(self, path: Path) -> None:
         with atomic_path(path) as tmp:
@@ -203,7 +228,7 @@ class Trainer:
         if not path.exists():
             return False
         try:
-            state = torch.load(path, weights_only=True)
+            state = torch.load(path, weights_only=True, map_location=self.device)
         except Exception as exc:  # a truncated checkpoint: start over
             log.warning("ignoring unreadable checkpoint %s (%s)", path, exc)
             return False
@@ -215,8 +240,10 @@ class Trainer:
             self.optimizers[k] = torch.optim.Adam([self.params[k]], lr=self.base_lr[k], eps=1e-15)
             self.optimizers[k].load_state_dict(state["optimizers"][k])
         self.strategy.load_state_dict(state["strategy"])
-        self.generator.set_state(state["generator"])
-        torch.set_rng_state(state["torch_rng"])
+        self.generator.set_state(state["generator"].cpu())
+        torch.set_rng_state(state["torch_rng"].cpu())
+        if self.device.type == "cuda" and state.get("device_rng") is not None and state["device_rng"].numel():
+            torch.cuda.set_rng_state(state["device_rng"].cpu(), self.device)
         self.order = state["order"].tolist()
         self.step, self.elapsed = int(state["step"]), float(state["elapsed"])
         cols = state["log"]
@@ -232,8 +259,8 @@ class Trainer:
         p = activated(self.params)
         deg = self.s.sh_degree if sh_degree is None else sh_degree
         colors, alphas, meta = rasterize(
-            p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], view.viewmat[None], view.K[None],
-            self.data.width, self.data.height, sh_degree=deg, backend=self.s.backend,
+            p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], view.viewmat[None].to(self.device), view.K[None].to(self.device),
+            self.data.width, self.data.height, sh_degree=deg, backend=self.backend,
         )
         return colors[0], alphas[0], meta
 
@@ -243,7 +270,7 @@ class Trainer:
         for view in self.data.holdout:
             render, _, _ = self.render(view)
             a = render.clamp(0, 1).permute(2, 0, 1)[None]
-            b = view.image.permute(2, 0, 1)[None]
+            b = view.target(self.device).permute(2, 0, 1)[None]
             rows.append({"scene": self.scene, "index": view.index, "name": view.name, "psnr": float(psnr(a, b)), "ssim": float(ssim(a, b))})
         return pd.DataFrame(rows, columns=HOLDOUT_SCHEMA.names)
 
@@ -265,7 +292,7 @@ class Trainer:
             sh_deg = min(step // max(1, s.sh_degree_interval), s.sh_degree)
             render, _, meta = self.render(view, sh_deg)
             self.strategy.step_pre_backward(meta)
-            loss = photometric_loss(render.permute(2, 0, 1)[None], view.image.permute(2, 0, 1)[None], s.ssim_lambda)
+            loss = photometric_loss(render.permute(2, 0, 1)[None], view.target(self.device).permute(2, 0, 1)[None], s.ssim_lambda)
             if not torch.isfinite(loss):
                 raise TrainingError(f"scene '{self.scene}': loss became {loss.item()} at step {step}; lower the learning rates")
             loss.backward()
@@ -316,15 +343,19 @@ def _plot_training(log_table: pd.DataFrame, path: Path, gate: float, scene: str)
     plt.close(fig)
 
 
-def train_scene(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, out_dir: str | Path, checkpoint: str | Path, settings: TrainSettings) -> dict:
+def train_scene(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, out_dir: str | Path, checkpoint: str | Path, settings: TrainSettings,
+                num_threads: int = 1) -> dict:
     """Train, evaluate and gate one scene. Writes scene.ply, holdout.parquet, gate.json, train_log.parquet,
     training.png and holdout.png into ``out_dir``; returns the gate record. A failed gate is a result, not
-    an error: later stages skip the scene and the report says why."""
-    set_torch_threads(settings.num_threads)
+    an error: later stages skip the scene and the report says why. ``num_threads``: torch's CPU threads
+    (the job's granted threads)."""
+    set_torch_threads(num_threads)
     out_dir, checkpoint = Path(out_dir), Path(checkpoint)
     data = load_scene(sfm_dir, sharp_poses, scene)
-    log.info("scene %s: %d training / %d held-out views at %dx%d, %d SfM points, scene scale %.3f", scene, len(data.train), len(data.holdout), data.width, data.height, len(data.points), data.scene_scale)
+    log.info("scene %s: %d training / %d held-out views at %dx%d (%.1f MB of uint8 frames on the host), %d SfM points, scene scale %.3f", scene,
+             len(data.train), len(data.holdout), data.width, data.height, data.host_bytes() / 1e6, len(data.points), data.scene_scale)
     trainer = Trainer(data, settings, scene)
+    log.info("scene %s: device %s, rasterizer %s, %d torch threads", scene, describe_device(trainer.device), trainer.backend, torch.get_num_threads())
     trainer.load_checkpoint(checkpoint)
     trainer.train(checkpoint)
     holdout = trainer.evaluate()
@@ -337,7 +368,7 @@ def train_scene(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, out_
         tiles = []
         for view in data.holdout[:4]:
             render = trainer.render(view)[0].clamp(0, 1)
-            tiles.append(torch.cat([view.image, render], dim=1))
+            tiles.append(torch.cat([view.target(trainer.device), render], dim=1).cpu())
         if tiles:
             write_image(out_dir / "holdout.png", torch.cat(tiles, dim=0).numpy())
     mean_psnr = float(holdout.psnr.mean()) if len(holdout) else float("nan")
@@ -345,7 +376,8 @@ def train_scene(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, out_
     reason = "" if passed else (f"mean held-out PSNR {mean_psnr:.2f} dB < gate {settings.gate_psnr} dB" if len(holdout) else "no registered held-out frames to evaluate")
     gate = {"scene": scene, "passed": passed, "mean_holdout_psnr": mean_psnr, "mean_holdout_ssim": float(holdout.ssim.mean()) if len(holdout) else float("nan"),
             "gate_psnr": settings.gate_psnr, "reason": reason, "num_gaussians": int(trainer.params["means"].shape[0]),
-            "steps": trainer.step, "training_s": trainer.elapsed, "train_views": len(data.train), "holdout_views": len(data.holdout)}
+            "steps": trainer.step, "training_s": trainer.elapsed, "train_views": len(data.train), "holdout_views": len(data.holdout),
+            "device": describe_device(trainer.device), "backend": trainer.backend}
     with atomic_path(out_dir / "gate.json") as tmp:
         tmp.write_text(json.dumps(gate, indent=2))
     checkpoint.unlink(missing_ok=True)

@@ -1,0 +1,189 @@
+"""Benchmark: peak host memory (RSS) of 3DGS training and of the NAFNet loader against frame count and size,
+extrapolated to ``config/paper.yaml`` (300 frames of 3840x2160) and compared with the rules' declared
+``mem_mb`` (``gsrealblur.memory``).
+
+Each point runs in a fresh process: N frames of W x H are written as PNG, read the way ``load_scene`` reads
+them (``io.read_image_uint8``), and a few training steps of :class:`gsrealblur.splat.trainer.Trainer` run on
+the CPU (``GAUSSIANS`` Gaussians, the same in every point, so that only the frames change). The NAFNet
+point decodes N pairs into :class:`gsrealblur.deblur.data.PairCache` (memory and disk modes) and draws
+a few batches. Peak RSS is ``ru_maxrss`` of that process.
+
+Fits per resolution: RSS = a + b x (frames x bytes per uint8 frame); b is the host memory per extra frame in
+units of its uint8 size (target <= 1.1). a grows with the pixels of one frame (the step's working memory):
+a = base + c x pixels. The extrapolation to paper.yaml is base + c x 4K pixels + 300 x 4K uint8 frames +
+the Gaussians of paper.yaml's densification cap held on the host (CPU training).
+
+Writes results/bench/memory.json and memory.md. ``--quick``: fewer, smaller points (a check of the script).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(ROOT / "bench"))
+from output import write_results  # noqa: E402
+
+GAUSSIANS = 20_000
+STEPS = 3
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
+
+
+def write_frames(folder: Path, n: int, width: int, height: int, seed: int = 0) -> list[Path]:
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    paths = []
+    for i in range(n):
+        img = np.roll(base, 7 * i, axis=1)
+        paths.append(folder / f"{i:06d}.png")
+        cv2.imwrite(str(paths[-1]), img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    return paths
+
+
+def child_3dgs(n: int, width: int, height: int, tmp: Path, gaussians: int = GAUSSIANS) -> dict:
+    """In a fresh process: load n frames as uint8 views, train STEPS steps; peak RSS before and after."""
+    import torch
+
+    from gsrealblur.io import read_image_uint8
+    from gsrealblur.splat.strategy import DensifySettings
+    from gsrealblur.splat.trainer import SceneData, Trainer, TrainSettings, View
+    from gsrealblur.tensors import set_torch_threads
+
+    set_torch_threads(2)
+    paths = write_frames(tmp / "frames", n, width, height)
+    rng = np.random.default_rng(1)
+    points = np.stack([rng.uniform(-3, 3, gaussians), rng.uniform(-1.7, 1.7, gaussians), rng.uniform(3, 6, gaussians)], -1)
+    colors = rng.uniform(0, 1, (gaussians, 3)).astype(np.float32)
+    before = peak_rss_mb()
+    K = torch.tensor([[0.8 * width, 0, width / 2], [0, 0.8 * width, height / 2], [0, 0, 1]], dtype=torch.float32)
+    views = [View(p.name, i, torch.from_numpy(read_image_uint8(p)), torch.eye(4), K) for i, p in enumerate(paths)]
+    data = SceneData(views[1:], views[:1], points, colors, width, height, 1.0)
+    loaded = peak_rss_mb()
+    s = TrainSettings(max_steps=STEPS, sh_degree=3, sh_degree_interval=1, eval_every=10**6, checkpoint_every=0, log_every=10**6, device="cpu",
+                      densify=DensifySettings(refine_start=10**6))
+    trainer = Trainer(data, s, "bench")
+    trainer.train()
+    return {"frames": n, "width": width, "height": height, "frame_bytes": width * height * 3, "host_frame_bytes": data.host_bytes(),
+            "rss_before_frames_mb": before, "rss_frames_loaded_mb": loaded, "peak_rss_mb": peak_rss_mb(), "gaussians": gaussians, "steps": STEPS}
+
+
+def child_nafnet(n: int, width: int, height: int, tmp: Path, cache: str) -> dict:
+    """In a fresh process: decode n pairs into the NAFNet loader's cache and draw batches; peak RSS."""
+    from gsrealblur.deblur.data import PairCache, PairRecord
+
+    blurry = write_frames(tmp / "blurry", n, width, height, seed=2)
+    sharp = write_frames(tmp / "sharp", n, width, height, seed=3)
+    pairs = [PairRecord(b.name, b, s) for b, s in zip(blurry, sharp)]
+    before = peak_rss_mb()
+    kwargs = {"mode": cache, "cache_dir": tmp / "cache"} if cache == "disk" else {"mode": "memory"}
+    data = PairCache(pairs, **kwargs)
+    rng = np.random.default_rng(0)
+    for _ in range(32):
+        data.random_crop(256, rng)
+    return {"frames": n, "width": width, "height": height, "cache": cache, "pair_bytes": 2 * width * height * 3,
+            "rss_before_mb": before, "peak_rss_mb": peak_rss_mb(),
+            "host_bytes": int(data.host_bytes()) if hasattr(data, "host_bytes") else None}
+
+
+def run_child(kind: str, *args) -> dict:
+    out = subprocess.run([sys.executable, __file__, "--child", json.dumps([kind, *args])], capture_output=True, text=True,
+                         env=dict(os.environ, GSREALBLUR_BENCH_CHILD="1"))
+    if out.returncode != 0:
+        raise RuntimeError(f"benchmark point {kind} {args} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def fit_line(x: list[float], y: list[float]) -> tuple[float, float]:
+    slope, intercept = np.polyfit(np.asarray(x, float), np.asarray(y, float), 1)
+    return float(slope), float(intercept)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--child")
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    if args.child:
+        kind, *rest = json.loads(args.child)
+        with tempfile.TemporaryDirectory() as tmp:
+            fn = child_3dgs if kind == "3dgs" else child_nafnet
+            print(json.dumps(fn(*rest[:3], Path(tmp), *rest[3:])))
+        return
+
+    from gsrealblur import memory
+
+    counts = [4, 8] if args.quick else [20, 40, 80]
+    sizes = [(320, 180), (640, 360)] if args.quick else [(960, 540), (1920, 1080)]
+    points = []
+    for w, h in sizes:
+        for n in counts:
+            points.append(run_child("3dgs", n, w, h))
+            print(f"3DGS {n} frames {w}x{h}: peak RSS {points[-1]['peak_rss_mb']:.0f} MB", flush=True)
+    fits = {}
+    for w, h in sizes:
+        pts = [p for p in points if (p["width"], p["height"]) == (w, h)]
+        slope, intercept = fit_line([p["frames"] * p["frame_bytes"] / 2**20 for p in pts], [p["peak_rss_mb"] for p in pts])
+        fits[f"{w}x{h}"] = {"per_frame_ratio": slope, "intercept_mb": intercept, "pixels": w * h}
+    (pa_, fa), (pb, fb) = [(f["pixels"], f["intercept_mb"]) for f in fits.values()][:2]
+    per_pixel_mb = (fb - fa) / (pb - pa)
+    base_mb = fa - per_pixel_mb * pa
+    # host bytes per Gaussian (CPU training: parameters, gradients, Adam moments, activations, projection)
+    few, many = (run_child("3dgs", counts[0], *sizes[0], g) for g in (GAUSSIANS, 10 * GAUSSIANS))
+    per_gaussian_bytes = (many["peak_rss_mb"] - few["peak_rss_mb"]) * 2**20 / (9 * GAUSSIANS)
+    print(f"host bytes per Gaussian: {per_gaussian_bytes:.0f} (declared {memory.GAUSSIAN_HOST_BYTES})", flush=True)
+    paper = yaml.safe_load((ROOT / "config" / "paper.yaml").read_text())
+    frames_4k, w4k, h4k = int(paper["extract"]["max_frames"]), 3840, 2160
+    max_gauss = int(paper["train_3dgs"]["densify"]["max_gaussians"])
+    ratio = max(f["per_frame_ratio"] for f in fits.values())
+    extrapolated = (base_mb + per_pixel_mb * w4k * h4k + ratio * frames_4k * w4k * h4k * 3 / 2**20
+                    + max_gauss * max(per_gaussian_bytes, 0.0) / 2**20)
+    declared = memory.train_3dgs_mem_mb(frames_4k, w4k, h4k, max_gauss, "cpu")
+    declared_cuda = memory.train_3dgs_mem_mb(frames_4k, w4k, h4k, max_gauss, "cuda")
+
+    nafnet = []
+    for cache in ("memory", "disk"):
+        for n in counts:
+            nafnet.append(run_child("nafnet", n, *sizes[0], cache))
+            print(f"NAFNet loader ({cache}) {n} pairs {sizes[0][0]}x{sizes[0][1]}: peak RSS {nafnet[-1]['peak_rss_mb']:.0f} MB", flush=True)
+    loader_fits = {}
+    for cache in ("memory", "disk"):
+        pts = [p for p in nafnet if p["cache"] == cache]
+        slope, intercept = fit_line([p["frames"] * p["pair_bytes"] / 2**20 for p in pts], [p["peak_rss_mb"] for p in pts])
+        loader_fits[cache] = {"per_pair_ratio": slope, "intercept_mb": intercept}
+
+    result = {"benchmark": "memory", "machine": os.uname().nodename, "gaussians": GAUSSIANS, "steps": STEPS, "points_3dgs": points, "fits_3dgs": fits,
+              "base_mb": base_mb, "working_mb_per_megapixel": per_pixel_mb * 1e6, "host_bytes_per_gaussian": per_gaussian_bytes,
+              "gaussian_points": [few, many],
+              "paper": {"frames": frames_4k, "width": w4k, "height": h4k, "max_gaussians": max_gauss, "extrapolated_peak_mb": extrapolated,
+                        "declared_mem_mb_cpu": declared, "declared_mem_mb_cuda": declared_cuda, "fits": extrapolated <= declared},
+              "points_nafnet": nafnet, "fits_nafnet": loader_fits}
+    rows = [f"| 3DGS, {p['frames']} x {p['width']}x{p['height']} | {p['frames'] * p['frame_bytes'] / 2**20:.0f} | {p['host_frame_bytes'] / 2**20:.0f} | {p['peak_rss_mb']:.0f} |" for p in points]
+    rows += [f"| NAFNet loader ({p['cache']}), {p['frames']} pairs x {p['width']}x{p['height']} | {p['frames'] * p['pair_bytes'] / 2**20:.0f} | {(p['host_bytes'] or 0) / 2**20:.0f} | {p['peak_rss_mb']:.0f} |" for p in nafnet]
+    notes = [f"Host memory per extra frame (3DGS), in units of its uint8 size: " + ", ".join(f"{k}: {v['per_frame_ratio']:.3f}" for k, v in fits.items()) + " (target <= 1.1).",
+             f"NAFNet loader per extra pair, in units of its uint8 size: memory cache {loader_fits['memory']['per_pair_ratio']:.3f}, disk cache {loader_fits['disk']['per_pair_ratio']:.3f}.",
+             f"Step working memory {per_pixel_mb * 1e6:.0f} MB per megapixel, base {base_mb:.0f} MB ({GAUSSIANS} Gaussians, {STEPS} steps, CPU); "
+             f"{per_gaussian_bytes:.0f} host bytes per Gaussian (SH degree 3; gsrealblur.memory declares {memory.GAUSSIAN_HOST_BYTES}).",
+             f"paper.yaml (300 x 3840x2160, up to {max_gauss} Gaussians on the host): extrapolated peak {extrapolated / 1024:.1f} GiB; "
+             f"train_3dgs declares {declared / 1024:.1f} GiB on the CPU ({'fits' if extrapolated <= declared else 'DOES NOT FIT'}), {declared_cuda / 1024:.1f} GiB with device cuda."]
+    write_results("memory", result, ["what", "uint8 frames (MiB)", "held on the host (MiB)", "peak RSS (MiB)"], rows, notes)
+
+
+if __name__ == "__main__":
+    main()
