@@ -42,9 +42,14 @@ def gaussian_cloud(n: int, device: torch.device, seed: int = 0) -> dict[str, tor
 
 
 def time_gsplat_compile(device: torch.device) -> dict:
-    """Seconds of gsplat's first rasterization (its CUDA extension is compiled with nvcc on first use)."""
-    if device.type != "cuda" or not gsplat_importable():
-        return {"gsplat": False, "first_call_s": None}
+    """Seconds to import gsplat's CUDA extension (compiled with nvcc on first use, then cached) and of its
+    first rasterization."""
+    if device.type != "cuda":
+        return {"gsplat": False, "import_s": None, "first_call_s": None}
+    t0 = time.perf_counter()
+    if not gsplat_importable():
+        return {"gsplat": False, "import_s": time.perf_counter() - t0, "first_call_s": None}
+    import_s = time.perf_counter() - t0
     import gsplat
 
     p = gaussian_cloud(100, device)
@@ -52,7 +57,7 @@ def time_gsplat_compile(device: torch.device) -> dict:
     t0 = time.perf_counter()
     gsplat.rasterization(p["means"], p["quats"], torch.exp(p["scales"]), torch.sigmoid(p["opacities"]), torch.cat([p["sh0"], p["shN"]], 1), vm, K, 64, 64, sh_degree=3)
     sync(device)
-    return {"gsplat": True, "version": gsplat.__version__, "first_call_s": time.perf_counter() - t0}
+    return {"gsplat": True, "version": gsplat.__version__, "import_s": import_s, "first_call_s": time.perf_counter() - t0}
 
 
 def bench_3dgs(device: torch.device, backend: str, n: int, width: int, height: int, steps: int) -> dict:
@@ -62,6 +67,8 @@ def bench_3dgs(device: torch.device, backend: str, n: int, width: int, height: i
     from gsrealblur.splat.losses import photometric_loss
     from gsrealblur.splat.rasterize import rasterize
 
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
     params = gaussian_cloud(n, device)
     opt = torch.optim.Adam(params.values(), lr=1e-3, eps=1e-15)
     target = torch.rand(3, height, width, generator=torch.Generator().manual_seed(1)).to(device)[None]
@@ -92,6 +99,8 @@ def bench_bpr(device: torch.device, backend: str, n: int, width: int, height: in
     from gsrealblur.bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, refine_frame
     from gsrealblur.splat.ply import save_ply
 
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
     with tempfile.TemporaryDirectory() as tmp:
         ply = Path(tmp) / "scene.ply"
         save_ply(ply, {k: v.detach().cpu() for k, v in gaussian_cloud(n, torch.device("cpu")).items()})
@@ -100,7 +109,8 @@ def bench_bpr(device: torch.device, backend: str, n: int, width: int, height: in
     blurry = torch.rand(height, width, 3, generator=torch.Generator().manual_seed(2))
     s = BPRSettings(iterations=iterations, kernel_size=kernel_size, min_coverage=0.0, device=device.type, backend=backend)
     rot0, t0 = torch.eye(3), torch.zeros(3)
-    refine_frame(FrameObjective(scene, blurry, rot0, t0, BPRSettings(iterations=1, kernel_size=kernel_size, min_coverage=0.0)), BPRSettings(iterations=1), 1.0)  # warm-up
+    warm = BPRSettings(iterations=1, kernel_size=kernel_size, min_coverage=0.0)
+    refine_frame(FrameObjective(scene, blurry, rot0, t0, warm), warm, 1.0)  # warm-up (one forward + backward)
     sync(device)
     start = time.perf_counter()
     out = refine_frame(FrameObjective(scene, blurry, rot0, t0, s), s, 1.0)
@@ -116,6 +126,8 @@ def bench_nafnet(device: torch.device, batch: int, crop: int, steps: int, width:
     from gsrealblur.deblur.nafnet import NAFNet, NAFNetConfig
     from gsrealblur.deblur.train import psnr_loss
 
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
     model = NAFNet(NAFNetConfig(width=width, enc_blocks=enc, middle_blocks=1, dec_blocks=[1] * len(enc))).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3, betas=(0.9, 0.999))
     x = torch.rand(batch, 3, crop, crop, device=device)
@@ -135,6 +147,24 @@ def bench_nafnet(device: torch.device, batch: int, crop: int, steps: int, width:
             "hours_for_200k": 200_000 * float(np.median(times)) / 3600, "peak_gpu_mb": torch.cuda.max_memory_allocated(device) / 2**20 if device.type == "cuda" else None}
 
 
+def report(result: dict) -> None:
+    """Write what has been measured so far (each section is saved as soon as it ends: a run cut short by
+    its time limit keeps its numbers)."""
+    rows = [f"| 3DGS training step ({r['backend']}, {r['gaussians']} Gaussians, {r['width']}x{r['height']}) | {r['steps_per_s']:.2f} steps/s | {r['peak_gpu_mb'] or 0:.0f} |"
+            for r in result.get("train_3dgs", [])]
+    rows += [f"| BPR frame ({r['backend']}, {r['gaussians']} Gaussians, {r['iterations']} its, kernel {r['kernel_size']}, {r['width']}x{r['height']}) | "
+             f"{r['seconds_per_frame']:.2f} s/frame ({r['seconds_per_iteration'] * 1000:.0f} ms/it) | {r['peak_gpu_mb'] or 0:.0f} |" for r in result.get("refine_bpr", [])]
+    if "train_deblur" in result:
+        d = result["train_deblur"]
+        rows.append(f"| NAFNet width {d['width']} {d['enc_blocks']}, batch {d['batch']} x {d['crop']}^2 | {d['iterations_per_s']:.2f} it/s "
+                    f"({d['hours_for_200k']:.1f} h for 200k) | {d['peak_gpu_mb'] or 0:.0f} |")
+    notes = [f"Device: {result['device']}; torch {result['torch']} (CUDA {result['cuda']}), Python {result['python']}."]
+    c = result.get("gsplat_compile", {})
+    if c.get("gsplat"):
+        notes.append(f"gsplat {c['version']}: import (CUDA extension build on first use) {c['import_s']:.1f} s, first call {c['first_call_s']:.2f} s.")
+    write_results("device", result, ["what", "speed", "peak GPU MB"], rows, notes)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -145,20 +175,21 @@ def main() -> None:
     result = {"benchmark": "device", "device": describe_device(device), "torch": torch.__version__, "cuda": torch.version.cuda,
               "python": platform.python_version(), "machine": platform.platform()}
     result["gsplat_compile"] = time_gsplat_compile(device)
-    backends = ["torch"] + (["gsplat"] if pick_backend("auto", device, "bench") == "gsplat" else [])
+    report(result)
+    # gsplat first (the production path on CUDA), then the torch rasterizer on the same device with fewer
+    # Gaussians and steps (it is the fallback, and much slower)
+    backends = (["gsplat"] if pick_backend("auto", device, "bench") == "gsplat" else []) + ["torch"]
     size = (320, 180) if quick else (1920, 1080)
-    result["train_3dgs"] = [bench_3dgs(device, b, 2000 if quick else 500_000, *size, 3 if quick else 20) for b in backends]
-    result["refine_bpr"] = [bench_bpr(device, b, 2000 if quick else 500_000, *size, 3 if quick else 30, 25 if quick else 101) for b in backends]
+    gaussians = {"gsplat": 2000 if quick else 500_000, "torch": 2000 if quick else 100_000}
+    result["train_3dgs"], result["refine_bpr"] = [], []
+    for b in backends:
+        result["train_3dgs"].append(bench_3dgs(device, b, gaussians[b], *size, 3 if quick else (20 if b == "gsplat" else 5)))
+        report(result)
     result["train_deblur"] = bench_nafnet(device, 2 if quick else 8, 64 if quick else 256, 2 if quick else 20, 8 if quick else 32, [1, 1] if quick else [1, 1, 1, 28])
-    rows = [f"| 3DGS training step ({r['backend']}, {r['gaussians']} Gaussians, {r['width']}x{r['height']}) | {r['steps_per_s']:.2f} steps/s | {r['peak_gpu_mb'] or 0:.0f} |" for r in result["train_3dgs"]]
-    rows += [f"| BPR frame ({r['backend']}, {r['iterations']} its, kernel {r['kernel_size']}, {r['width']}x{r['height']}) | {r['seconds_per_frame']:.2f} s/frame ({r['seconds_per_iteration'] * 1000:.0f} ms/it) | {r['peak_gpu_mb'] or 0:.0f} |" for r in result["refine_bpr"]]
-    d = result["train_deblur"]
-    rows.append(f"| NAFNet width {d['width']} {d['enc_blocks']}, batch {d['batch']} x {d['crop']}^2 | {d['iterations_per_s']:.2f} it/s ({d['hours_for_200k']:.1f} h for 200k) | {d['peak_gpu_mb'] or 0:.0f} |")
-    c = result["gsplat_compile"]
-    notes = [f"Device: {result['device']}; torch {result['torch']} (CUDA {result['cuda']}), Python {result['python']}."]
-    if c["gsplat"]:
-        notes.append(f"gsplat {c['version']}: first call (CUDA compile) {c['first_call_s']:.1f} s.")
-    write_results("device", result, ["what", "speed", "peak GPU MB"], rows, notes)
+    report(result)
+    for b in backends:
+        result["refine_bpr"].append(bench_bpr(device, b, gaussians[b], *size, 3 if quick else (30 if b == "gsplat" else 5), 25 if quick else 101))
+        report(result)
 
 
 if __name__ == "__main__":

@@ -149,7 +149,7 @@ def main() -> None:
     per_gaussian_bytes = (many["peak_rss_mb"] - few["peak_rss_mb"]) * 2**20 / (9 * GAUSSIANS)
     print(f"host bytes per Gaussian: {per_gaussian_bytes:.0f} (declared {memory.GAUSSIAN_HOST_BYTES})", flush=True)
     paper = yaml.safe_load((ROOT / "config" / "paper.yaml").read_text())
-    frames_4k, w4k, h4k = int(paper["extract"]["max_frames"]), 3840, 2160
+    frames_4k, w4k, h4k = int(paper["extract"]["sharp"]["max_frames"]), 3840, 2160
     max_gauss = int(paper["train_3dgs"]["densify"]["max_gaussians"])
     ratio = max(f["per_frame_ratio"] for f in fits.values())
     extrapolated = (base_mb + per_pixel_mb * w4k * h4k + ratio * frames_4k * w4k * h4k * 3 / 2**20

@@ -104,7 +104,7 @@ train_3dgs:
   num_threads: 2              # the job's threads (Snakemake's threads:, at most --cores); changing it reruns nothing
   device: auto                # auto = CUDA when torch sees one, else the CPU | cpu | cuda
   backend: auto               # gsplat on CUDA when installed, else the project's torch rasterizer
-  pin_frames: true            # page-locked uint8 frames on the host when the device is CUDA
+  pin_frames: true            # on CUDA: frames go to the device through one page-locked staging buffer
 
 # Blur-aware pose refinement of the blurry frames in the frozen 3DGS model (rule refine_bpr).
 refine_bpr:

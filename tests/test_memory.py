@@ -25,3 +25,11 @@ def test_small_jobs_ask_for_the_floor_and_the_loader_cache_mode_matters():
     assert memory.train_3dgs_mem_mb(10, 96, 72, 1000, "cpu") == memory.MIN_MB
     in_memory, on_disk = (memory.train_deblur_mem_mb(2000, 1920, 1080, c) for c in ("memory", "disk"))
     assert in_memory > 10 * on_disk / 2 and on_disk < 4000
+
+
+def test_ddp_ranks_each_hold_the_in_memory_cache_but_share_the_disk_cache():
+    two, four = (memory.train_deblur_mem_mb(500, 1920, 1080, "memory", p) for p in (2, 4))
+    held = 2 * memory.frame_mb(1920, 1080) * 500
+    assert four - two == pytest.approx((2 * held + 2 * memory.BASE_MB) * memory.SAFETY, abs=200)
+    disk_two, disk_four = (memory.train_deblur_mem_mb(500, 1920, 1080, "disk", p) for p in (2, 4))
+    assert disk_four - disk_two == pytest.approx(2 * memory.BASE_MB * memory.SAFETY, abs=200)

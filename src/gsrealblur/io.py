@@ -229,8 +229,8 @@ def read_image(path: str | Path) -> np.ndarray:
 
 
 def uint8_to_float(image: "torch.Tensor") -> "torch.Tensor":
-    """uint8 tensor -> float32 in [0, 1] on the tensor's device, bit-identical to :func:`read_image`
-    (IEEE float32 division by 255, as numpy's)."""
+    """uint8 tensor -> float32 in [0, 1] on the tensor's device; on the CPU bit-identical to
+    :func:`read_image` (IEEE float32 division by 255, as numpy's; CUDA may differ in the last bit)."""
     return image.float() / 255
 
 

@@ -47,8 +47,10 @@ def frame_stage_mem_mb(width: int, height: int, gaussians: int, device: str) -> 
     return _mb(host)
 
 
-def train_deblur_mem_mb(pairs: int, width: int, height: int, cache: str) -> int:
-    """Host MB of ``train_deblur``: the train split's pairs as uint8 in memory (``cache: memory``) or memory-
-    mapped from a uint8 disk cache (``disk``: pages the kernel can drop, counted as a few pairs)."""
+def train_deblur_mem_mb(pairs: int, width: int, height: int, cache: str, processes: int = 1) -> int:
+    """Host MB of ``train_deblur``: the train split's pairs as uint8 in memory (``cache: memory``, one copy
+    per process) or memory-mapped from a uint8 disk cache (``disk``: pages the kernel can drop, counted as
+    a few pairs, shared by all processes). With ``processes`` > 1 the launcher is one more process."""
     held = 2 * frame_mb(width, height) * (pairs if cache == "memory" else min(pairs, 8))
-    return _mb(BASE_MB + held)
+    procs = processes + (1 if processes > 1 else 0)
+    return _mb(procs * BASE_MB + held * (processes if cache == "memory" else 1))

@@ -69,12 +69,14 @@ def pick_device(name: str, key: str) -> torch.device:
 
 
 def gsplat_importable() -> bool:
-    """True when the ``gsplat`` package (the ``cuda`` extra) imports."""
+    """True when the ``gsplat`` package (the ``cuda`` extra) imports with its CUDA extension. gsplat builds
+    the extension with nvcc when it is first imported (minutes, then cached) and imports without it when
+    no CUDA toolkit is found: that counts as not available, so ``auto`` falls back to the torch rasterizer."""
     try:
-        import gsplat  # noqa: F401
+        from gsplat.cuda import _backend
     except Exception:
         return False
-    return True
+    return getattr(_backend, "_C", None) is not None
 
 
 def pick_backend(name: str, device: torch.device, key: str) -> str:

@@ -99,9 +99,7 @@ def train_deblur_mem_mb(wildcards, attempt):
     else:
         pairs = 200 * len(SCENES)
         width, height = max(scene_frame_size(sc) for sc in SCENES)
-    per_process = memory.train_deblur_mem_mb(pairs, width, height, s.get("cache", "memory"))
-    copies = int(s.get("processes", 1)) if s.get("cache", "memory") == "memory" else 1
-    return (per_process * copies + (copies - 1) * memory.BASE_MB) * attempt
+    return memory.train_deblur_mem_mb(pairs, width, height, s.get("cache", "memory"), int(s.get("processes", 1))) * attempt
 
 
 def scene_input(scene, role):

@@ -114,7 +114,7 @@ properties:
       num_threads: {type: integer, minimum: 1, default: 2, description: "threads of the job (its threads:, capped by --cores); the script reads snakemake.threads, so changing it reruns nothing"}
       device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
       backend: {enum: [auto, torch, gsplat], default: auto, description: "rasterizer; auto = gsplat on CUDA when it imports, else the project's torch rasterizer"}
-      pin_frames: {type: boolean, default: true, description: "page-lock the uint8 training frames on the host when the device is CUDA"}
+      pin_frames: {type: boolean, default: true, description: "on CUDA, copy each uint8 frame to the device through one page-locked staging buffer"}
   refine_bpr:
     type: object
     additionalProperties: false

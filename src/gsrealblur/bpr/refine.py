@@ -264,9 +264,11 @@ def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) 
             "flags": flags, "iterations": it, "trace": trace, "kernel": final.get("kernel")}
 
 
-def _progress_digest(poses_initial: pd.DataFrame, ply: str | Path, gate: dict, scene_scale: float, settings: BPRSettings) -> str:
-    """What the refined rows depend on: settings, scene scale, gate, the initial poses and the model file."""
-    h = hashlib.sha256(json.dumps({"settings": asdict(settings), "scale": scene_scale, "gate": bool(gate.get("passed"))}, sort_keys=True).encode())
+def _progress_digest(poses_initial: pd.DataFrame, ply: str | Path, gate: dict, scene_scale: float, settings: BPRSettings, ran_on: str = "") -> str:
+    """What the refined rows depend on: settings, scene scale, gate, the initial poses, the model file and
+    the device and rasterizer that ran (``ran_on``): a CPU run's progress is not resumed on a GPU."""
+    h = hashlib.sha256(json.dumps({"settings": asdict(settings), "scale": scene_scale, "gate": bool(gate.get("passed")), "ran_on": ran_on},
+                                  sort_keys=True).encode())
     h.update(pd.util.hash_pandas_object(poses_initial.sort_values("index")[["index", "status", *POSE_COLUMNS]].fillna(0), index=False).values.tobytes())
     if gate.get("passed"):
         h.update(Path(ply).read_bytes())
@@ -306,7 +308,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
     backend = pick_backend(settings.backend, device, "refine_bpr.backend")
     log.info("scene %s: BPR on %s, rasterizer %s, %d torch threads", scene, describe_device(device), backend, torch.get_num_threads())
     progress_path = Path(progress_path) if progress_path is not None else None
-    digest = _progress_digest(poses_initial, ply, gate, scene_scale, settings) if progress_path is not None else ""
+    digest = _progress_digest(poses_initial, ply, gate, scene_scale, settings, f"{device.type}-{backend}") if progress_path is not None else ""
     previous = _load_progress(progress_path, digest)
     if previous:
         log.info("scene %s: resuming BPR, %d frames already refined (%s)", scene, len(previous), progress_path)

@@ -106,6 +106,24 @@ def cached_image(source: str | Path, cache_dir: str | Path) -> np.ndarray:
     return np.load(npy, mmap_mode="r")
 
 
+class MappedImage:
+    """A uint8 (H, W, 3) image in a ``.npy`` file, sliced through a memory map opened per access.
+
+    Holding no open map between accesses keeps no file descriptor per image: a train split of thousands of
+    pairs would otherwise exhaust the process's descriptor limit (each ``np.load(mmap_mode="r")`` keeps one)."""
+
+    def __init__(self, path: str | Path, shape: tuple[int, ...]):
+        self.path, self.shape = Path(path), tuple(shape)
+        self.nbytes = int(np.prod(self.shape))
+
+    def __getitem__(self, key) -> np.ndarray:
+        mapped = np.load(self.path, mmap_mode="r")
+        try:
+            return np.array(mapped[key])
+        finally:
+            del mapped
+
+
 class PairCache:
     """Decoded training pairs as uint8 (H, W, 3) arrays; crops come out as float32 CHW in [0, 1].
 
@@ -123,7 +141,11 @@ class PairCache:
             raise ValueError("train_deblur.cache is 'disk' but no cache folder was given")
         self.records = pairs
         self.mode = mode
-        load = read_image_uint8 if mode == "memory" else (lambda path: cached_image(path, cache_dir))
+        def mapped(path: Path) -> MappedImage:
+            image = cached_image(path, cache_dir)  # decoded once, validated; its map is closed right after
+            return MappedImage(image.filename, image.shape)
+
+        load = read_image_uint8 if mode == "memory" else mapped
         self.images: list[tuple[np.ndarray, np.ndarray]] = []
         for p in pairs:
             blurry, sharp = load(p.blurry), load(p.sharp)

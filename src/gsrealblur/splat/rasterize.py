@@ -163,6 +163,7 @@ def _tile_lists(means2d, radii, depths, tile_size, tiles_x, tiles_y):
     """Sorted (tile, gaussian) intersections. Returns flat gaussian ids sorted by (tile, depth) and
     per-tile counts (C * tiles_y * tiles_x,). Gaussian ids index the flattened (C * N) arrays."""
     C, N = depths.shape
+    dev = depths.device
     mx, my = means2d[..., 0].reshape(-1), means2d[..., 1].reshape(-1)
     rx, ry = radii[..., 0].reshape(-1).to(mx.dtype), radii[..., 1].reshape(-1).to(mx.dtype)
     vis = (rx > 0) & (ry > 0)
@@ -176,18 +177,18 @@ def _tile_lists(means2d, radii, depths, tile_size, tiles_x, tiles_y):
     total = int(counts.sum())
     n_tiles = C * tiles_x * tiles_y
     if total == 0:
-        return torch.zeros(0, dtype=torch.long), torch.zeros(n_tiles, dtype=torch.long), tiles_per_gauss
-    gid = torch.repeat_interleave(torch.arange(C * N), counts)
+        return torch.zeros(0, dtype=torch.long, device=dev), torch.zeros(n_tiles, dtype=torch.long, device=dev), tiles_per_gauss
+    gid = torch.repeat_interleave(torch.arange(C * N, device=dev), counts)
     start = torch.cumsum(counts, 0) - counts
-    local = torch.arange(total) - torch.repeat_interleave(start, counts)
+    local = torch.arange(total, device=dev) - torch.repeat_interleave(start, counts)
     w_rep = wx[gid]
     tx = x0[gid] + local % w_rep
     ty = y0[gid] + local // w_rep
     cam = gid // N
     tile = (cam * tiles_y + ty) * tiles_x + tx
-    rank = torch.empty(C * N, dtype=torch.long)
+    rank = torch.empty(C * N, dtype=torch.long, device=dev)
     order = torch.argsort(depths.reshape(C, N), dim=1, stable=True)
-    rank.view(C, N).scatter_(1, order, torch.arange(N).expand(C, N).contiguous())
+    rank.view(C, N).scatter_(1, order, torch.arange(N, device=dev).expand(C, N).contiguous())
     key = tile * N + rank[gid]
     key, perm = torch.sort(key, stable=True)
     return gid[perm], torch.bincount(tile, minlength=n_tiles), tiles_per_gauss

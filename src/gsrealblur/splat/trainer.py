@@ -10,9 +10,10 @@ same settings resumes from it.
 
 Device and memory: the Gaussians, their optimisers and every per-step tensor live on the stage's device
 (``device``: auto = CUDA when available); the rasterizer is gsplat on CUDA when it imports, else the
-project's torch rasterizer (``backend``). The training frames stay on the host as uint8 (H, W, 3), pinned
-when the device is CUDA, and one frame at a time becomes float32 on the device: host memory grows by one
-byte per pixel and channel of each frame, not four.
+project's torch rasterizer (``backend``). The training frames stay on the host as uint8 (H, W, 3) and one
+frame at a time becomes float32 on the device (on CUDA through one page-locked staging buffer, not by
+pinning every frame: torch's pinned allocator rounds each block up to a power of two): host memory grows
+by one byte per pixel and channel of each frame, not four.
 """
 
 from __future__ import annotations
@@ -91,7 +92,7 @@ class TrainSettings:
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
     backend: str = "auto"  # auto | torch | gsplat
-    pin_frames: bool = True  # page-lock the uint8 frames on the host when the device is CUDA (faster copies)
+    pin_frames: bool = True  # on CUDA, copy frames to the device through one page-locked staging buffer
 
     @classmethod
     def from_config(cls, cfg: dict) -> "TrainSettings":
@@ -113,9 +114,13 @@ class View:
     viewmat: torch.Tensor  # (4, 4) world-to-camera
     K: torch.Tensor  # (3, 3)
 
-    def target(self, device: torch.device) -> torch.Tensor:
-        """The frame as float32 sRGB [0, 1] (H, W, 3) on ``device`` (bit-identical to ``io.read_image``)."""
-        return uint8_to_float(self.image.to(device, non_blocking=True))
+    def target(self, device: torch.device, staging: torch.Tensor | None = None) -> torch.Tensor:
+        """The frame as float32 sRGB [0, 1] (H, W, 3) on ``device`` (on the CPU bit-identical to
+        ``io.read_image``). ``staging``: a page-locked uint8 buffer of the frame's shape to copy through."""
+        image = self.image
+        if staging is not None and device.type == "cuda" and staging.shape == image.shape:
+            image = staging.copy_(image)
+        return uint8_to_float(image.to(device))  # a blocking copy: the staging buffer is free again afterwards
 
 
 @dataclass
@@ -182,9 +187,8 @@ class Trainer:
         self.device = pick_device(settings.device, "train_3dgs.device")
         self.backend = pick_backend(settings.backend, self.device, "train_3dgs.backend")
         self._data_digest: str | None = None
-        if self.device.type == "cuda" and settings.pin_frames:
-            for view in data.train + data.holdout:
-                view.image = view.image.pin_memory()
+        self.staging = (torch.empty(data.height, data.width, 3, dtype=torch.uint8).pin_memory()
+                        if self.device.type == "cuda" and settings.pin_frames else None)
         torch.manual_seed(settings.seed)
         init = init_from_points(data.points, data.colors, settings.sh_degree, settings.init_opacity, settings.init_scale)
         self.params = torch.nn.ParameterDict({k: torch.nn.Parameter(v.detach().to(self.device)) for k, v in init.items()})
@@ -203,7 +207,7 @@ class Trainer:
     def checkpoint_digest(self) -> str:
         if self._data_digest is None:
             self._data_digest = scene_data_digest(self.data)
-        return f"{self.s.digest()}-{self._data_digest}"
+        return f"{self.s.digest()}-{self._data_digest}-{self.device.type}-{self.backend}"  # resume where it was trained
 
     def state_dict(self) -> dict:
         return {
@@ -270,7 +274,7 @@ class Trainer:
         for view in self.data.holdout:
             render, _, _ = self.render(view)
             a = render.clamp(0, 1).permute(2, 0, 1)[None]
-            b = view.target(self.device).permute(2, 0, 1)[None]
+            b = view.target(self.device, self.staging).permute(2, 0, 1)[None]
             rows.append({"scene": self.scene, "index": view.index, "name": view.name, "psnr": float(psnr(a, b)), "ssim": float(ssim(a, b))})
         return pd.DataFrame(rows, columns=HOLDOUT_SCHEMA.names)
 
@@ -292,7 +296,7 @@ class Trainer:
             sh_deg = min(step // max(1, s.sh_degree_interval), s.sh_degree)
             render, _, meta = self.render(view, sh_deg)
             self.strategy.step_pre_backward(meta)
-            loss = photometric_loss(render.permute(2, 0, 1)[None], view.target(self.device).permute(2, 0, 1)[None], s.ssim_lambda)
+            loss = photometric_loss(render.permute(2, 0, 1)[None], view.target(self.device, self.staging).permute(2, 0, 1)[None], s.ssim_lambda)
             if not torch.isfinite(loss):
                 raise TrainingError(f"scene '{self.scene}': loss became {loss.item()} at step {step}; lower the learning rates")
             loss.backward()
