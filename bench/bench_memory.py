@@ -119,6 +119,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--child")
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--summarise", metavar="JSON", help="recompute the summary from saved points (results/bench/memory_points.json)")
     args = parser.parse_args()
     if args.child:
         kind, *rest = json.loads(args.child)
@@ -127,41 +128,62 @@ def main() -> None:
             print(json.dumps(fn(*rest[:3], Path(tmp), *rest[3:])))
         return
 
-    from gsrealblur import memory
-
     counts = [4, 8] if args.quick else [20, 40, 80]
     sizes = [(320, 180), (640, 360)] if args.quick else [(960, 540), (1920, 1080)]
+    if args.summarise:  # recompute the fits and the extrapolation from a saved run's points
+        saved = json.loads(Path(args.summarise).read_text())
+        summarise(saved["points_3dgs"], saved["gaussian_points"], saved["points_nafnet"])
+        return
     points = []
     for w, h in sizes:
         for n in counts:
             points.append(run_child("3dgs", n, w, h))
             print(f"3DGS {n} frames {w}x{h}: peak RSS {points[-1]['peak_rss_mb']:.0f} MB", flush=True)
+            save_points(points_3dgs=points)
+    # host bytes per Gaussian (CPU training: parameters, gradients, Adam moments, activations, projection)
+    gaussian_points = [run_child("3dgs", counts[0], *sizes[0], g) for g in (GAUSSIANS, 10 * GAUSSIANS)]
+    nafnet = []
+    for cache in ("memory", "disk"):
+        for n in counts:
+            nafnet.append(run_child("nafnet", n, *sizes[0], cache))
+            print(f"NAFNet loader ({cache}) {n} pairs {sizes[0][0]}x{sizes[0][1]}: peak RSS {nafnet[-1]['peak_rss_mb']:.0f} MB", flush=True)
+    save_points(points_3dgs=points, gaussian_points=gaussian_points, points_nafnet=nafnet)
+    summarise(points, gaussian_points, nafnet)
+
+
+def save_points(**points) -> None:
+    """The measured points so far, in results/bench/memory_points.json (``--summarise`` reads them back)."""
+    from output import OUT_DIR
+
+    OUT_DIR.mkdir(parents=True, exist_ok=True)
+    (OUT_DIR / "memory_points.json").write_text(json.dumps(points, indent=1))
+
+
+def summarise(points: list[dict], gaussian_points: list[dict], nafnet: list[dict]) -> None:
+    """Fits, the extrapolation to paper.yaml and the comparison with the declared mem_mb; writes the results."""
+    from gsrealblur import memory
+
+    sizes = sorted({(p["width"], p["height"]) for p in points}, key=lambda wh: wh[0] * wh[1])
     fits = {}
     for w, h in sizes:
         pts = [p for p in points if (p["width"], p["height"]) == (w, h)]
         slope, intercept = fit_line([p["frames"] * p["frame_bytes"] / 2**20 for p in pts], [p["peak_rss_mb"] for p in pts])
         fits[f"{w}x{h}"] = {"per_frame_ratio": slope, "intercept_mb": intercept, "pixels": w * h}
     (pa_, fa), (pb, fb) = [(f["pixels"], f["intercept_mb"]) for f in fits.values()][:2]
-    per_pixel_mb = (fb - fa) / (pb - pa)
-    base_mb = fa - per_pixel_mb * pa
-    # host bytes per Gaussian (CPU training: parameters, gradients, Adam moments, activations, projection)
-    few, many = (run_child("3dgs", counts[0], *sizes[0], g) for g in (GAUSSIANS, 10 * GAUSSIANS))
-    per_gaussian_bytes = (many["peak_rss_mb"] - few["peak_rss_mb"]) * 2**20 / (9 * GAUSSIANS)
-    print(f"host bytes per Gaussian: {per_gaussian_bytes:.0f} (declared {memory.GAUSSIAN_HOST_BYTES})", flush=True)
+    per_pixel_mb = (fb - fa) / (pb - pa_)
+    base_mb = fa - per_pixel_mb * pa_
+    few, many = gaussian_points
+    per_gaussian_bytes = (many["peak_rss_mb"] - few["peak_rss_mb"]) * 2**20 / (many["gaussians"] - few["gaussians"])
     paper = yaml.safe_load((ROOT / "config" / "paper.yaml").read_text())
     frames_4k, w4k, h4k = int(paper["extract"]["sharp"]["max_frames"]), 3840, 2160
     max_gauss = int(paper["train_3dgs"]["densify"]["max_gaussians"])
     ratio = max(f["per_frame_ratio"] for f in fits.values())
-    extrapolated = (base_mb + per_pixel_mb * w4k * h4k + ratio * frames_4k * w4k * h4k * 3 / 2**20
+    # the frames at no less than their uint8 size: a slope under 1 only means the step reused heap that
+    # decoding had freed, which a longer run cannot count on
+    extrapolated = (base_mb + per_pixel_mb * w4k * h4k + max(ratio, 1.0) * frames_4k * w4k * h4k * 3 / 2**20
                     + max_gauss * max(per_gaussian_bytes, 0.0) / 2**20)
     declared = memory.train_3dgs_mem_mb(frames_4k, w4k, h4k, max_gauss, "cpu")
     declared_cuda = memory.train_3dgs_mem_mb(frames_4k, w4k, h4k, max_gauss, "cuda")
-
-    nafnet = []
-    for cache in ("memory", "disk"):
-        for n in counts:
-            nafnet.append(run_child("nafnet", n, *sizes[0], cache))
-            print(f"NAFNet loader ({cache}) {n} pairs {sizes[0][0]}x{sizes[0][1]}: peak RSS {nafnet[-1]['peak_rss_mb']:.0f} MB", flush=True)
     loader_fits = {}
     for cache in ("memory", "disk"):
         pts = [p for p in nafnet if p["cache"] == cache]
@@ -170,18 +192,19 @@ def main() -> None:
 
     result = {"benchmark": "memory", "machine": os.uname().nodename, "gaussians": GAUSSIANS, "steps": STEPS, "points_3dgs": points, "fits_3dgs": fits,
               "base_mb": base_mb, "working_mb_per_megapixel": per_pixel_mb * 1e6, "host_bytes_per_gaussian": per_gaussian_bytes,
-              "gaussian_points": [few, many],
+              "gaussian_points": gaussian_points,
               "paper": {"frames": frames_4k, "width": w4k, "height": h4k, "max_gaussians": max_gauss, "extrapolated_peak_mb": extrapolated,
                         "declared_mem_mb_cpu": declared, "declared_mem_mb_cuda": declared_cuda, "fits": extrapolated <= declared},
               "points_nafnet": nafnet, "fits_nafnet": loader_fits}
     rows = [f"| 3DGS, {p['frames']} x {p['width']}x{p['height']} | {p['frames'] * p['frame_bytes'] / 2**20:.0f} | {p['host_frame_bytes'] / 2**20:.0f} | {p['peak_rss_mb']:.0f} |" for p in points]
     rows += [f"| NAFNet loader ({p['cache']}), {p['frames']} pairs x {p['width']}x{p['height']} | {p['frames'] * p['pair_bytes'] / 2**20:.0f} | {(p['host_bytes'] or 0) / 2**20:.0f} | {p['peak_rss_mb']:.0f} |" for p in nafnet]
-    notes = [f"Host memory per extra frame (3DGS), in units of its uint8 size: " + ", ".join(f"{k}: {v['per_frame_ratio']:.3f}" for k, v in fits.items()) + " (target <= 1.1).",
+    notes = ["Host memory per extra frame (3DGS), in units of its uint8 size: " + ", ".join(f"{k}: {v['per_frame_ratio']:.3f}" for k, v in fits.items()) + " (target <= 1.1).",
              f"NAFNet loader per extra pair, in units of its uint8 size: memory cache {loader_fits['memory']['per_pair_ratio']:.3f}, disk cache {loader_fits['disk']['per_pair_ratio']:.3f}.",
              f"Step working memory {per_pixel_mb * 1e6:.0f} MB per megapixel, base {base_mb:.0f} MB ({GAUSSIANS} Gaussians, {STEPS} steps, CPU); "
              f"{per_gaussian_bytes:.0f} host bytes per Gaussian (SH degree 3; gsrealblur.memory declares {memory.GAUSSIAN_HOST_BYTES}).",
-             f"paper.yaml (300 x 3840x2160, up to {max_gauss} Gaussians on the host): extrapolated peak {extrapolated / 1024:.1f} GiB; "
-             f"train_3dgs declares {declared / 1024:.1f} GiB on the CPU ({'fits' if extrapolated <= declared else 'DOES NOT FIT'}), {declared_cuda / 1024:.1f} GiB with device cuda."]
+             f"paper.yaml (300 x 3840x2160, up to {max_gauss} Gaussians on the host; frames counted at >= 1.0x their uint8 size): extrapolated peak "
+             f"{extrapolated / 1024:.1f} GiB; train_3dgs declares {declared / 1024:.1f} GiB on the CPU ({'fits' if extrapolated <= declared else 'DOES NOT FIT'}), "
+             f"{declared_cuda / 1024:.1f} GiB with device cuda."]
     write_results("memory", result, ["what", "uint8 frames (MiB)", "held on the host (MiB)", "peak RSS (MiB)"], rows, notes)
 
 
