@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import math
 
-BASE_MB = 1200  # an imported stage (torch, pycolmap, numpy) before any frame: measured ~700-900 MB
-WORKING_MB_PER_MEGAPIXEL = 400  # one CPU training step's renders, losses and gradients per megapixel of the frame
-GAUSSIAN_HOST_BYTES = 2000  # per Gaussian on the host when training on the CPU (params, grads, Adam, activations)
+BASE_MB = 1200  # an imported stage (torch, pycolmap, numpy) before any frame: measured 554 MB (fit) to ~900 MB
+WORKING_MB_PER_MEGAPIXEL = 700  # one CPU training step's renders, losses and gradients: measured 629 MB per megapixel
+GAUSSIAN_HOST_BYTES = 3500  # per Gaussian on the host when training on the CPU (params, grads, Adam, activations,
+# projection; SH degree 3): measured 3,072 bytes
 FRAME_BYTES_PER_PIXEL = 3  # uint8 RGB
 SAFETY = 1.25
 MIN_MB = 2000
