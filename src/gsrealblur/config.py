@@ -87,11 +87,6 @@ def cross_checks(config: dict) -> list[str]:
         if backend == "gsplat" and device == "cpu":
             problems.append(f"key '{backend_key}.backend' is gsplat, which runs on CUDA only, but '{dev_key}.device' is cpu; "
                             "set the backend to auto or torch, or the device to auto or cuda")
-    deblur = config.get("train_deblur", {})
-    processes, batch = int(deblur.get("processes", 1)), int(deblur.get("batch_size", 8))
-    if processes > 1 and batch % processes:
-        problems.append(f"key 'train_deblur.batch_size' ({batch}) must be a multiple of 'train_deblur.processes' ({processes}): "
-                        "every process takes an equal slice of each global batch")
     return problems
 
 

@@ -43,9 +43,6 @@ def set_torch_threads(n: int) -> None:
     log.info("torch threads: %d", n)  # the job's granted threads (tests read this line from job logs)
 
 
-DEVICE_CHOICES = ("auto", "cpu", "cuda")
-
-
 class DeviceError(RuntimeError):
     """A stage's ``device`` or ``backend`` setting cannot be honoured on this machine; names the key."""
 

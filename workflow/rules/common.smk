@@ -7,11 +7,15 @@ from gsrealblur import memory
 
 from gsrealblur.capture.demo import scene_seed
 from gsrealblur.config import DEMO_PATH, ConfigError, load_scene_sheet, validate_config
+from gsrealblur.deblur.train import check_settings as check_deblur_settings
 from gsrealblur.shards import shard_names
 
 _CONFIG_FILES = [str(f) for f in workflow.configfiles] or ["config/config.yaml"]
 try:
     validate_config(config, workflow.source_path("../schemas/config.schema.yaml"), _CONFIG_FILES)
+    _problems = check_deblur_settings(config)  # train_deblur's own start-up checks (batch_size vs processes)
+    if _problems:
+        raise ConfigError(f"invalid configuration ({', '.join(_CONFIG_FILES)}):\n  " + "\n  ".join(_problems))
     SHEET = load_scene_sheet(config["scenes"], workflow.source_path("../schemas/scenes.schema.yaml"))
 except ConfigError as exc:
     raise WorkflowError(str(exc)) from None
