@@ -8,13 +8,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 def _find_shared_data() -> Path:
-    """../shared/data beside the checkout; $GSREALBLUR_SHARED_DATA or /work/shared/data for a clone elsewhere."""
-    for candidate in (os.environ.get("GSREALBLUR_SHARED_DATA"), ROOT / ".." / "shared" / "data", "/work/shared/data"):
+    """$GSREALBLUR_SHARED_DATA, else ../shared/data beside the checkout (the tests that need it skip without it)."""
+    for candidate in (os.environ.get("GSREALBLUR_SHARED_DATA"), ROOT / ".." / "shared" / "data"):
         if candidate and Path(candidate).is_dir():
             return Path(candidate).resolve()
     return (ROOT / ".." / "shared" / "data").resolve()
@@ -51,6 +52,15 @@ FAST_WORKFLOW = {
     # more threads than --cores 2: Snakemake grants 2 and the jobs must use what it granted (test_workflow)
     **{f"{section}.num_threads": 16 for section in THREADED_SECTIONS},
 }
+
+
+def bundled_photo(name: str = "chelsea", size: tuple[int, int] = (640, 480)) -> np.ndarray:
+    """A photograph bundled with scikit-image (in the installed package, nothing outside the clone), resized
+    to ``size`` (w, h), as float32 sRGB (H, W, 3) in [0, 1]."""
+    import cv2
+    from skimage import data
+
+    return cv2.resize(getattr(data, name)(), size, interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
 
 
 def shared_data(name: str) -> Path:

@@ -5,14 +5,13 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from conftest import shared_data
+from conftest import bundled_photo
 from gsrealblur.bpr.kernel import centroid, estimate_kernel, geometric_centre, kernel_stats
 from gsrealblur.geometry.lie import so3_exp_torch
-from gsrealblur.io import read_image
 
 
 def photo(h=160, w=200):
-    return torch.from_numpy(read_image(sorted(shared_data("kermit").glob("*.jpg"))[0]))[:h, :w].double()
+    return torch.from_numpy(bundled_photo())[:h, :w].double()
 
 
 def convolve(img, kernel):

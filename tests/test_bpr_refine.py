@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 import torch
 
-from conftest import shared_data
+from conftest import bundled_photo
 from gsrealblur.bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, _viewmat, refine_frame, refine_scene
 from gsrealblur.geometry import rotation_error_deg, rotmat_to_quat, so3_exp
 from gsrealblur.io import linear_to_srgb, read_image, srgb_to_linear, write_image
@@ -18,7 +18,7 @@ W, H, F_PX = 96, 72, 80.0
 @pytest.fixture(scope="module")
 def plane_scene(tmp_path_factory):
     """A textured plane of Gaussians at z = 3 (colours from a real photo) and its camera."""
-    photo = read_image(sorted(shared_data("kermit").glob("*.jpg"))[0])
+    photo = bundled_photo()
     nx, ny = 48, 36
     xs, ys = np.meshgrid(np.linspace(-1.4, 1.4, nx), np.linspace(-1.05, 1.05, ny))
     cols = photo[(np.linspace(0, 479, ny)).astype(int)][:, (np.linspace(0, 639, nx)).astype(int)].reshape(-1, 3)
