@@ -25,6 +25,7 @@ localrules:
 
 rule all:
     input:
+        expand("results/scenes/{scene}/capture_check.json", scene=SCENES),  # first (priority), input of no stage
         expand("results/scenes/{scene}/poses_initial.parquet", scene=SCENES),
         "results/dataset",
         "results/evaluate/summary.md",

@@ -4,6 +4,15 @@
 # The scene sheet: one row per capture (scene, sharp, blurry, notes).
 scenes: config/scenes.tsv
 
+# Per-scene settings: <this folder>/<scene>.yaml is merged over this config for that scene's jobs only
+# (editing it reruns only that scene's jobs and the dataset rules after them). It may set only:
+#   extract.* (downscale, held_out_every, sharp.*, blurry.*), reconstruct.camera_model, .max_image_size,
+#   .matching, .min_registered_share, estimate_pose.ratio, .max_error_px, .min_inliers, .min_inlier_ratio,
+#   .min_registered_share, train_3dgs.max_steps, .gate_psnr, sharding.frame_shards
+# (workflow/schemas/scene_overrides.schema.yaml). frame_shards: the sheet's column wins over the file,
+# the file over sharding.frame_shards below. No folder or no file: the scene takes this config as it is.
+scene_overrides: config/scenes
+
 # Per-frame stages (estimate_pose, refine_bpr, render, score) run as this many jobs per scene, each on
 # every n-th blurry frame, merged before filter: a long capture spreads over several cluster nodes. The
 # results do not depend on it. A column frame_shards in the scene sheet sets it for one scene.
@@ -28,6 +37,18 @@ demo:
   fps: 30.0
   crf: 12               # H.264 quality (lower = better)
   texture_px_per_m: 80.0   # texel density of the photo textures
+
+# The capture check (rule check_capture, `gsrealblur check-capture SHARP BLURRY`): a report per scene,
+# results/scenes/<scene>/capture_check.md, built first. Warnings only; it changes nothing downstream.
+check_capture:
+  sample_points: 16             # places sampled per capture (a video is sought there)
+  run_length: 3                 # consecutive frames decoded at each place
+  analysis_side: 960            # analysed with the long side at most this (area filter)
+  max_exposure_stops: 0.5       # warn: blurry pass this many stops darker/brighter than the sharp one
+  max_white_balance_shift: 0.1  # warn: grey-world red/green or blue/green ratio off 1 by more
+  min_sharpness_ratio: 1.25     # warn: sharp pass's median sharpness below this x the blurry pass's
+  min_sharpness: 10.0           # warn: sharp pass's median sharpness below this (at analysis_side)
+  max_scale_jitter: 0.004       # warn of stabilisation cropping: frame-to-frame scale steps jitter more
 
 # Frame extraction (rule extract).
 extract:
@@ -123,6 +144,8 @@ refine_bpr:
   kernel_size: 41               # at full resolution (odd)
   kernel_lambda: 1000.0         # for intensities in [0, 255]
   kernel_threshold: 0.05
+  colour_model: gain_offset     # render -> blurry colour model (exposure, white balance): none | gain_offset | affine
+  colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
   min_coverage: 0.9
   divergence_factor: 3.0
   seed: 0
@@ -143,6 +166,8 @@ score:
   hole_alpha: 0.5               # render pixels with coverage below this are holes
   kernel_size: 31               # blur-kernel window for the blur magnitude / orientation (px)
   kernel_lambda: 1000.0
+  colour_model: gain_offset     # render -> blurry colour model before lowfreq_psnr and the kernel (recorded per pair)
+  colour_fit_downsample: 16     # full-resolution pixels per side averaged for the colour fit
   num_threads: 2
   device: auto                  # where the blur-kernel estimate runs
 
@@ -164,10 +189,16 @@ filter:
     stride: 96
     max_hole_share: 0.0
 
-# The dataset folder (rule pack): results/dataset/manifest.parquet, README.md, train/ and test/.
+# The dataset folder (rule pack): results/dataset/manifest.parquet, README.md, train/, val/, test/, scenes/.
+# Two or more scenes split by whole scenes (named, else a seeded choice by share); one scene splits by frames.
+# A setting that can only give an empty test (or train) split is refused at start-up.
 pack:
-  test_scenes: []               # scenes forming the test split (split by scene)
-  test_share: 0.25              # with no test_scenes: the last 25% of each scene's frames (the one-scene demo)
+  test_scenes: []               # several scenes: the test scenes; empty: test_share of the scenes, chosen by seed
+  test_share: 0.25              # several scenes: share of scenes (at least 1); one scene: its last 25% of blurry frames
+  val_scenes: []                # several scenes: the validation scenes NAFNet validates on; empty: val_share of the rest
+  val_share: 0.125              # several scenes: share of the non-test scenes (may round to 0: no validation); one scene: the block before test
+  seed: 0                       # the seeded choice of scenes by share
+  match_colour: false           # true: packed sharp images get each pair's colour model (score.colour_model), matching the blurry frame
   write_patches: true
   contact_sheet_pairs: 6
 
@@ -238,8 +269,10 @@ pose_benchmark:
   views: 2                      # held-out views used (CPU-sized; paper.yaml uses 50)
   blurs_per_view: 2
   samples: 121                  # renders per synthetic blurry frame (GS-Blur)
-  translation_factor: 0.5       # x mean spacing of consecutive sharp cameras
-  rotation_range: 0.0094248     # 0.003 pi rad per axis
+  size_by: pixels               # pixels: each path scaled to a blur length drawn from blur_px | spacing: GS-Blur's sizes below
+  blur_px: [4.0, 20.0]          # [min, max] px: the demo capture's blur_min_px..blur_max_px
+  translation_factor: 0.5       # GS-Blur: x mean spacing of consecutive sharp cameras (with pixels: the path's shape only)
+  rotation_range: 0.0094248     # GS-Blur: 0.003 pi rad per axis (likewise)
   noise: 0.0
   seed: 0
   device: auto

@@ -115,6 +115,8 @@ refine_bpr:
   kernel_size: 101
   kernel_lambda: 1000.0
   kernel_threshold: 0.05
+  colour_model: gain_offset     # render -> blurry colour model (exposure, white balance): none | gain_offset | affine
+  colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
   min_coverage: 0.9
   divergence_factor: 3.0
   seed: 0
@@ -131,6 +133,8 @@ pose_benchmark:
   views: 50
   blurs_per_view: 2
   samples: 121
+  size_by: pixels               # pixels | spacing (GS-Blur's sizes: translation_factor, rotation_range)
+  blur_px: [12.0, 60.0]         # the demo's 4-20 px x 3 for 4K frames (not measured on a real 4K capture)
   translation_factor: 0.5
   rotation_range: 0.0094248
   noise: 0.0
@@ -143,6 +147,8 @@ score:
   hole_alpha: 0.5
   kernel_size: 101
   kernel_lambda: 1000.0
+  colour_model: gain_offset     # render -> blurry colour model before lowfreq_psnr and the kernel (recorded per pair)
+  colour_fit_downsample: 16     # full-resolution pixels per side averaged for the colour fit
   num_threads: 16
   device: auto
 
@@ -161,8 +167,12 @@ filter:
     max_hole_share: 0.0
 
 pack:
-  test_scenes: []       # name the held-out test scenes here
-  test_share: 0.0
+  test_scenes: []       # name the held-out test scenes here; empty: a seeded fifth of the scenes (at least one)
+  test_share: 0.2       # (test_share 0 with no test_scenes would leave the test split empty: refused at start-up)
+  val_scenes: []        # the scenes NAFNet validates on; empty: val_share of the others
+  val_share: 0.1
+  seed: 0
+  match_colour: false           # true: packed sharp images get each pair's colour model (score.colour_model), matching the blurry frame
   write_patches: true
   contact_sheet_pairs: 8
 

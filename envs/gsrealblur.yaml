@@ -24,4 +24,5 @@ dependencies:
       - tqdm>=4.66
       - matplotlib>=3.8
       - scipy>=1.11
+      - pillow-heif>=1.8  # HEIC image folders (the heic extra)
       - -e ..

@@ -169,3 +169,36 @@ def test_a_killed_refinement_resumes_and_gives_the_uninterrupted_table(plane_sce
     refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, settings(iterations=7), tmp_path / "o2.parquet",
                  render_hook=lambda i, o: (again.append(i), o)[1], progress_path=progress)
     assert again == [0, 1, 2]
+
+
+def _refined_pose(scene, blurry, rot0, t0, s):
+    obj = FrameObjective(scene, blurry, torch.tensor(rot0, dtype=torch.float32), torch.tensor(t0, dtype=torch.float32), s)
+    out = refine_frame(obj, s, scene_scale=1.0)
+    assert not out["flags"]
+    rot, t = obj.pose(out["omega"], out["dt"])
+    return rot.detach().double().numpy(), t.detach().double().numpy(), out
+
+
+def test_an_exposure_and_white_balance_shift_barely_moves_the_refined_pose_with_the_colour_model(plane_scene):
+    """The handheld pass 1.3x brighter (linear light) with a white-balance change: with the colour model the
+    refined pose stays within 10% of BPR's own correction of the unshifted frame; without it, it moves more."""
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    blurry = blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(4.0))
+    gain = torch.tensor([1.3 * 1.1, 1.3, 1.3 * 0.88])
+    shifted = torch.from_numpy(linear_to_srgb(np.clip(srgb_to_linear(blurry.numpy()) * gain.numpy(), 0, 1)).astype(np.float32))
+    rot0, t0 = so3_exp(np.radians([0.4, -0.6, 0.1])), np.array([0.015, -0.01, 0.0])
+    means = scene.params["means"].double().numpy()
+    effect, correction, colour = {}, {}, {}
+    for model in ("gain_offset", "none"):
+        s = settings(colour_model=model)
+        rot_a, t_a, out_a = _refined_pose(scene, blurry, rot0, t0, s)
+        rot_b, t_b, out_b = _refined_pose(scene, shifted, rot0, t0, s)
+        correction[model] = misalignment_px(means, rot0, t0, rot_a, t_a)
+        effect[model] = misalignment_px(means, rot_b, t_b, rot_a, t_a)
+        colour[model] = np.diag(out_b["colour"][:, :3].numpy())
+    # measured: 0.003 px against a 0.87 px correction with the model (0.4%), 0.31 px without (36%)
+    assert colour["gain_offset"][0] > colour["gain_offset"][1] > colour["gain_offset"][2] > 1.0  # the shift's sRGB gains, warmer
+    np.testing.assert_array_equal(colour["none"], [1.0, 1.0, 1.0])
+    assert effect["gain_offset"] < 0.1 * correction["gain_offset"], (effect, correction)
+    assert effect["none"] > 0.1 * correction["none"] and effect["none"] > 10 * effect["gain_offset"], (effect, correction)

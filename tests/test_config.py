@@ -35,6 +35,10 @@ def test_shipped_configs_are_valid(name):
         (lambda c: (c["refine_bpr"].update(backend="gsplat"), c["pose_benchmark"].update(device="cpu")),
          r"key 'refine_bpr.backend' is gsplat.*'pose_benchmark.device' is cpu"),
         (lambda c: c["train_3dgs"].update(device="tpu"), r"key 'train_3dgs.device': 'tpu' is not one of \['auto', 'cpu', 'cuda'\]"),
+        (lambda c: c["pose_benchmark"].update(size_by="px"), r"key 'pose_benchmark.size_by': 'px' is not one of \['pixels', 'spacing'\]"),
+        (lambda c: c["pose_benchmark"].update(blur_px=[20.0, 4.0]), r"key 'pose_benchmark.blur_px': \[20.0, 4.0\] is not a range; expected \[min, max\]"),
+        (lambda c: c["pose_benchmark"].update(blur_px=[4.0]), r"key 'pose_benchmark.blur_px': \[4.0\] should be non-empty|key 'pose_benchmark.blur_px': \[4.0\] is too short"),
+        (lambda c: c.update(scene_overrides=["config/scenes"]), r"key 'scene_overrides': \['config/scenes'\] is not of type 'string'"),
     ],
 )
 def test_config_errors_name_the_key_and_file(edit, message):

@@ -12,11 +12,11 @@ import skimage.data
 from gsrealblur.io import POSES_REFINED_SCHEMA
 from gsrealblur.curate.filter import (FilterSettings, PatchSettings, ReviewFileError, count_reasons, filter_scene, patch_boxes,
                                       read_reviews)
-from gsrealblur.curate.pack import MANIFEST_SCHEMA, PackSettings, SceneInputs, assign_split, pack_dataset
+from gsrealblur.curate.pack import MANIFEST_SCHEMA, PackSettings, SceneInputs, pack_dataset
 from gsrealblur.curate.quality import make_scorer, piqe
 from gsrealblur.curate.review import ReviewStore
 from gsrealblur.io import SCORES_SCHEMA
-from gsrealblur.io import POSE_COLUMNS, write_image
+from gsrealblur.io import POSE_COLUMNS, read_image, write_image
 
 
 def photo(name="astronaut", size=(320, 240)):
@@ -147,13 +147,6 @@ def test_review_decisions_reject_or_rescue_pairs_but_not_frames_without_a_render
     assert (holes.loc[holes.kept, "x"] >= 80).all()  # only patches clear of the uncovered left quarter survive
 
 
-def test_split_by_scene_or_by_the_last_share_of_frames():
-    idx = pd.Series(range(8))
-    assert assign_split("a", idx, PackSettings(test_scenes=["a"])).eq("test").all()
-    assert assign_split("b", idx, PackSettings(test_scenes=["a"])).eq("train").all()
-    assert assign_split("a", idx, PackSettings(test_share=0.25)).tolist() == ["train"] * 6 + ["test"] * 2
-
-
 def test_pack_writes_a_manifest_pandas_and_pyarrow_read_with_the_declared_schema(tmp_path):
     pairs, patches, (refined, renders, scores) = run_filter(tmp_path)
     scene = SceneInputs("s1", pairs.reset_index(), patches, scores, refined, renders, GATE)
@@ -164,7 +157,7 @@ def test_pack_writes_a_manifest_pandas_and_pyarrow_read_with_the_declared_schema
     df = pd.read_parquet(out / "manifest.parquet")
     pair_rows = df[df.kind == "pair"].set_index("frame")
     assert len(pair_rows) == 6 and pair_rows.kept.sum() == 2
-    assert pair_rows.loc["000005.png", "split"] == "test" and pair_rows.loc["000004.png", "split"] == "test"
+    assert pair_rows.split.tolist() == ["train"] * 3 + ["val"] + ["test"] * 2  # one scene: by frames (tests/test_splits.py)
     for rel in pair_rows.loc[pair_rows.kept, "blurry_path"].tolist() + df.loc[df.kind == "patch", "sharp_path"].tolist():
         assert (out / rel).is_file()
     assert pair_rows.loc[~pair_rows.kept, "blurry_path"].isna().all()
@@ -205,3 +198,28 @@ def test_review_store_survives_concurrent_writers_and_undo(tmp_path):
     assert read_reviews(path).set_index("name").loc["0_00.png", "decision"] == "reject"
     assert ReviewStore(path).decisions["3_19.png"]["decision"] == "accept"  # reloaded from disk
     assert not list(path.parent.glob(".*.tmp"))
+
+
+def test_pack_records_the_colour_model_and_match_colour_applies_it_to_the_sharp_images(tmp_path):
+    pairs, patches, (refined, renders, scores) = run_filter(tmp_path)
+    coeffs = [1.2, 0, 0, 0.02, 0, 1.0, 0, 0.0, 0, 0, 0.8, -0.01]  # warmer and brighter blurry frames
+    scores["colour_model"] = "gain_offset"
+    scores["colour_coefficients"] = [coeffs] * len(scores)
+    manifests = {}
+    for match in (False, True):
+        scene = SceneInputs("s1", pairs.reset_index(), patches, scores, refined, renders, GATE)
+        out = tmp_path / f"dataset_{match}"
+        manifests[match] = pack_dataset([scene], PackSettings(test_share=0.34, match_colour=match), out).set_index("frame")
+        m = manifests[match]
+        row = m[(m.kind == "pair")].loc["000004.png"]
+        assert row.colour_model == "gain_offset" and list(row.colour_coefficients) == coeffs
+        assert row.sharp_colour_matched == match
+        original = read_image(renders.set_index("name").loc["000004.png", "sharp_path"])
+        packed = read_image(out / row.sharp_path)
+        expected = np.clip(original * [1.2, 1.0, 0.8] + [0.02, 0.0, -0.01], 0, 1) if match else original
+        assert np.abs(packed - expected).max() <= 1 / 255 + 1e-6
+        patch = m[m.kind == "patch"].iloc[0]
+        crop = read_image(out / patch.sharp_path)
+        full = read_image(out / m[m.kind == "pair"].loc[patch.name, "sharp_path"])
+        np.testing.assert_array_equal(crop, full[int(patch.patch_y):int(patch.patch_y) + 128, int(patch.patch_x):int(patch.patch_x) + 128])
+    assert not manifests[True][manifests[True].kind == "pair"].loc["000003.png", "sharp_colour_matched"]  # rejected: nothing packed

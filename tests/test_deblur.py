@@ -215,3 +215,72 @@ def test_train_evaluate_and_blur_stats_take_snakemakes_threads_and_record_their_
                        tmp_path / "stats.md", num_threads=3)
     assert (table.device == "cpu").all() and "Kernels estimated on cpu." in (tmp_path / "stats.md").read_text()
     assert threads == [3, 3, 3]  # the one entry point, with the job's count
+
+
+def test_an_empty_validation_split_skips_validation_with_a_logged_reason(tmp_path, caplog):
+    pairs = make_pairs(tmp_path, n=2)
+    s = TrainDeblurSettings(model=TINY, iterations=4, batch_size=2, crop_size=32, val_every=2, checkpoint_every=0, log_every=100, device="cpu")
+    with caplog.at_level("WARNING", logger="gsrealblur.deblur.train"):
+        trainer = DeblurTrainer(pairs, [], None, s)
+        trainer.train()
+    assert "no validation: the dataset's val split holds no kept pair (pack.val_scenes / pack.val_share)" in caplog.text
+    assert [r["iteration"] for r in trainer.log_rows] == [4] and trainer.log_rows[0]["val_psnr"] is None  # the last iteration is still logged
+    validated = DeblurTrainer(pairs, pairs[:1], None, s)
+    validated.train()
+    assert [r["iteration"] for r in validated.log_rows] == [2, 4] and all(r["val_psnr"] > 10 for r in validated.log_rows)
+
+
+def manifest_dataset(folder, pairs, splits, reasons):
+    """A packed-dataset folder: a manifest over ``pairs`` (their images copied in) with the given split and rejection reasons."""
+    import shutil
+
+    import pandas as pd
+
+    rows = []
+    for p, split, why in zip(pairs, splits, reasons):
+        kept = why == ""
+        rel = {k: f"{split}/{k}/s/{p.name}" for k in ("blurry", "sharp")}
+        if kept:
+            for k, src in (("blurry", p.blurry), ("sharp", p.sharp)):
+                (folder / rel[k]).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(src, folder / rel[k])
+        rows.append({"scene": "s", "frame": p.name, "index": len(rows), "kind": "pair", "split": split, "kept": kept, "reasons": why,
+                     "blurry_path": rel["blurry"] if kept else None, "sharp_path": rel["sharp"] if kept else None})
+    folder.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(rows).to_parquet(folder / "manifest.parquet")
+    return folder
+
+
+def test_an_empty_test_split_is_marked_no_images_and_the_other_benchmarks_are_scored(tmp_path):
+    import pandas as pd
+
+    from gsrealblur.deblur.evaluate import EvaluateSettings, evaluate
+    from gsrealblur.deblur.train import train_deblur
+
+    pairs = make_pairs(tmp_path / "pairs", n=4)
+    s = TrainDeblurSettings(model=TINY, iterations=1, batch_size=2, crop_size=32, val_every=0, checkpoint_every=0, log_every=1, device="cpu")
+    train_deblur(pairs[:2], [], None, s, tmp_path / "nafnet.pt", tmp_path / "log.parquet", tmp_path / "plot.png", tmp_path / "ckpt.pt")
+    rejected = manifest_dataset(tmp_path / "rejected", pairs, ["train", "val", "test", "test"], ["", "", "holes low_quality", "holes"])
+    no_test = manifest_dataset(tmp_path / "no_test", pairs[:2], ["train", "train"], ["", ""])
+    benches = [{"name": "ours", "dataset": str(rejected), "protocol": "plain"},
+               {"name": "folders", "blurry": str(tmp_path / "pairs/blurry"), "sharp": str(tmp_path / "pairs/sharp"), "protocol": "plain"},
+               {"name": "ours-val", "dataset": str(rejected), "split": "val", "protocol": "plain"},
+               {"name": "unsplit", "dataset": str(no_test), "protocol": "plain"}]
+    ev = EvaluateSettings(benchmarks=benches, noref_scorer="piqe", save_outputs=False, device="cpu")
+    metrics = evaluate(tmp_path / "nafnet.pt", ev, tmp_path / "metrics.parquet", tmp_path / "summary.parquet", tmp_path / "summary.md")
+    summary = pd.read_parquet(tmp_path / "summary.parquet")
+    # only the empty benchmark: the rule still writes all its outputs (the outputs folder too, empty)
+    only = EvaluateSettings(benchmarks=benches[:1], save_outputs=True, device="cpu")
+    evaluate(tmp_path / "nafnet.pt", only, tmp_path / "m1.parquet", tmp_path / "s1.parquet", tmp_path / "s1.md", tmp_path / "outputs")
+    assert (tmp_path / "outputs").is_dir() and pd.read_parquet(tmp_path / "s1.parquet").images.tolist() == [0, 0]
+    assert pd.read_parquet(tmp_path / "m1.parquet").empty
+    assert summary.benchmark.tolist() == ["ours", "ours", "folders", "folders", "ours-val", "ours-val", "unsplit", "unsplit"]  # the config's order
+    ours = summary[summary.benchmark == "ours"]
+    assert (ours.images == 0).all() and ours.psnr.isna().all()
+    assert ours.note.iloc[0] == f"no images: all 2 pairs of the 'test' split of {rejected} were rejected (holes 2, low_quality 1)"
+    assert summary[summary.benchmark == "unsplit"].note.iloc[0] == f"no images: the 'test' split of {no_test} has no pairs (pack.test_scenes / pack.test_share)"
+    scored = summary[summary.benchmark.isin(["folders", "ours-val"])]
+    assert (scored.note == "").all() and (scored.psnr > 10).all() and scored.images.tolist() == [4, 4, 1, 1]
+    assert set(metrics.benchmark) == {"folders", "ours-val"}
+    md = (tmp_path / "summary.md").read_text()
+    assert "| nafnet | no images | no images | no images |" in md and "**ours**: no images: all 2 pairs" in md

@@ -3,6 +3,7 @@
 import hashlib
 import shutil
 import struct
+import sys
 from fractions import Fraction
 
 import av
@@ -28,14 +29,22 @@ def tree_digest(folder):
     return h.hexdigest()
 
 
-def write_video(path, frames, fps=30):
+def write_video(path, frames, fps=30, codec="libx264", pix_fmt="yuv420p", colorspace=None, color_range=None):
+    """An mp4 of RGB ``frames``; ``colorspace``/``color_range`` (FFmpeg enum values) are used for the
+    RGB->YUV conversion and tagged on the stream, as a phone tags its video."""
     with av.open(str(path), "w", format="mp4") as c:
-        s = c.add_stream("libx264", rate=Fraction(fps))
+        s = c.add_stream(codec, rate=Fraction(fps))
         s.height, s.width = frames[0].shape[:2]
-        s.pix_fmt = "yuv420p"
-        s.options = {"crf": "10"}
+        s.pix_fmt = pix_fmt
+        s.options = {"crf": "4", "x265-params": "log-level=error"} if codec == "libx265" else {"crf": "10"}
+        if colorspace is not None:
+            s.codec_context.colorspace = s.codec_context.color_primaries = s.codec_context.color_trc = colorspace
+        if color_range is not None:
+            s.codec_context.color_range = color_range
         for i, f in enumerate(frames):
             fr = av.VideoFrame.from_ndarray(f, format="rgb24")
+            if pix_fmt != "yuv420p" or colorspace is not None or color_range is not None:
+                fr = fr.reformat(format=pix_fmt, dst_colorspace=colorspace, dst_color_range=color_range)
             fr.pts = i
             for p in s.encode(fr):
                 c.mux(p)
@@ -118,6 +127,109 @@ def test_display_rotation_is_honoured(tmp_path):
     assert upright[:10, -10:, 0].mean() > 200 and upright[:10, :10, 0].mean() < 50  # marker now top-right
     np.testing.assert_array_equal(apply_display_rotation(img, -90), np.rot90(img, 3))
     np.testing.assert_array_equal(apply_display_rotation(img, 180), img[::-1, ::-1])
+
+
+# ------------------------------------------------------------------------------------- decoding at scale
+
+PATCH_COLOURS = np.array([[200, 40, 40], [40, 180, 60], [50, 60, 210], [230, 220, 90],
+                          [128, 128, 128], [20, 20, 20], [250, 250, 250], [180, 90, 200]], np.uint8)
+
+
+def colour_patches(shift=0):
+    """2 x 4 flat 32 px patches of saturated and grey colours (a wrong YUV matrix or range shows on them)."""
+    img = np.zeros((64, 128, 3), np.uint8)
+    for k, colour in enumerate(np.roll(PATCH_COLOURS, shift, axis=0)):
+        r, c = divmod(k, 4)
+        img[r * 32 : (r + 1) * 32, c * 32 : (c + 1) * 32] = colour
+    return img
+
+
+def patch_centres(rgb):
+    return np.array([rgb[r * 32 + 8 : r * 32 + 24, c * 32 + 8 : c * 32 + 24].reshape(-1, 3).mean(0) for r in range(2) for c in range(4)])
+
+
+@pytest.mark.skipif("libx265" not in av.codecs_available, reason="PyAV's FFmpeg has no libx265 encoder")
+@pytest.mark.parametrize("color_range", [1, 2], ids=["limited-range", "full-range"])
+def test_10bit_hevc_is_decoded_to_8bit_srgb(tmp_path, color_range):
+    """A 10-bit BT.709 HEVC clip, as recent iPhones film it (1 = MPEG/limited, 2 = JPEG/full range)."""
+    frames = [colour_patches(i) for i in range(3)]
+    video = tmp_path / "hevc10.mp4"
+    write_video(video, frames, codec="libx265", pix_fmt="yuv420p10le", colorspace=1, color_range=color_range)
+    with av.open(str(video)) as c:
+        assert c.streams.video[0].codec_context.pix_fmt == "yuv420p10le"
+    table = extract(tmp_path, video, video)
+    assert table.source_name.eq("hevc10.mp4").all()
+    for row in table[table.role == "sharp"].itertuples():
+        png = cv2.imread(row.path, cv2.IMREAD_UNCHANGED)
+        assert png.dtype == np.uint8 and png.shape == (64, 128, 3)  # 8-bit sRGB frames
+        got = patch_centres(cv2.cvtColor(png, cv2.COLOR_BGR2RGB))
+        assert np.abs(got - patch_centres(frames[row.source_index])).max() < 4  # BT.601 or a wrong range: > 15
+
+
+class CountingRGB:
+    """Counts Frame.rgb conversions (frames are decoded but only the kept ones become RGB)."""
+
+    def __init__(self, monkeypatch):
+        from gsrealblur.capture import frames as module
+
+        self.converted, original = [], module.Frame.rgb
+
+        def rgb(frame):
+            if frame._rgb is None:
+                self.converted.append(frame.source_index)
+            return original(frame)
+
+        monkeypatch.setattr(module.Frame, "rgb", rgb)
+
+
+def test_selection_happens_before_rgb_conversion(tiny_demo, tmp_path, monkeypatch):
+    from gsrealblur.capture.frames import sharpness
+
+    # reference: the sharpest of each window of 2 among every 2nd frame, scored on full RGB frames
+    rgb = [f for _, _, f in FrameSource(tiny_demo / "sharp.mp4")]
+    wanted = select_indices(len(rgb), 2, None)
+    reference = [max(pair, key=lambda i: sharpness(rgb[i])) for pair in (wanted[k : k + 2] for k in range(0, len(wanted), 2))]
+    counter = CountingRGB(monkeypatch)
+    table = extract(tmp_path, tiny_demo / "sharp.mp4", tiny_demo / "blurry.mp4", sharp={"stride": 2, "sharpest_of": 2}, blurry={"max_frames": 2})
+    sharp, blurry = table[table.role == "sharp"], table[table.role == "blurry"]
+    assert sharp.source_index.tolist() == reference  # ranking on luma picks the frames RGB would
+    assert counter.converted == sharp.source_index.tolist() + blurry.source_index.tolist()  # only kept frames became RGB
+    assert sharp.sharpness.tolist() == [sharpness(rgb[i]) for i in reference]  # stored score: the kept RGB frame's
+    assert table.source_name.eq("sharp.mp4").sum() == len(sharp) and blurry.source_name.eq("blurry.mp4").all()
+
+
+def heic_folder(tmp_path, images):
+    pillow_heif = pytest.importorskip("pillow_heif")
+    from PIL import Image
+
+    folder = tmp_path / "heic"
+    folder.mkdir()
+    for i, img in enumerate(images):
+        pillow_heif.from_pillow(Image.fromarray(img)).save(str(folder / f"IMG_{i:04d}.HEIC"), quality=95)
+    return folder
+
+
+def test_heic_folder_is_read(tmp_path):
+    from conftest import bundled_photo
+
+    photo = (bundled_photo("astronaut", (128, 96)) * 255).round().astype(np.uint8)
+    images = [np.roll(photo, 3 * i, axis=1) for i in range(3)]
+    folder = heic_folder(tmp_path, images)
+    table = extract(tmp_path, folder, folder)
+    sharp = table[table.role == "sharp"]
+    assert sharp.source_name.tolist() == ["IMG_0000.HEIC", "IMG_0001.HEIC", "IMG_0002.HEIC"]
+    for row in sharp.itertuples():
+        got = cv2.cvtColor(cv2.imread(row.path), cv2.COLOR_BGR2RGB).astype(float)
+        assert got.shape == (96, 128, 3) and np.abs(got - images[row.source_index]).mean() < 4  # lossy HEVC stills
+
+
+def test_heic_without_pillow_heif_names_the_package(tmp_path, monkeypatch):
+    folder = tmp_path / "heic"
+    folder.mkdir()
+    (folder / "IMG_0001.HEIC").write_bytes(b"not decoded")
+    monkeypatch.setitem(sys.modules, "pillow_heif", None)  # import fails as if it were not installed
+    with pytest.raises(CaptureError, match=r"IMG_0001.HEIC: HEIC/HEIF images need the pillow-heif package: pip install 'gsrealblur\[heic\]'"):
+        extract(tmp_path, folder, folder)
 
 
 # ---------------------------------------------------------------------------------------------- bad input

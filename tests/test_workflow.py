@@ -33,7 +33,8 @@ PARAM_CHANGES = [
     ("estimate_pose.ratio", 0.8, AFTER_POSE),
     ("reconstruct.sequential_overlap", 5, AFTER_SFM),
     ("extract.held_out_every", 4, {"extract"} | AFTER_SFM),
-    ("demo.blur_max_px", 7.0, {"demo_capture", "extract"} | AFTER_SFM),
+    ("demo.blur_max_px", 7.0, {"demo_capture", "check_capture", "extract"} | AFTER_SFM),
+    ("check_capture.min_sharpness", 5.0, {"check_capture", "all"}),  # the capture check feeds no stage
 ]
 
 
@@ -73,6 +74,13 @@ def test_demo_build_outputs(built):
     assert (gate["device"], gate["backend"]) == ("cpu", "torch")
     assert bench.empty or (bench.device == "cpu").all()
     assert (built / "results/scenes/demo/pose_benchmark/summary.md").read_text().startswith("# Pose benchmark: demo")
+    # every synthetic frame is counted, registered or not, with the blur length its path was sized to (pose_benchmark.blur_px)
+    bench_frames = pd.read_parquet(built / "results/scenes/demo/pose_benchmark/frames.parquet")
+    counts = json.loads((built / "results/scenes/demo/pose_benchmark/summary.json").read_text())
+    assert counts["total"] == len(bench_frames) == 1 and counts["registered"] == int(bench_frames.registered.sum()) == bench.view.nunique()
+    assert (bench_frames.size_by == "pixels").all() and np.allclose(bench_frames.blur_px, bench_frames.target_px, rtol=0.02)
+    assert bench_frames.target_px.between(4.0, 20.0).all()
+    assert f"**{counts['registered']} of 1 synthetic frames registered**" in (built / "results/scenes/demo/pose_benchmark/summary.md").read_text()
     assert "refined" in (built / "results/scenes/demo/bpr_accuracy.md").read_text()
     # curated and packed: one manifest row per blurry frame, every one with its verdict
     import pyarrow.parquet as pq
@@ -134,7 +142,7 @@ def test_adding_a_scene_runs_only_its_jobs_and_the_dataset_rules(built):
         write_sheet(built, [("demo", "results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4"),
                             ("demo2", "results/demo/demo2/sharp.mp4", "results/demo/demo2/blurry.mp4")])
         jobs = planned_jobs(built)
-        per_scene = {"demo_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render",
+        per_scene = {"demo_capture", "check_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render",
                      "bpr_accuracy", "pose_benchmark", "score", "filter"}
         assert set(jobs) == per_scene | {"merge_shards"} | AFTER_PACK
         assert all(jobs[r] == 1 for r in per_scene) and jobs["merge_shards"] == 4  # the new scene's jobs only: nothing reruns for 'demo'
@@ -167,7 +175,7 @@ def test_dry_run_and_rulegraph(tmp_path):
     work = make_workdir(tmp_path)
     assert planned_jobs(work) == {"demo_capture": 1, "extract": 1, "reconstruct": 1, "estimate_pose": 1, "pose_accuracy": 1, "train_3dgs": 1, "refine_bpr": 1,
                                   "render": 1, "bpr_accuracy": 1, "pose_benchmark": 1, "score": 1, "merge_shards": 4, "filter": 1, "pack": 1,
-                                  "dynamic_bank": 1, "train_deblur": 1, "evaluate": 1, "blur_stats": 1, "all": 1}
+                                  "dynamic_bank": 1, "train_deblur": 1, "evaluate": 1, "blur_stats": 1, "check_capture": 1, "all": 1}
     graph = run_snakemake(work, "--rulegraph").stdout
     assert graph.lstrip().startswith("digraph") and "demo_capture" in graph and "extract" in graph
 
@@ -330,6 +338,9 @@ def test_three_scenes_build_in_parallel_and_a_fourth_adds_only_its_jobs(tmp_path
     assert sorted(manifest.scene.unique()) == ["demo", "demo2", "demo3"]
     for name, _, _ in scenes:  # each scene from its own capture (the demo seed differs per scene)
         assert (manifest.scene == name).sum() > 0
+    splits = manifest[manifest.kind == "pair"].groupby("scene").split.unique()
+    assert all(len(v) == 1 for v in splits)  # several scenes: split by whole scenes, none in two splits
+    assert sorted(v[0] for v in splits) == ["test", "train", "train"]  # pack.test_share 0.25 of 3 scenes: one; val_share 0.125 of 2: none
     frames = [pd.read_parquet(work / f"results/scenes/{n}/poses_initial.parquet") for n, _, _ in scenes]
     assert frames[0].tx.tolist() != frames[1].tx.tolist()
     write_sheet(work, scenes + [("demo4", "results/demo/demo4/sharp.mp4", "results/demo/demo4/blurry.mp4")])

@@ -23,6 +23,17 @@ def _load_config(path: str) -> dict:
     return config
 
 
+def _check_capture(args: argparse.Namespace) -> int:
+    from .capture.check import CheckSettings, check_capture, to_text, write_report
+
+    # the default config file is optional here: the check is also for captures not yet in a project
+    config = _load_config(args.config) if Path(args.config).exists() or args.config != "config/config.yaml" else {}
+    report = check_capture(args.sharp, args.blurry, CheckSettings.from_config(config.get("check_capture")), scene=args.scene)
+    sys.stdout.write(to_text(report))
+    write_report(report, args.json, args.markdown)
+    return 1 if args.strict and report["warnings"] else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="gsrealblur", description=__doc__)
     parser.add_argument("--config", default="config/config.yaml", help="config file (default: %(default)s)")
@@ -38,6 +49,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--blurry", required=True, help="blurry capture: video file or image folder")
     p.add_argument("--out", required=True, help="scene output folder (frames/ and frames.parquet go here)")
 
+    p = sub.add_parser("check-capture", help="report on a scene's two captures in seconds, with warnings, before building",
+                       description="Frames, fps, resolution, rotation, codec/bit depth and sharpness of each capture, and the "
+                       "brightness and colour ratio between them; warns (saying what to do) about mismatched resolution or "
+                       "orientation, exposure or white-balance differences, a sharp pass that is not sharp, stabilisation "
+                       "cropping and HDR video. Settings: config section check_capture (defaults without a config file).")
+    p.add_argument("sharp", help="sharp (gimbal) capture: video file or image folder")
+    p.add_argument("blurry", help="blurry (handheld) capture: video file or image folder")
+    p.add_argument("--scene", help="scene name for the report's title")
+    p.add_argument("--json", help="also write the report as JSON here")
+    p.add_argument("--markdown", help="also write the report as Markdown here")
+    p.add_argument("--strict", action="store_true", help="exit with status 1 when there are warnings")
+
     p = sub.add_parser("review", help="serve the review page of one scene on 127.0.0.1")
     p.add_argument("scene")
     p.add_argument("--port", type=int, help="override review.port (0 picks a free port)")
@@ -52,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     from .config import ConfigError
 
     try:
+        if args.stage == "check-capture":
+            return _check_capture(args)
         config = _load_config(args.config)
         if args.stage == "demo-capture":
             from .capture.demo import DemoSettings, make_demo_capture

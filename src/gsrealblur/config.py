@@ -1,7 +1,9 @@
 """Start-up checks of the workflow configuration and the scene sheet.
 
 Both are validated against the JSON schemas in ``workflow/schemas`` (through
-``snakemake.utils.validate``) before any job starts; errors name the file and the key or row.
+``snakemake.utils.validate``) before any job starts; errors name the file and the key or row. So are the
+per-scene settings files (``<scene_overrides>/<scene>.yaml``, a subset of the config's keys, see
+``scene_overrides.schema.yaml``), merged over the config for their scene by :func:`scene_section`.
 """
 
 from __future__ import annotations
@@ -87,6 +89,9 @@ def cross_checks(config: dict) -> list[str]:
         if backend == "gsplat" and device == "cpu":
             problems.append(f"key '{backend_key}.backend' is gsplat, which runs on CUDA only, but '{dev_key}.device' is cpu; "
                             "set the backend to auto or torch, or the device to auto or cuda")
+    low, high = config.get("pose_benchmark", {}).get("blur_px", [0, 0])
+    if low > high:
+        problems.append(f"key 'pose_benchmark.blur_px': [{low}, {high}] is not a range; expected [min, max] with min <= max")
     return problems
 
 
@@ -135,3 +140,121 @@ def load_scene_sheet(path: str | Path, schema_path: str | Path, workdir: str | P
         raise ConfigError(f"invalid scene sheet {path}:\n  " + "\n  ".join(problems))
     sheet = sheet.apply(lambda col: col.str.strip())
     return sheet.set_index("scene", drop=False)
+
+
+# --------------------------------------------------------------------------------------------------
+# Per-scene settings: <scene_overrides>/<scene>.yaml merged over the config for that scene's jobs
+# --------------------------------------------------------------------------------------------------
+
+DEFAULT_SCENE_OVERRIDES = "config/scenes"
+
+
+def _schema_registry(config_schema_path: str | Path):
+    """A registry holding config.schema.yaml, so the override schema's ``$ref: config.schema.yaml#/...`` resolve."""
+    import yaml
+    from referencing import Registry, Resource
+    from referencing.jsonschema import DRAFT202012
+
+    contents = yaml.safe_load(Path(config_schema_path).read_text())
+    return contents, Registry().with_resource("config.schema.yaml", Resource.from_contents(contents, default_specification=DRAFT202012))
+
+
+def _node_at(schema: dict, parts: list[str]) -> dict:
+    """The (config) schema node of key path ``parts`` (local $refs followed), {} when there is none."""
+    node = schema
+    for part in parts:
+        node = node.get("properties", {}).get(part, {})
+        ref = node.get("$ref", "")
+        if ref.startswith("#/"):
+            node = schema
+            for step in ref[2:].split("/"):
+                node = node.get(step, {})
+    return node
+
+
+def override_keys(schema: dict) -> list[str]:
+    """The per-scene keys of the override schema as dotted names; a whole section is ``section.*``."""
+    keys = []
+    for section, node in schema.get("properties", {}).items():
+        if "$ref" in node:
+            keys.append(f"{section}.*")
+        else:
+            keys += [f"{section}.{k}" for k in node.get("properties", {})]
+    return keys
+
+
+def _describe_override(error, config_schema: dict) -> str:
+    """Like :func:`_describe`; a key the config has but a scene may not set is named as such, with the keys it may."""
+    if error.validator != "additionalProperties":
+        return _describe(error)
+    parts = [str(p) for p in error.absolute_path]
+    allowed = ", ".join(sorted(error.schema.get("properties", {})))
+    known = set(_node_at(config_schema, parts).get("properties", {}))
+    lines = []
+    for key in sorted(set(error.instance) - set(error.schema.get("properties", {}))):
+        name = ".".join(parts + [key])
+        if key in known:
+            lines.append(f"key '{name}' cannot be set per scene; per-scene keys {'in ' + '.'.join(parts) if parts else 'here'}: {allowed}")
+        else:
+            lines.append(f"unknown key '{name}' (a typo?); per-scene keys {'in ' + '.'.join(parts) if parts else 'here'}: {allowed}")
+    return "\n  ".join(lines)
+
+
+def load_scene_overrides(directory: str | Path, scenes: list[str], schema_path: str | Path, config_schema_path: str | Path,
+                         workdir: str | Path = ".") -> tuple[dict[str, dict], list[str]]:
+    """Read and check ``<directory>/<scene>.yaml`` of every scene that has one.
+
+    Returns (scene -> its override mapping, the files that name no scene of the sheet: the caller warns).
+    A missing directory means no overrides. Each file is checked against the override schema (the
+    allowed keys, with the types and ranges of config.schema.yaml); errors name the file and the key.
+    """
+    import jsonschema
+    import yaml
+
+    folder = Path(workdir) / directory
+    if not folder.is_dir():
+        return {}, []
+    schema = yaml.safe_load(Path(schema_path).read_text())
+    config_schema, registry = _schema_registry(config_schema_path)
+    validator = jsonschema.Draft202012Validator(schema, registry=registry)
+    overrides, orphans, problems = {}, [], []
+    for path in sorted(folder.glob("*.yaml")):
+        shown = Path(directory) / path.name
+        if path.stem not in scenes:
+            orphans.append(str(shown))
+            continue
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            problems.append(f"{shown}: not valid YAML ({exc})".replace("\n", " "))
+            continue
+        data = {} if data is None else data
+        if not isinstance(data, dict):
+            problems.append(f"{shown}: expected a mapping of config sections (e.g. 'extract: {{downscale: 2}}'), got {type(data).__name__}")
+            continue
+        errors = sorted(validator.iter_errors(data), key=lambda e: list(e.absolute_path))
+        if errors:
+            problems.append(f"invalid scene settings ({shown}):\n  " + "\n  ".join(_describe_override(e, config_schema) for e in errors[:10]))
+            continue
+        overrides[path.stem] = data
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return overrides, orphans
+
+
+def merge_settings(base: dict, override: dict) -> dict:
+    """``override`` merged over ``base`` key by key (nested mappings merged, anything else replaced); inputs untouched."""
+    import copy
+
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_settings(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def scene_section(config: dict, overrides: dict[str, dict], scene: str, section: str) -> dict:
+    """Config section ``section`` as scene ``scene`` sees it: its override file merged over the config."""
+    return merge_settings(config.get(section, {}), overrides.get(scene, {}).get(section, {}))

@@ -52,6 +52,7 @@ FRAMES_SCHEMA = pa.schema(
         pa.field("sharpness", pa.float64()),  # variance of the Laplacian of the grey image in [0, 255]
         pa.field("held_out", pa.bool_()),  # sharp frames kept out of 3DGS training; always False for blurry
         pa.field("source", pa.string()),  # the input video file or image folder
+        pa.field("source_name", pa.string()),  # the frame's original file name (image folder) or the video file's name
     ]
 )
 
@@ -148,6 +149,8 @@ SCORES_SCHEMA = pa.schema(
         pa.field("blur_minor_px", pa.float64()),
         pa.field("blur_orientation_deg", pa.float64()),
         pa.field("device", pa.string()),  # where the kernel estimate ran
+        pa.field("colour_model", pa.string()),  # none | gain_offset | affine (gsrealblur.photometric)
+        pa.field("colour_coefficients", pa.list_(pa.float64())),  # 12 numbers [A | b] row-major: blurry ~ A render + b
     ]
 )
 

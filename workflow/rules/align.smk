@@ -56,7 +56,7 @@ rule render:
 
 
 rule pose_benchmark:
-    """The loss-term ablation on synthetic GS-Blur-style blur: none / appearance / centroid / both."""
+    """The loss-term ablation on synthetic GS-Blur-style blur (sized in pixels or camera spacings): none / appearance / centroid / both."""
     input:
         sfm="results/scenes/{scene}/sfm",
         sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
@@ -64,13 +64,15 @@ rule pose_benchmark:
         ply="results/scenes/{scene}/3dgs/scene.ply",
     output:
         table="results/scenes/{scene}/pose_benchmark/errors.parquet",
+        frames="results/scenes/{scene}/pose_benchmark/frames.parquet",  # every synthetic frame: blur px, registered or why not
         summary="results/scenes/{scene}/pose_benchmark/summary.parquet",
+        counts="results/scenes/{scene}/pose_benchmark/summary.json",  # frames total / registered / per variant
         markdown="results/scenes/{scene}/pose_benchmark/summary.md",
     params:
         scene="{scene}",
         settings=stage_settings("pose_benchmark"),
         bpr=stage_settings("refine_bpr"),
-        register=stage_settings("estimate_pose"),
+        register=scene_settings("estimate_pose"),
         work="results/scenes/{scene}/pose_benchmark/work",
     log:
         "results/logs/pose_benchmark/{scene}.log",

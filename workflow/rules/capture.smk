@@ -31,7 +31,7 @@ rule extract:
         table="results/scenes/{scene}/frames.parquet",
     params:
         scene="{scene}",
-        settings=stable(config["extract"]),
+        settings=scene_settings("extract"),
     log:
         "results/logs/extract/{scene}.log",
     benchmark:
@@ -42,3 +42,29 @@ rule extract:
         runtime=60,
     script:
         "../scripts/extract.py"
+
+
+rule check_capture:
+    """Report on a scene's two captures before the heavy stages (frames, fps, resolution, rotation, codec,
+    sharpness, brightness and colour ratio) with warnings saying what to refilm. Rule all asks for it; no
+    stage takes it as input, so it never causes a rerun of anything else."""
+    input:
+        sharp=lambda w: scene_input(w.scene, "sharp"),
+        blurry=lambda w: scene_input(w.scene, "blurry"),
+    output:
+        json="results/scenes/{scene}/capture_check.json",
+        md="results/scenes/{scene}/capture_check.md",
+    params:
+        scene="{scene}",
+        settings=stable(config.get("check_capture", {})),
+    log:
+        "results/logs/check_capture/{scene}.log",
+    benchmark:
+        "results/benchmarks/check_capture/{scene}.tsv"
+    priority: 100
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    script:
+        "../scripts/check_capture.py"

@@ -3,10 +3,13 @@
 import json
 import os
 
+from snakemake.logging import logger
+
 from gsrealblur import memory
 
 from gsrealblur.capture.demo import scene_seed
-from gsrealblur.config import DEMO_PATH, ConfigError, load_scene_sheet, validate_config
+from gsrealblur.config import DEFAULT_SCENE_OVERRIDES, DEMO_PATH, ConfigError, load_scene_overrides, load_scene_sheet, scene_section, validate_config
+from gsrealblur.curate.pack import check_split_settings
 from gsrealblur.deblur.train import check_settings as check_deblur_settings
 from gsrealblur.shards import shard_names
 
@@ -17,10 +20,19 @@ try:
     if _problems:
         raise ConfigError(f"invalid configuration ({', '.join(_CONFIG_FILES)}):\n  " + "\n  ".join(_problems))
     SHEET = load_scene_sheet(config["scenes"], workflow.source_path("../schemas/scenes.schema.yaml"))
+    _problems = check_split_settings(config, SHEET.scene.tolist())  # pack's train/val/test splits against the sheet's scenes
+    if _problems:
+        raise ConfigError(f"invalid configuration ({', '.join(_CONFIG_FILES)}, scene sheet {config['scenes']}):\n  " + "\n  ".join(_problems))
+    # per-scene settings: <scene_overrides>/<scene>.yaml, checked like the config (file and key named)
+    SCENE_OVERRIDES, _orphans = load_scene_overrides(config.get("scene_overrides", DEFAULT_SCENE_OVERRIDES), SHEET.scene.tolist(),
+                                                     workflow.source_path("../schemas/scene_overrides.schema.yaml"),
+                                                     workflow.source_path("../schemas/config.schema.yaml"))
 except ConfigError as exc:
     raise WorkflowError(str(exc)) from None
 
 SCENES = SHEET.scene.tolist()
+for _orphan in _orphans:
+    logger.warning(f"per-scene settings {_orphan}: no scene of that name in {config['scenes']}; the file is ignored")
 
 
 wildcard_constraints:
@@ -41,6 +53,18 @@ def stage_settings(section):
     return stable({k: v for k, v in config[section].items() if k != "num_threads"})
 
 
+def scene_config(scene, section):
+    """Config section ``section`` as one scene sees it: its override file (``scene_overrides``/<scene>.yaml,
+    keys of workflow/schemas/scene_overrides.schema.yaml) merged over the config."""
+    return scene_section(config, SCENE_OVERRIDES, scene, section)
+
+
+def scene_settings(section):
+    """Params function: ``stage_settings(section)`` for the job's scene (its override merged), so editing one
+    scene's override file reruns only that scene's jobs."""
+    return lambda wildcards: stable({k: v for k, v in scene_config(wildcards.scene, section).items() if k != "num_threads"})
+
+
 def _scene_table(scene, name):
     """A scene's table when an earlier job wrote it (resources are evaluated when a job is about to run), else None."""
     import pandas as pd
@@ -56,14 +80,14 @@ def scene_frame_size(scene):
     if cams is not None and len(cams):
         return int(cams.width.iloc[0]), int(cams.height.iloc[0])
     width, height = (config["demo"]["width"], config["demo"]["height"]) if demo_ground_truth(scene) else (3840, 2160)
-    scale = float(config["extract"].get("downscale", 1.0))
+    scale = float(scene_config(scene, "extract").get("downscale", 1.0))
     return int(width / scale), int(height / scale)
 
 
 def sharp_frame_bound(scene):
-    """At most this many sharp frames reach 3DGS (before extraction: extract.sharp.max_frames, else the
-    demo's video length for a demo scene, else 300 as paper.yaml)."""
-    cap = config["extract"]["sharp"].get("max_frames")
+    """At most this many sharp frames reach 3DGS (before extraction: the scene's extract.sharp.max_frames, else
+    the demo's video length for a demo scene, else 300 as paper.yaml)."""
+    cap = scene_config(scene, "extract").get("sharp", {}).get("max_frames")
     if cap:
         return int(cap)
     return int(config["demo"]["sharp_frames"]) if demo_ground_truth(scene) else 300
@@ -74,7 +98,7 @@ def train_3dgs_mem_mb(wildcards, attempt):
     more on a retry after running out."""
     poses = _scene_table(wildcards.scene, "sharp_poses")
     frames = int(poses.registered.sum()) if poses is not None else sharp_frame_bound(wildcards.scene)
-    s = config["train_3dgs"]
+    s = scene_config(wildcards.scene, "train_3dgs")
     mb = memory.train_3dgs_mem_mb(frames, *scene_frame_size(wildcards.scene), int(s["densify"]["max_gaussians"]), s.get("device", "auto"))
     return mb * attempt
 
@@ -83,7 +107,7 @@ def frame_stage_mem_mb(section, with_gaussians=True):
     """Resource function: host memory of a per-frame stage (one frame at a time and, for the stages that
     render, the frozen Gaussians: at most train_3dgs.densify.max_gaussians)."""
     def mem_mb(wildcards, attempt):
-        gaussians = int(config["train_3dgs"]["densify"]["max_gaussians"]) if with_gaussians else 0
+        gaussians = int(scene_config(wildcards.scene, "train_3dgs")["densify"]["max_gaussians"]) if with_gaussians else 0
         return memory.frame_stage_mem_mb(*scene_frame_size(wildcards.scene), gaussians, config[section].get("device", "auto")) * attempt
     return mem_mb
 
@@ -126,9 +150,10 @@ DEMO_SCENES = [s for s in SCENES if demo_ground_truth(s)]
 
 
 def frame_shards(scene):
-    """Shard names ("1of3", ...) of a scene's per-frame stages: the sheet's frame_shards, else sharding.frame_shards."""
+    """Shard names ("1of3", ...) of a scene's per-frame stages: the sheet's frame_shards column, else the scene's
+    override file (sharding.frame_shards), else the config's sharding.frame_shards."""
     value = str(SHEET.loc[scene].get("frame_shards", "") or "").strip()
-    return shard_names(int(value) if value else config["sharding"]["frame_shards"])
+    return shard_names(int(value) if value else scene_config(scene, "sharding")["frame_shards"])
 
 
 def shard_files(pattern):

@@ -8,6 +8,12 @@ def review_file(scene):
     return path if os.path.exists(path) else []
 
 
+def sheet_lineage():
+    """What the manifest records of each scene's sheet row (pack's lineage): its captures and notes, in sheet order."""
+    return stable([{"scene": s, "sharp": str(SHEET.loc[s, "sharp"]), "blurry": str(SHEET.loc[s, "blurry"]),
+                    "notes": str(SHEET.loc[s].get("notes", "") or "")} for s in SCENES])
+
+
 rule score:
     """No-reference quality of one shard's renders (MUSIQ with local weights, else PIQE) and reliability indicators."""
     input:
@@ -57,7 +63,8 @@ rule filter:
 
 
 rule pack:
-    """All scenes' kept pairs and patches -> results/dataset (manifest.parquet, README.md card, figures)."""
+    """All scenes' kept pairs and patches -> results/dataset (manifest.parquet with lineage, README.md card, scene tables,
+    figures), split into train/val/test by scene (two or more scenes) or by frames (one scene)."""
     input:
         pairs=expand("results/scenes/{scene}/pairs.parquet", scene=SCENES),
         patches=expand("results/scenes/{scene}/patches.parquet", scene=SCENES),
@@ -65,6 +72,10 @@ rule pack:
         refined=expand("results/scenes/{scene}/poses_refined.parquet", scene=SCENES),
         renders=expand("results/scenes/{scene}/renders.parquet", scene=SCENES),
         gates=expand("results/scenes/{scene}/3dgs/gate.json", scene=SCENES),
+        # lineage: the extraction table, the undistorted camera and the SfM summary of each scene
+        frames=expand("results/scenes/{scene}/frames.parquet", scene=SCENES),
+        cameras=expand("results/scenes/{scene}/cameras.parquet", scene=SCENES),
+        sfm=expand("results/scenes/{scene}/sfm", scene=SCENES),
     output:
         dataset=directory("results/dataset"),
         holdout=report("results/report/holdout_psnr.png", caption="../report/holdout_psnr.rst", category="Dataset"),
@@ -74,6 +85,7 @@ rule pack:
         contact=report("results/report/contact_sheet.png", caption="../report/contact_sheet.rst", category="Dataset"),
     params:
         scenes=SCENES,
+        sheet=sheet_lineage(),
         settings=stable(config["pack"]),
     log:
         "results/logs/pack/pack.log",

@@ -11,7 +11,7 @@ rule reconstruct:
         poses="results/scenes/{scene}/sharp_poses.parquet",
     params:
         scene="{scene}",
-        settings=stage_settings("reconstruct"),
+        settings=scene_settings("reconstruct"),
     log:
         "results/logs/reconstruct/{scene}.log",
     benchmark:
@@ -35,7 +35,7 @@ rule estimate_pose:
     params:
         scene="{scene}",
         shard="{shard}",
-        settings=stage_settings("estimate_pose"),
+        settings=scene_settings("estimate_pose"),
     log:
         "results/logs/estimate_pose/{scene}/{shard}.log",
     benchmark:
@@ -86,7 +86,7 @@ rule train_3dgs:
         plot=report("results/scenes/{scene}/3dgs/training.png", caption="../report/training.rst", category="3DGS"),
     params:
         scene="{scene}",
-        settings=stage_settings("train_3dgs"),
+        settings=scene_settings("train_3dgs"),
         # not an output: survives a killed job so that the rerun resumes
         checkpoint="results/scenes/{scene}/3dgs_checkpoint.pt",
     log:

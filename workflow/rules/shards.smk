@@ -15,7 +15,7 @@ rule merge_shards:
         scene="{scene}",
         table="{table}",
         # the scene-level registration check, on the merged poses_initial only
-        min_registered_share=lambda w: config["estimate_pose"].get("min_registered_share", DEFAULT_MIN_REGISTERED_SHARE) if w.table == "poses_initial" else None,
+        min_registered_share=lambda w: scene_config(w.scene, "estimate_pose").get("min_registered_share", DEFAULT_MIN_REGISTERED_SHARE) if w.table == "poses_initial" else None,
     log:
         "results/logs/merge_shards/{scene}/{table}.log",
     benchmark:

@@ -7,6 +7,12 @@ properties:
   scenes:
     type: string
     description: path of the scene sheet (TSV)
+  scene_overrides:
+    type: string
+    default: config/scenes
+    description: >-
+      folder of per-scene settings: <folder>/<scene>.yaml is merged over this config for that scene's jobs
+      (the keys workflow/schemas/scene_overrides.schema.yaml allows); a missing folder means none
   sharding:
     type: object
     additionalProperties: false
@@ -45,6 +51,19 @@ properties:
       held_out_every: {type: integer, minimum: 0}
       sharp: {$ref: "#/$defs/role"}
       blurry: {$ref: "#/$defs/role"}
+  check_capture:
+    type: object
+    additionalProperties: false
+    description: "rule check_capture / gsrealblur check-capture: the report on a scene's two captures and its warning thresholds (optional section)"
+    properties:
+      sample_points: {type: integer, minimum: 1, default: 16, description: "places sampled per capture (a video is sought there)"}
+      run_length: {type: integer, minimum: 1, default: 3, description: "consecutive frames decoded at each place (3 or more for the stabilisation check)"}
+      analysis_side: {type: integer, minimum: 16, default: 960, description: "frames are analysed with their long side at most this many pixels (area filter)"}
+      max_exposure_stops: {type: number, exclusiveMinimum: 0, default: 0.5, description: "warn when the blurry pass is more than this many stops darker or brighter (linear brightness ratio)"}
+      max_white_balance_shift: {type: number, exclusiveMinimum: 0, default: 0.1, description: "warn when the blurry/sharp grey-world red/green or blue/green ratio differs from 1 by more"}
+      min_sharpness_ratio: {type: number, minimum: 0, default: 1.25, description: "warn when the sharp pass's median sharpness is below this times the blurry pass's"}
+      min_sharpness: {type: number, minimum: 0, default: 10.0, description: "warn when the sharp pass's median sharpness (variance of the Laplacian at the analysis size) is below this"}
+      max_scale_jitter: {type: number, exclusiveMinimum: 0, default: 0.004, description: "warn of stabilisation cropping when the frame-to-frame scale steps differ by more than this (median |delta log scale|)"}
   reconstruct:
     type: object
     additionalProperties: false
@@ -134,6 +153,8 @@ properties:
       kernel_size: {type: integer, minimum: 3}
       kernel_lambda: {type: number, minimum: 0}
       kernel_threshold: {type: number, minimum: 0, maximum: 1}
+      colour_model: {enum: [none, gain_offset, affine], description: "colour model render -> blurry frame (exposure / white balance), refitted each iteration"}
+      colour_fit_downsample: {type: integer, minimum: 1, description: "the colour model is fitted on the x downsample appearance images averaged over this many more pixels per side"}
       min_coverage: {type: number, minimum: 0, maximum: 1}
       divergence_factor: {type: number, exclusiveMinimum: 1}
       seed: {type: integer, minimum: 0}
@@ -160,6 +181,8 @@ properties:
       hole_alpha: {type: number, minimum: 0, maximum: 1}
       kernel_size: {type: integer, minimum: 3}
       kernel_lambda: {type: number, minimum: 0}
+      colour_model: {enum: [none, gain_offset, affine], description: "colour model render -> blurry frame fitted per pair, applied before lowfreq_psnr and the kernel"}
+      colour_fit_downsample: {type: integer, minimum: 1, description: "full-resolution pixels per side averaged for the colour fit"}
       num_threads: {type: integer, minimum: 1, default: 2, description: "threads of the job (its threads:, capped by --cores); the script reads snakemake.threads, so changing it reruns nothing"}
       device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
   filter:
@@ -185,10 +208,14 @@ properties:
     type: object
     additionalProperties: false
     properties:
-      test_scenes: {type: array, items: {type: string}}
-      test_share: {type: number, minimum: 0, maximum: 1}
-      write_patches: {type: boolean}
-      contact_sheet_pairs: {type: integer, minimum: 1}
+      test_scenes: {type: array, items: {type: string}, default: [], description: "two or more scenes: the scenes of the test split (empty: test_share of them, seeded)"}
+      test_share: {type: number, minimum: 0, maximum: 1, default: 0.25, description: "share of the scenes (at least one) or, for a one-scene sheet, of its last blurry frames in the test split"}
+      val_scenes: {type: array, items: {type: string}, default: [], description: "two or more scenes: the scenes of the validation split NAFNet validates on (empty: val_share of the others)"}
+      val_share: {type: number, minimum: 0, maximum: 1, default: 0.125, description: "share of the non-test scenes, or for one scene the block of frames before the test block, in the validation split (0: no validation)"}
+      seed: {type: integer, minimum: 0, default: 0, description: "seed of the choice of test and validation scenes by share"}
+      match_colour: {type: boolean, default: false, description: "apply each pair's colour model (score's colour_coefficients) to the packed sharp image, so it matches the blurry frame's exposure and white balance"}
+      write_patches: {type: boolean, default: true}
+      contact_sheet_pairs: {type: integer, minimum: 1, default: 8}
   review:
     type: object
     additionalProperties: false
@@ -302,8 +329,21 @@ properties:
       views: {type: integer, minimum: 1}
       blurs_per_view: {type: integer, minimum: 1}
       samples: {type: integer, minimum: 2}
-      translation_factor: {type: number, minimum: 0}
-      rotation_range: {type: number, minimum: 0}
+      translation_factor: {type: number, minimum: 0, default: 0.5, description: "GS-Blur's path translation, x mean spacing of consecutive sharp cameras (its size with size_by spacing, else its shape)"}
+      rotation_range: {type: number, minimum: 0, description: "GS-Blur's path rotation, rad per axis (its size with size_by spacing, else its shape)"}
+      size_by:
+        enum: [pixels, spacing]
+        default: pixels
+        description: >-
+          pixels: each path is scaled as a whole so its blur length (mean image path of the view's scene points) is drawn from blur_px;
+          spacing: GS-Blur's sizes as they are (translation_factor, rotation_range)
+      blur_px:
+        type: array
+        items: {type: number, minimum: 0}
+        minItems: 2
+        maxItems: 2
+        default: [4.0, 20.0]
+        description: "[min, max] blur length in pixels with size_by pixels (the demo capture's blur_min_px..blur_max_px)"
       noise: {type: number, minimum: 0}
       initial_offset_spacing: {type: number, minimum: 0}
       initial_offset_deg: {type: number, minimum: 0}

@@ -5,7 +5,7 @@ from gsrealblur.logs import script_logging
 
 with script_logging(snakemake.log[0], "blur_stats"):
     s = BlurStatsSettings.from_config(snakemake.params.settings)
-    sets = {"gs-realblur": manifest_pairs(snakemake.input.dataset, "train") + manifest_pairs(snakemake.input.dataset, "test")}
+    sets = {"gs-realblur": [p for split in ("train", "val", "test") for p in manifest_pairs(snakemake.input.dataset, split)]}
     for extra in s.datasets or []:
         sets[extra["name"]] = folder_pairs(extra["blurry"], extra["sharp"])
     blur_stats(sets, s, snakemake.output.table, snakemake.output.plot, snakemake.output.markdown, num_threads=snakemake.threads)

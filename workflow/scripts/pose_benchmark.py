@@ -1,10 +1,12 @@
 """Rule pose_benchmark: pose errors of synthetic blurry frames under the four refinement variants."""
+import json
 import shutil
 from pathlib import Path
 
-from gsrealblur.analysis.pose_benchmark import BENCH_SCHEMA, BenchmarkSettings, run_pose_benchmark, summary_markdown, summary_table
+from gsrealblur.analysis.pose_benchmark import (BENCH_SCHEMA, FRAMES_SCHEMA, SUMMARY_SCHEMA, BenchmarkSettings, frame_counts, run_pose_benchmark,
+                                                summary_markdown, summary_table)
 from gsrealblur.bpr.refine import BPRSettings, scene_scale_from_poses
-from gsrealblur.io import read_table, write_table
+from gsrealblur.io import atomic_path, read_table, write_table
 from gsrealblur.logs import script_logging
 from gsrealblur.sfm.model import CAMERAS_SCHEMA, SHARP_POSES_SCHEMA
 from gsrealblur.sfm.register import RegisterSettings
@@ -15,14 +17,20 @@ with script_logging(snakemake.log[0], f"pose_benchmark scene '{snakemake.params.
     set_torch_threads(snakemake.threads)
     sharp = read_table(snakemake.input.sharp_poses, SHARP_POSES_SCHEMA)
     work = Path(snakemake.params.work)
-    bench = run_pose_benchmark(
+    settings = BenchmarkSettings.from_config(snakemake.params.settings)
+    bench, frames = run_pose_benchmark(
         snakemake.params.scene, snakemake.input.sfm, sharp, read_table(snakemake.input.cameras, CAMERAS_SCHEMA), snakemake.input.ply,
         BPRSettings.from_config(snakemake.params.bpr), RegisterSettings.from_config(snakemake.params.register),
-        BenchmarkSettings.from_config(snakemake.params.settings), work, scene_scale_from_poses(sharp), num_threads=snakemake.threads,
+        settings, work, scene_scale_from_poses(sharp), num_threads=snakemake.threads,
     )
     write_table(bench, snakemake.output.table, BENCH_SCHEMA)
+    write_table(frames, snakemake.output.frames, FRAMES_SCHEMA)
     summary = summary_table(bench)
-    summary.to_parquet(snakemake.output.summary, index=False)
+    write_table(summary, snakemake.output.summary, SUMMARY_SCHEMA)
+    counts = frame_counts(frames, bench, settings)
+    with atomic_path(snakemake.output.counts) as tmp:
+        tmp.write_text(json.dumps(counts, indent=2) + "\n")
     ran_on = f"{bench.device.iloc[0]}, rasterizer {bench.backend.iloc[0]}" if len(bench) else ""
-    Path(snakemake.output.markdown).write_text(summary_markdown(snakemake.params.scene, summary, ran_on))
+    with atomic_path(snakemake.output.markdown) as tmp:
+        tmp.write_text(summary_markdown(snakemake.params.scene, summary, ran_on, counts, frames))
     shutil.rmtree(work, ignore_errors=True)

@@ -1,14 +1,25 @@
 """The pose-error benchmark (the paper's loss-term ablation) on GS-Blur-style synthetic blur.
 
 For held-out sharp views of a reconstructed scene, a blurry frame is synthesised from the scene's own
-3DGS: a random Bézier camera path (order 1-4) around the view's pose, translation extent 0.5 x the mean
-spacing of consecutive sharp cameras (in-plane x, y ~ U(-1, 1), z ~ U(-0.1, 0.1) before scaling), rotation
-~ U(-0.003 pi, 0.003 pi) rad per axis, ``samples`` renders averaged in linear RGB (plus optional noise).
+3DGS: a random Bézier camera path (order 1-4) around the view's pose with GS-Blur's shape, translation
+extent ``translation_factor`` (0.5) x the mean spacing of consecutive sharp cameras (in-plane x, y ~ U(-1, 1),
+z ~ U(-0.1, 0.1) before scaling), rotation ~ U(-``rotation_range``, ``rotation_range``) (0.003 pi) rad per
+axis, ``samples`` renders averaged in linear RGB (plus optional noise).
+
+``size_by: pixels`` (the default) then scales the whole path (rotation and translation alike) so that the
+frame's blur length is a draw from ``blur_px`` = [min, max] pixels; ``size_by: spacing`` keeps GS-Blur's
+sizes. On a capture whose cameras are far apart, half a spacing of translation blurs a frame far past
+registration, while a blur in pixels is what the real handheld frames have (the demo: 4-20 px). Blur
+length, as the demo capture's ``blur_px``: the mean image-space path length, over the exposure, of the
+scene points the view observes (SfM points, at most one per cell of an 8 x 6 grid of the image).
+
 Ground truth: the path's midpoint pose (t = 0.5), and also the mean pose over the path (what the kernel
 centroid measures). The frames are localised like real blurry frames (2D-3D registration into the fixed
 model) and refined four ways: none, appearance only, centroid only, both. Errors are in the SfM frame:
-rotation (deg), translation in scene units and in mean camera spacings. Renders and refinement run on
-``device`` (auto = CUDA when available) with the rasterizer ``refine_bpr.backend`` resolves to there.
+rotation (deg), translation in scene units and in mean camera spacings. Every synthetic frame keeps a row
+in the frames table (target and actual blur length, registered or why not), and the summary counts the
+frames that registered and that each variant scored. Renders and refinement run on ``device`` (auto =
+CUDA when available) with the rasterizer ``refine_bpr.backend`` resolves to there.
 """
 
 from __future__ import annotations
@@ -54,6 +65,34 @@ BENCH_SCHEMA = pa.schema(
     ]
 )
 
+# One row per synthetic blurry frame, registered or not.
+FRAMES_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("view", pa.string()),  # the synthetic frame
+        pa.field("source_view", pa.string()),  # the held-out sharp view it was made from
+        pa.field("size_by", pa.string()),  # pixels | spacing
+        pa.field("target_px", pa.float64()),  # the blur length drawn from blur_px (NaN with size_by spacing)
+        pa.field("blur_px", pa.float64()),  # the blur length the path has (mean image path of the view's scene points)
+        pa.field("motion_scale", pa.float64()),  # path size relative to GS-Blur's spacing-sized path (1 with size_by spacing)
+        pa.field("registered", pa.bool_()),
+        pa.field("reason", pa.string()),  # why it did not register ("" when it did)
+    ]
+)
+
+SUMMARY_SCHEMA = pa.schema(
+    [
+        pa.field("reference", pa.string()),
+        pa.field("variant", pa.string()),
+        pa.field("frames", pa.int64()),  # registered frames this variant scored
+        pa.field("translation_spacing_mean", pa.float64()),
+        pa.field("translation_spacing_median", pa.float64()),
+        pa.field("translation_mean", pa.float64()),
+        pa.field("rotation_deg_mean", pa.float64()),
+        pa.field("rotation_deg_median", pa.float64()),
+    ]
+)
+
 
 @dataclass(frozen=True)
 class BenchmarkSettings:
@@ -62,8 +101,10 @@ class BenchmarkSettings:
     views: int = 8  # held-out views used (all if fewer)
     blurs_per_view: int = 2
     samples: int = 121
-    translation_factor: float = 0.5  # x mean spacing of consecutive sharp cameras
-    rotation_range: float = 0.003 * np.pi  # rad per axis
+    translation_factor: float = 0.5  # x mean spacing of consecutive sharp cameras (the path's shape; its size with size_by spacing)
+    rotation_range: float = 0.003 * np.pi  # rad per axis (likewise)
+    size_by: str = "pixels"  # pixels: scale each path to a blur length drawn from blur_px | spacing: GS-Blur's sizes as they are
+    blur_px: tuple[float, float] = (4.0, 20.0)  # [min, max] blur length (px) with size_by pixels
     noise: float = 0.0  # std of Gaussian noise added in linear RGB
     # Diagnostic: push each registered pose by this much (random direction) before refining, to measure
     # what BPR recovers from worse initial poses than registration gives on the demo.
@@ -72,8 +113,20 @@ class BenchmarkSettings:
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
 
+    def __post_init__(self):
+        if self.size_by not in ("pixels", "spacing"):
+            raise ValueError(f"pose_benchmark.size_by is {self.size_by!r}; expected pixels or spacing")
+        low, high = self.blur_px
+        if not 0 <= low <= high:
+            raise ValueError(f"pose_benchmark.blur_px is {list(self.blur_px)}; expected [min, max] with 0 <= min <= max")
+        if self.size_by == "pixels" and self.translation_factor <= 0 and self.rotation_range <= 0:
+            raise ValueError("pose_benchmark.size_by pixels scales GS-Blur's path: translation_factor or rotation_range must be > 0")
+
     @classmethod
     def from_config(cls, cfg: dict) -> "BenchmarkSettings":
+        cfg = dict(cfg)
+        if "blur_px" in cfg:
+            cfg["blur_px"] = tuple(float(v) for v in cfg["blur_px"])
         return cls(**cfg)
 
 
@@ -91,6 +144,50 @@ def random_path(rng: np.random.Generator, spacing: float, s: BenchmarkSettings) 
     rot = rng.uniform(-s.rotation_range, s.rotation_range, (order + 1, 3))
     ts = np.linspace(0.0, 1.0, s.samples)
     return np.concatenate([bezier(rot, ts), bezier(trans, ts)], -1)
+
+
+def project(points: np.ndarray, rot: np.ndarray, t: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (P, 2) and depths (P,) of world ``points`` (P, 3) seen from pose (rot, t)."""
+    cam = points @ rot.T + t
+    z = cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.stack([camera.fx * cam[:, 0] / z + camera.cx, camera.fy * cam[:, 1] / z + camera.cy], -1)
+    return uv, z
+
+
+def grid_points(points: np.ndarray, rot: np.ndarray, t: np.ndarray, camera: Camera, nx: int = 8, ny: int = 6) -> np.ndarray:
+    """At most one of ``points`` per cell of an nx x ny grid of the image (the one of median depth in its
+    cell), among those in front of the camera and inside the image: depth samples spread over the view."""
+    uv, z = project(points, rot, t, camera)
+    inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    points, uv, z = points[inside], uv[inside], z[inside]
+    cell = (uv[:, 1] * ny // camera.height).astype(int) * nx + (uv[:, 0] * nx // camera.width).astype(int)
+    chosen = []
+    for c in np.unique(cell):
+        idx = np.flatnonzero(cell == c)
+        chosen.append(idx[np.argsort(z[idx])[len(idx) // 2]])
+    return points[np.sort(np.array(chosen, dtype=int))]
+
+
+def blur_length_px(points: np.ndarray, poses: list[tuple[np.ndarray, np.ndarray]], camera: Camera) -> float:
+    """Mean image-space path length (px) of world ``points`` over the exposure's ``poses`` (the demo
+    capture's ``blur_px``)."""
+    uv = np.stack([project(points, r, t, camera)[0] for r, t in poses])  # (S, P, 2)
+    return float(np.linalg.norm(np.diff(uv, axis=0), axis=-1).sum(0).mean())
+
+
+def size_path(path: np.ndarray, rot0: np.ndarray, t0: np.ndarray, points: np.ndarray, camera: Camera, target_px: float,
+              rounds: int = 4) -> tuple[np.ndarray, float]:
+    """``path`` (samples, 6) scaled as a whole so that its blur length over ``points`` is ``target_px``;
+    returns the scaled path and the factor. The length is close to linear in the factor, so a few
+    fixed-point rounds land within a fraction of a pixel."""
+    scale = 1.0
+    for _ in range(rounds):
+        length = blur_length_px(points, [offset_pose(rot0, t0, scale * o) for o in path], camera)
+        if not np.isfinite(length) or length <= 0:
+            raise ValueError(f"a benchmark path has blur length {length} px: it cannot be scaled to {target_px} px")
+        scale *= target_px / length
+    return scale * path, scale
 
 
 def offset_pose(rot0: np.ndarray, t0: np.ndarray, off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,12 +230,20 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
     if held.empty:
         held = ok.iloc[:: max(1, len(ok) // settings.views)]
     held = held.iloc[: settings.views]
+    rec = pycolmap.Reconstruction(str(Path(sfm_dir) / "undistorted" / "sparse"))
     truth = {}
     names = []
     for _, v in held.iterrows():
         rot0, t0 = quat_to_rotmat([v.qw, v.qx, v.qy, v.qz]), np.array([v.tx, v.ty, v.tz])
+        points = grid_points(view_points(rec, v["name"]), rot0, t0, camera)
+        if not len(points):
+            raise ValueError(f"scene {scene}: benchmark view {v['name']} sees no SfM point; its blur length cannot be measured")
         for b in range(settings.blurs_per_view):
             path = random_path(rng, spacing, settings)
+            target, scale = float("nan"), 1.0
+            if settings.size_by == "pixels":
+                target = float(rng.uniform(*settings.blur_px))
+                path, scale = size_path(path, rot0, t0, points, camera, target)
             poses = [offset_pose(rot0, t0, o) for o in path]
             acc = torch.zeros(camera.height, camera.width, 3)
             with torch.no_grad():
@@ -151,19 +256,22 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
             name = f"{Path(v['name']).stem}_b{b}.png"
             write_image(work_dir / "frames" / name, linear_to_srgb(lin))
             mid = poses[len(poses) // 2]
-            # blur length: image path of the view centre's point at the scene's median depth
-            truth[name] = {"view": v["name"], "midpoint": mid, "mean": mean_pose(poses), "blur_px": _path_px(poses, camera)}
+            blur = blur_length_px(points, poses, camera)
+            truth[name] = {"view": v["name"], "midpoint": mid, "mean": mean_pose(poses), "blur_px": blur, "target_px": target, "scale": scale}
+            log.info("benchmark frame %s: blur %.1f px (target %.1f, path x%.3g of GS-Blur's)", name, blur, target, scale)
             names.append(name)
-    rec = pycolmap.Reconstruction(str(Path(sfm_dir) / "undistorted" / "sparse"))
     (_, pin_cam), = rec.cameras.items()
     bank = ObservationBank.build(pycolmap.Reconstruction(str(Path(sfm_dir) / "sparse")), Path(sfm_dir) / "database.db")
     reg = register_frames(work_dir / "frames", names, rec, bank, pin_cam, register, work_dir, num_threads)
-    rows = []
+    rows, frames = [], []
     for res in reg:
         name = res["name"]
         tr = truth[name]
+        frames.append({"scene": scene, "view": name, "source_view": tr["view"], "size_by": settings.size_by, "target_px": tr["target_px"],
+                       "blur_px": tr["blur_px"], "motion_scale": tr["scale"], "registered": res["status"] == "registered",
+                       "reason": "" if res["status"] == "registered" else str(res.get("reason") or res["status"])})
         if res["status"] != "registered":
-            log.info("benchmark frame %s did not register: %s", name, res["reason"])
+            log.info("benchmark frame %s (blur %.1f px) did not register: %s", name, tr["blur_px"], res["reason"])
             continue
         rot_i, t_i = quat_to_rotmat([res["qw"], res["qx"], res["qy"], res["qz"]]), np.array([res["tx"], res["ty"], res["tz"]])
         if settings.initial_offset_spacing > 0 or settings.initial_offset_deg > 0:
@@ -185,32 +293,69 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
                 rows.append({"scene": scene, "view": name, "variant": variant, "reference": ref, "rotation_error_deg": er, "translation_error": et,
                              "translation_error_spacing": es, "blur_px": tr["blur_px"], "device": where, "backend": backend})
         log.info("benchmark frame %s: done", name)
-    return pd.DataFrame(rows, columns=BENCH_SCHEMA.names)
+    return _typed(rows, BENCH_SCHEMA), _typed(frames, FRAMES_SCHEMA)
 
 
-def _path_px(poses, camera: Camera, depth: float = 3.0) -> float:
-    """Image-space path length (px) of the point on the mid pose's optical axis at ``depth``."""
-    r0, t0 = poses[len(poses) // 2]
-    x = camera_center(r0, t0) + r0.T @ np.array([0, 0, depth])
-    uv = []
-    for r, t in poses:
-        c = r @ x + t
-        uv.append([camera.fx * c[0] / c[2], camera.fy * c[1] / c[2]])
-    return float(np.linalg.norm(np.diff(np.array(uv), axis=0), axis=1).sum())
+def _typed(rows: list[dict], schema: pa.Schema) -> pd.DataFrame:
+    """Rows as a DataFrame with the schema's columns and types (also when there are none: no frame registered)."""
+    return pa.Table.from_pylist(rows, schema=schema).to_pandas()
+
+
+def view_points(rec: "pycolmap.Reconstruction", name: str) -> np.ndarray:
+    """World points (P, 3) the image ``name`` observes in ``rec``; all of the model's points when it has no such image."""
+    for image in rec.images.values():
+        if image.name == name:
+            ids = [p.point3D_id for p in image.points2D if p.has_point3D()]
+            if ids:
+                return np.array([rec.points3D[i].xyz for i in ids], dtype=np.float64)
+    return np.array([p.xyz for p in rec.points3D.values()], dtype=np.float64).reshape(-1, 3)
 
 
 def summary_table(bench: pd.DataFrame) -> pd.DataFrame:
-    g = bench.groupby(["reference", "variant"], sort=False)
+    """Errors per (reference, variant) over the registered frames; ``frames``: how many that variant scored."""
+    scored = bench[np.isfinite(bench.rotation_error_deg) & np.isfinite(bench.translation_error)]
+    g = scored.groupby(["reference", "variant"], sort=False)
     out = g.agg(frames=("view", "count"), translation_spacing_mean=("translation_error_spacing", "mean"), translation_spacing_median=("translation_error_spacing", "median"),
                 translation_mean=("translation_error", "mean"), rotation_deg_mean=("rotation_error_deg", "mean"), rotation_deg_median=("rotation_error_deg", "median")).reset_index()
-    return out
+    return out.astype({"frames": "int64"})
 
 
-def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "") -> str:
-    """The summary as Markdown; ``ran_on`` (e.g. "cpu, rasterizer torch") is stated under the title."""
+def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkSettings) -> dict:
+    """How many synthetic frames there were, registered, and each variant scored, with their blur lengths (the summary JSON)."""
+    registered = frames[frames.registered]
+    scored = bench[(bench.reference == "midpoint") & np.isfinite(bench.rotation_error_deg) & np.isfinite(bench.translation_error)]
+
+    def px(values):
+        values = pd.Series(values, dtype="float64")
+        return {"min": float(values.min()), "median": float(values.median()), "max": float(values.max())} if len(values) else None
+
+    return {
+        "size_by": settings.size_by, "blur_px_range": list(settings.blur_px) if settings.size_by == "pixels" else None,
+        "total": int(len(frames)), "registered": int(len(registered)),
+        "per_variant": {variant: int((scored.variant == variant).sum()) for variant in VARIANTS},
+        "blur_px": px(frames.blur_px), "blur_px_registered": px(registered.blur_px), "blur_px_failed": px(frames.blur_px[~frames.registered]),
+    }
+
+
+def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "", counts: dict | None = None, frames: pd.DataFrame | None = None) -> str:
+    """The summary as Markdown; ``ran_on`` (e.g. "cpu, rasterizer torch") is stated under the title, ``counts``
+    (:func:`frame_counts`) and the ``frames`` table below it."""
     lines = [f"# Pose benchmark: {scene}", "", "Errors of the localised synthetic blurry frames (GS-Blur-style paths) after each refinement variant.", ""]
     if ran_on:
         lines += [f"Ran on {ran_on}.", ""]
+    if counts is not None:
+        sized = (f"sized to {counts['blur_px_range'][0]:g}-{counts['blur_px_range'][1]:g} px of blur" if counts["size_by"] == "pixels"
+                 else "sized in camera spacings (GS-Blur)")
+        blur = counts["blur_px"]
+        lines += [f"**{counts['registered']} of {counts['total']} synthetic frames registered** (paths {sized}"
+                  + (f"; blur {blur['min']:.1f}-{blur['max']:.1f} px, median {blur['median']:.1f}" if blur else "") + "). Frames scored per variant: "
+                  + ", ".join(f"{k} {v}" for k, v in counts["per_variant"].items()) + ".", ""]
+    if frames is not None and len(frames):
+        lines += ["| frame | from view | target blur (px) | blur (px) | registered |", "|---|---|---|---|---|"]
+        for _, f in frames.iterrows():
+            target = "—" if np.isnan(f.target_px) else f"{f.target_px:.1f}"
+            lines.append(f"| {f.view} | {f.source_view} | {target} | {f.blur_px:.1f} | {'yes' if f.registered else 'no: ' + f.reason.replace('|', '/')} |")
+        lines.append("")
     for ref in summary.reference.unique():
         lines += [f"## Against the path's {ref} pose", "", "| refinement | frames | translation mean (spacings) | translation median | rotation mean (deg) | rotation median |", "|---|---|---|---|---|---|"]
         for _, r in summary[summary.reference == ref].iterrows():

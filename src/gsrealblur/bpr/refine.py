@@ -5,7 +5,9 @@ For each registered blurry frame with initial world-to-camera pose (R0, T0), opt
 
     L = (1 - alpha) |S_4 - B_4|_1 + alpha |c - c0|_2
 
-S is the render at the pose, B the (undistorted) blurry frame, _4 an area downsampling by 4, c the
+S is the render at the pose mapped by a per-frame colour model onto the blurry frame's exposure and white
+balance (``colour_model``, gsrealblur.photometric: refitted in closed form on the low-passed pair at every
+iteration, no gradient through the fit; also applied before the kernel estimate), B the (undistorted) blurry frame, _4 an area downsampling by 4, c the
 intensity centroid of the blur kernel estimated between S and B (``bpr.kernel``) and c0 the kernel
 window's centre, in full-resolution pixels. Either term can be switched off (the ablation). Renders are
 made once per iteration at full resolution and area-downsampled for each term (x1/4 for the appearance
@@ -41,6 +43,7 @@ import torch.nn.functional as F
 from ..config import settings_from_config
 from ..geometry import quat_to_rotmat, rotation_error_deg, rotmat_to_quat
 from ..geometry.lie import so3_exp_torch
+from ..photometric import apply_colour, check_model, fit_lowpassed, gains
 from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path, read_image_uint8, uint8_to_float, write_table  # noqa: F401 (schema re-exported)
 from ..splat.gaussians import activated
 from ..splat.ply import load_ply
@@ -74,11 +77,19 @@ class BPRSettings:
     kernel_size: int = 41  # at full resolution (odd); scaled with kernel_render_scale
     kernel_lambda: float = 1e3  # for intensities in [0, 255]
     kernel_threshold: float = 0.05
+    # Colour model render -> blurry frame (gsrealblur.photometric), refitted every iteration on the
+    # appearance images averaged over a further colour_fit_downsample x colour_fit_downsample blocks and
+    # applied to the render in both terms: exposure / white-balance differences between the passes.
+    colour_model: str = "gain_offset"  # none | gain_offset | affine
+    colour_fit_downsample: int = 4
     min_coverage: float = 0.9
     divergence_factor: float = 3.0
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
     backend: str = "auto"  # auto | torch | gsplat
+
+    def __post_init__(self):
+        check_model(self.colour_model, "refine_bpr.colour_model")
 
     @classmethod
     def from_config(cls, cfg: dict) -> "BPRSettings":
@@ -175,6 +186,11 @@ class FrameObjective:
         self.kernel_size = size + 1 - size % 2
         self.use_app = s.appearance and (s.alpha < 1.0 or not s.centroid)
         self.use_centroid = s.centroid and (s.alpha > 0.0 or not s.appearance)
+        self.colour_factor = max(1, int(s.colour_fit_downsample))
+
+    def fit_colour(self, render: torch.Tensor, alpha: torch.Tensor, blurry: torch.Tensor, factor: int) -> torch.Tensor:
+        """Colour coefficients render -> blurry at one resolution (no gradient through the fit)."""
+        return fit_lowpassed(render.detach(), blurry, self.s.colour_model, factor, alpha.detach())
 
     def pose(self, omega: torch.Tensor, dt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return so3_exp_torch(omega) @ self.rot0, self.t0 + dt
@@ -195,6 +211,9 @@ class FrameObjective:
             if self.app_scale == 1.0:
                 render, alpha = area_downsample(render, self.s.downsample), area_downsample(alpha[..., None], self.s.downsample)[..., 0]
             h, w = min(render.shape[0], self.blurry_app.shape[0]), min(render.shape[1], self.blurry_app.shape[1])
+            out["colour"] = self.fit_colour(render[:h, :w], alpha[:h, :w], self.blurry_app[:h, :w], self.colour_factor)
+            if self.s.colour_model != "none":
+                render = apply_colour(render, out["colour"])
             out["appearance"] = (render[:h, :w] - self.blurry_app[:h, :w]).abs().mean() * self.s.appearance_intensity_scale
             out["coverage"] = float((alpha > 0.5).float().mean())
         if self.use_centroid:
@@ -204,6 +223,11 @@ class FrameObjective:
                 render_k, alpha_k = area_downsample(full, factor), area_downsample(alpha_full[..., None], factor)[..., 0]
             else:
                 render_k, alpha_k = render_at(self.k_scale)
+            if "colour" not in out:  # centroid term alone: fit at the kernel's resolution (same low-pass extent)
+                k_factor = max(1, int(round(self.colour_factor * self.s.downsample * self.k_scale)))
+                out["colour"] = self.fit_colour(render_k, alpha_k, self.blurry_k, k_factor)
+            if self.s.colour_model != "none":
+                render_k = apply_colour(render_k, out["colour"])
             kernel = estimate_kernel(render_k, self.blurry_k, self.kernel_size, self.s.kernel_lambda, self.s.kernel_threshold)
             offset = (centroid(kernel) - geometric_centre(kernel)) / self.k_scale  # full-resolution pixels
             out["centroid"] = offset.norm()
@@ -261,7 +285,7 @@ def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) 
     with torch.no_grad():
         final = objective(best[1], best[2])
     return {**result, "omega": best[1], "dt": best[2], "loss_final": float(final["loss"]), "centroid_final": float(final.get("centroid", float("nan"))),
-            "flags": flags, "iterations": it, "trace": trace, "kernel": final.get("kernel")}
+            "flags": flags, "iterations": it, "trace": trace, "kernel": final.get("kernel"), "colour": final.get("colour")}
 
 
 def _progress_digest(poses_initial: pd.DataFrame, ply: str | Path, gate: dict, scene_scale: float, settings: BPRSettings, ran_on: str = "") -> str:
@@ -361,8 +385,9 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
         done += 1
         if progress_path is not None:
             _save_progress(progress_path, [r for r in rows if r["status"] != "skipped"], digest)
-        log.info("frame %s: %s loss %.4f -> %.4f, centroid %.2f -> %.2f px, dR %.3f deg, %d it, %.1f s (%d/%d)", fr["name"], row["status"] + (f" [{row['flags']}]" if flags else ""),
-                 row["loss_initial"], row["loss_final"], row["centroid_offset_initial_px"], row["centroid_offset_final_px"], row["delta_rotation_deg"], row["iterations"], row["seconds"], done, n_reg)
+        colour = "" if res.get("colour") is None or settings.colour_model == "none" else " colour gains " + "/".join(f"{g:.3f}" for g in gains(res["colour"])) + ","
+        log.info("frame %s: %s loss %.4f -> %.4f, centroid %.2f -> %.2f px, dR %.3f deg,%s %d it, %.1f s (%d/%d)", fr["name"], row["status"] + (f" [{row['flags']}]" if flags else ""),
+                 row["loss_initial"], row["loss_final"], row["centroid_offset_initial_px"], row["centroid_offset_final_px"], row["delta_rotation_deg"], colour, row["iterations"], row["seconds"], done, n_reg)
     table = write_table(pd.DataFrame(rows), out_path, POSES_REFINED_SCHEMA)
     if progress_path is not None:
         progress_path.unlink(missing_ok=True)

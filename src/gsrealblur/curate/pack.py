@@ -1,22 +1,33 @@
-"""Rule ``pack``: the dataset folder of all scenes — kept pairs and patches as PNG files in train/test
-folders, ``manifest.parquet`` (one row per pair, kept or not, and one per kept patch) with an explicit
-schema, a Markdown dataset card and the report figures.
+"""Rule ``pack``: the dataset folder of all scenes — kept pairs and patches as PNG files in train/val/test
+folders, ``manifest.parquet`` (one row per pair, kept or not, and one per kept patch, each with its
+lineage) with an explicit schema, each scene's frame and camera tables, a Markdown dataset card and the
+report figures.
 
 Layout (paths in the manifest are relative to the dataset folder)::
 
-    dataset/manifest.parquet  dataset/README.md  dataset/figures/*.png
-    dataset/{train,test}/{blurry,sharp}/<scene>/<frame>.png
-    dataset/{train,test}/patches/{blurry,sharp}/<scene>/<frame stem>_p<k>.png
+    dataset/manifest.parquet  dataset/README.md  dataset/summary.json  dataset/figures/*.png
+    dataset/{train,val,test}/{blurry,sharp}/<scene>/<frame>.png
+    dataset/{train,val,test}/patches/{blurry,sharp}/<scene>/<frame stem>_p<k>.png
+    dataset/scenes/<scene>/{frames.parquet,cameras.parquet,scene.json}
 
-Splits are by scene (``test_scenes``); a sheet with a single scene can instead send the last
-``test_share`` of each scene's frames to the test split (contiguous, so neighbours of test frames are
-not in training except at the boundary).
+Splits (:func:`scene_splits`, :func:`frame_splits`): a sheet of two or more scenes is split by whole
+scenes, so no scene is in two splits: ``test_scenes`` / ``val_scenes`` name them; where a list is empty,
+``test_share`` / ``val_share`` of the scenes are chosen by a seeded ranking (:func:`scene_rank`: the
+SHA-256 of ``"<seed>:<scene>"``, so adding a scene to the sheet moves no other scene unless the counts
+change). ``n_test = max(1, round_half_up(n * test_share))``; ``n_val = round_half_up(n * val_share)`` of
+the scenes not in test (0 is allowed: NAFNet then skips validation). A one-scene sheet is split by
+frames: the last ``test_share`` of its blurry frames (by index, kept or not, so review decisions never
+move a frame between splits) are test, the ``val_share`` block before them val, the rest train; the
+val block keeps train and test from touching. :func:`check_split_settings` refuses, before any job, a
+configuration that can only give an empty test split or an empty train split.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
+import math
 import os
 import shutil
 from dataclasses import dataclass, field
@@ -27,6 +38,7 @@ import pandas as pd
 import pyarrow as pa
 
 from ..io import POSE_COLUMNS, atomic_dir, read_image, write_image, write_table
+from ..photometric import from_list
 from .filter import count_reasons
 
 log = logging.getLogger(__name__)
@@ -40,7 +52,7 @@ MANIFEST_SCHEMA = pa.schema(
         pa.field("frame", pa.string()),  # frame file name within the scene
         pa.field("index", pa.int32()),
         pa.field("kind", pa.string()),  # pair | patch
-        pa.field("split", pa.string()),  # train | test
+        pa.field("split", pa.string()),  # train | val | test
         pa.field("kept", pa.bool_()),
         pa.field("reasons", pa.string()),  # why rejected (space-separated; '' when kept on its merits)
         pa.field("review", pa.string()),  # accept | reject | ''
@@ -70,18 +82,58 @@ MANIFEST_SCHEMA = pa.schema(
         pa.field("blur_magnitude_px", pa.float64()),
         pa.field("blur_minor_px", pa.float64()),
         pa.field("blur_orientation_deg", pa.float64()),
+        # colour model render -> blurry frame fitted by score (gsrealblur.photometric): blurry ~ A sharp + b, 12 numbers [A | b] row-major
+        pa.field("colour_model", pa.string()),
+        pa.field("colour_coefficients", pa.list_(pa.float64())),
+        pa.field("sharp_colour_matched", pa.bool_()),  # pack.match_colour: the packed sharp image had the colour model applied
         pa.field("scene_holdout_psnr", pa.float64()),
         pa.field("scene_gate_passed", pa.bool_()),
+        # lineage: where the blurry frame came from (frames.parquet of the scene, packed in scenes/<scene>/)
+        pa.field("source_path", pa.string()),  # the blurry capture: video file or image folder, as the sheet names it
+        pa.field("source_name", pa.string()),  # original file name (image folder) or the video's file name; null if unknown
+        pa.field("source_index", pa.int32()),  # position in the video (decoded order) or in the sorted image folder
+        pa.field("source_time", pa.float64()),  # video timestamp in seconds; null for image folders
+        pa.field("frame_width", pa.int32()),  # the extracted frame (after extract.downscale, before undistortion)
+        pa.field("frame_height", pa.int32()),
+        pa.field("sharp_source_path", pa.string()),  # the sharp capture the scene's 3DGS model was built from
+        pa.field("scene_notes", pa.string()),  # the scene sheet's notes
+        # the pair's camera: undistorted PINHOLE intrinsics of the blurry frame and the render (cameras.parquet)
+        pa.field("camera_model", pa.string()),
+        pa.field("camera_width", pa.int32()),
+        pa.field("camera_height", pa.int32()),
+        pa.field("fx", pa.float64()),
+        pa.field("fy", pa.float64()),
+        pa.field("cx", pa.float64()),  # of the full image; a patch's principal point is (cx - patch_x, cy - patch_y)
+        pa.field("cy", pa.float64()),
+        pa.field("source_camera_model", pa.string()),  # the camera SfM estimated for the extracted frames (with distortion)
+        pa.field("source_camera_params", pa.list_(pa.float64())),  # in COLMAP's parameter order for that model
+        # the scene's SfM (sfm/summary.json) and 3DGS (3dgs/gate.json) summaries
+        pa.field("scene_sfm_mapper", pa.string()),
+        pa.field("scene_sfm_frames", pa.int32()),  # sharp frames given to SfM
+        pa.field("scene_sfm_registered", pa.int32()),
+        pa.field("scene_sfm_points3d", pa.int64()),
+        pa.field("scene_sfm_reprojection_error_px", pa.float64()),
+        pa.field("scene_sfm_track_length", pa.float64()),
+        pa.field("scene_holdout_ssim", pa.float64()),
+        pa.field("scene_gate_psnr", pa.float64()),
+        pa.field("scene_3dgs_steps", pa.int32()),
+        pa.field("scene_3dgs_gaussians", pa.int64()),
     ]
 )
+
+SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
 class PackSettings:
-    """Config key ``pack``."""
+    """Config key ``pack`` (splits: see the module docstring)."""
 
-    test_scenes: list[str] = field(default_factory=list)
-    test_share: float = 0.0  # used for scenes when no test_scenes are named
+    test_scenes: list[str] = field(default_factory=list)  # two or more scenes: the test scenes (else test_share of them)
+    test_share: float = 0.25  # share of the scenes (several) or of the last frames (one scene) in the test split
+    val_scenes: list[str] = field(default_factory=list)  # two or more scenes: the validation scenes (else val_share of them)
+    val_share: float = 0.125  # share of the scenes, or the block of frames before the test block, NAFNet validates on
+    seed: int = 0  # the seeded choice of test/val scenes by share
+    match_colour: bool = False  # apply each pair's colour model (score's colour_coefficients) to the packed sharp image and its patches
     write_patches: bool = True
     contact_sheet_pairs: int = 8
 
@@ -92,9 +144,97 @@ class PackSettings:
         return settings_from_config(cls, cfg, "pack")
 
 
+def share_count(n: int, share: float, at_least_one: bool) -> int:
+    """``round_half_up(n * share)`` (Python's ``round`` would send 0.5 to 0 and 2.5 to 2), at least 1 when
+    ``at_least_one`` and ``share > 0``; never more than ``n``."""
+    if share <= 0 or n <= 0:
+        return 0
+    k = int(math.floor(n * share + 0.5))
+    return min(n, max(k, 1) if at_least_one else k)
+
+
+def scene_rank(scene: str, seed: int) -> str:
+    """The sort key of the seeded choice of scenes by share: SHA-256 of ``"<seed>:<scene>"``."""
+    return hashlib.sha256(f"{seed}:{scene}".encode()).hexdigest()
+
+
+def split_problems(scenes: list[str], s: PackSettings) -> list[str]:
+    """What makes these settings unable to give a non-empty test split and a non-empty train split for
+    the sheet's ``scenes``; one message per problem, naming the keys (empty: fine)."""
+    problems = []
+    sheet = set(scenes)
+    for key, names in (("test_scenes", s.test_scenes), ("val_scenes", s.val_scenes)):
+        unknown = sorted(set(names) - sheet)
+        if unknown:
+            problems.append(f"pack.{key} names scenes not in the scene sheet: {', '.join(unknown)} (sheet: {', '.join(scenes)})")
+    both = sorted(set(s.test_scenes) & set(s.val_scenes))
+    if both:
+        problems.append(f"pack.test_scenes and pack.val_scenes both name {', '.join(both)}: a scene belongs to one split")
+    if problems or not scenes:
+        return problems
+    if len(scenes) == 1:
+        named = [k for k, names in (("pack.test_scenes", s.test_scenes), ("pack.val_scenes", s.val_scenes)) if names]
+        if named:
+            problems.append(f"{' and '.join(named)} name(s) the sheet's only scene '{scenes[0]}', leaving nothing to train on: a one-scene sheet "
+                            "is split by frames (pack.test_share, pack.val_share); empty the list or add scenes to the sheet")
+        if s.test_share <= 0:
+            problems.append(f"pack.test_share is {s.test_share} and the sheet has one scene: the test split would be empty; "
+                            "set pack.test_share (e.g. 0.2: the last fifth of the frames)")
+        elif s.test_share + s.val_share >= 1:
+            problems.append(f"pack.test_share ({s.test_share}) + pack.val_share ({s.val_share}) >= 1: no frames would be left to train on")
+        return problems
+    n_test = len(s.test_scenes) if s.test_scenes else share_count(len(scenes), s.test_share, at_least_one=True)
+    if n_test == 0:
+        problems.append(f"pack.test_scenes is empty and pack.test_share is {s.test_share}: the test split would be empty; "
+                        f"name test scenes in pack.test_scenes (of: {', '.join(scenes)}) or set pack.test_share (e.g. 0.2)")
+        return problems
+    n_val = len(s.val_scenes) if s.val_scenes else share_count(len(scenes) - n_test, s.val_share, at_least_one=False)
+    if n_test + n_val >= len(scenes):
+        problems.append(f"the test split ({n_test}: {'pack.test_scenes' if s.test_scenes else 'pack.test_share'}) and the validation split "
+                        f"({n_val}: {'pack.val_scenes' if s.val_scenes else 'pack.val_share'}) take all {len(scenes)} scenes, "
+                        "leaving none to train on; name fewer scenes or lower the shares")
+    return problems
+
+
+def check_split_settings(config: dict, scenes: list[str]) -> list[str]:
+    """Start-up check of the workflow config's ``pack`` splits against the sheet's scenes (messages name the keys)."""
+    return split_problems(list(scenes), PackSettings.from_config(dict(config.get("pack") or {})))
+
+
+def scene_splits(scenes: list[str], s: PackSettings) -> dict[str, str] | None:
+    """Scene -> split for a sheet of two or more scenes; None for a one-scene sheet (split by frames)."""
+    if len(scenes) < 2:
+        return None
+    problems = split_problems(scenes, s)
+    if problems:
+        raise ValueError("; ".join(problems))
+    ranked = sorted(scenes, key=lambda name: scene_rank(name, s.seed))
+    test = list(s.test_scenes) or ranked[: share_count(len(scenes), s.test_share, at_least_one=True)]
+    rest = [name for name in ranked if name not in test]
+    val = list(s.val_scenes) or rest[: share_count(len(rest), s.val_share, at_least_one=False)]
+    return {name: "test" if name in test else "val" if name in val else "train" for name in scenes}
+
+
+def frame_splits(indices: pd.Series, s: PackSettings) -> pd.Series:
+    """One scene split by frames: the last ``test_share`` of ``indices`` (at least one) test, the
+    ``val_share`` block before them val, the rest train."""
+    n = len(indices)
+    n_test = share_count(n, s.test_share, at_least_one=True)
+    n_val = min(share_count(n, s.val_share, at_least_one=False), n - n_test)
+    if n and n_test + n_val >= n:
+        log.warning("one scene of %d blurry frames: pack.test_share %.3g and pack.val_share %.3g leave no frame for training", n, s.test_share, s.val_share)
+    order = indices.rank(method="first").to_numpy()
+    split = np.where(order > n - n_test, "test", np.where(order > n - n_test - n_val, "val", "train"))
+    return pd.Series(split, index=indices.index, dtype=object)
+
+
 @dataclass
 class SceneInputs:
-    """One scene's curated tables (paths as the workflow gives them)."""
+    """One scene's curated tables (paths as the workflow gives them) and what its lineage comes from.
+
+    ``frames``/``cameras``: the scene's frames.parquet and cameras.parquet (None: lineage columns null);
+    ``sfm``: SfM's summary.json; ``sheet``: the scene sheet's row (``sharp``, ``blurry``, ``notes``);
+    ``files``: tables copied as they are into ``scenes/<scene>/`` (name -> path)."""
 
     scene: str
     pairs: pd.DataFrame
@@ -103,16 +243,51 @@ class SceneInputs:
     refined: pd.DataFrame
     renders: pd.DataFrame
     gate: dict
+    frames: pd.DataFrame | None = None
+    cameras: pd.DataFrame | None = None
+    sfm: dict = field(default_factory=dict)
+    sheet: dict = field(default_factory=dict)
+    files: dict[str, str] = field(default_factory=dict)
 
 
-def assign_split(scene: str, indices: pd.Series, s: PackSettings) -> pd.Series:
-    if s.test_scenes:
-        return pd.Series(np.where(scene in s.test_scenes, "test", "train"), index=indices.index)
-    if s.test_share <= 0:
-        return pd.Series("train", index=indices.index)
-    order = indices.rank(method="first")
-    n_test = int(round(len(indices) * s.test_share))
-    return pd.Series(np.where(order > len(indices) - n_test, "test", "train"), index=indices.index)
+def _num(value, kind=float):
+    """``value`` as ``kind``, or None when missing/NaN (a JSON summary without the key)."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return None
+    return kind(value)
+
+
+def scene_lineage(sc: SceneInputs) -> tuple[dict, pd.DataFrame]:
+    """The manifest columns one scene gives every pair (sheet, camera, SfM and 3DGS summaries) and a table
+    of per-frame lineage keyed by the blurry frame's ``index``."""
+    cam = sc.cameras.iloc[0] if sc.cameras is not None and len(sc.cameras) else None
+    gate, sfm = sc.gate, sc.sfm
+    per_scene = {
+        "sharp_source_path": sc.sheet.get("sharp"), "scene_notes": sc.sheet.get("notes", ""),
+        "camera_model": cam["model"] if cam is not None else None,
+        "camera_width": _num(cam["width"], int) if cam is not None else None, "camera_height": _num(cam["height"], int) if cam is not None else None,
+        **{k: _num(cam[k]) if cam is not None else None for k in ("fx", "fy", "cx", "cy")},
+        "source_camera_model": cam["source_model"] if cam is not None else None,
+        "source_camera_params": [float(v) for v in cam["source_params"]] if cam is not None else None,
+        "scene_sfm_mapper": sfm.get("mapper"), "scene_sfm_frames": _num(sfm.get("frames"), int), "scene_sfm_registered": _num(sfm.get("registered"), int),
+        "scene_sfm_points3d": _num(sfm.get("points3D"), int), "scene_sfm_reprojection_error_px": _num(sfm.get("mean_reprojection_error_px")),
+        "scene_sfm_track_length": _num(sfm.get("mean_track_length")),
+        "scene_holdout_ssim": _num(gate.get("mean_holdout_ssim")), "scene_gate_psnr": _num(gate.get("gate_psnr")),
+        "scene_3dgs_steps": _num(gate.get("steps"), int), "scene_3dgs_gaussians": _num(gate.get("num_gaussians"), int),
+    }
+    cols = ["index", "source_path", "source_name", "source_index", "source_time", "frame_width", "frame_height"]
+    if sc.frames is None or not len(sc.frames):
+        return per_scene, pd.DataFrame(columns=cols)
+    f = sc.frames[sc.frames.role == "blurry"]
+    video = f.time.notna()
+    if "source_name" in f.columns:  # the original file name (image folders) or the video's
+        name = f.source_name.astype(object).where(f.source_name.notna(), None)
+    else:  # older frames.parquet: a video's name is its file's; an image folder's renumbered frames have lost theirs
+        name = pd.Series([Path(src).name if v else None for src, v in zip(f.source, video)], index=f.index, dtype=object)
+    table = pd.DataFrame({"index": f["index"].astype(int), "source_path": f.source.astype(object), "source_name": name,
+                          "source_index": f.source_index.astype(int), "source_time": f.time.astype(float),
+                          "frame_width": f.width.astype(int), "frame_height": f.height.astype(int)})
+    return per_scene, table[cols]
 
 
 def _place(src: str | Path, dst: Path) -> None:
@@ -124,20 +299,37 @@ def _place(src: str | Path, dst: Path) -> None:
         shutil.copyfile(src, dst)
 
 
+def _coefficients(value) -> np.ndarray | None:
+    """A pair's (3, 4) colour coefficients from the merged scores, or None where the pair has none."""
+    if value is None or (np.isscalar(value) and pd.isna(value)) or len(value) != 12:
+        return None
+    return from_list(value)
+
+
+def match_colour(image: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
+    """``A image + b`` per pixel of a float sRGB (H, W, 3) image in [0, 1], clipped to [0, 1]."""
+    return np.clip(image @ coeffs[:, :3].T + coeffs[:, 3], 0.0, 1.0).astype(np.float32)
+
+
 def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str | Path) -> pd.DataFrame:
     out_dir = Path(out_dir)
-    unknown = sorted(set(settings.test_scenes) - {s.scene for s in scenes})
-    if unknown:
-        raise ValueError(f"pack.test_scenes names scenes not in the sheet: {', '.join(unknown)}")
+    names = [sc.scene for sc in scenes]
+    problems = split_problems(names, settings)
+    if problems:
+        raise ValueError("; ".join(problems))
+    by_scene = scene_splits(names, settings)
     rows = []
     with atomic_dir(out_dir) as tmp:
         for sc in scenes:
             pairs = sc.pairs.merge(sc.refined.drop(columns=["scene", "name"]), on="index", how="left")
             pairs = pairs.merge(sc.scores.drop(columns=["scene", "name"]), on="index", how="left")
             pairs = pairs.merge(sc.renders[["index", "blurry_path", "sharp_path"]], on="index", how="left")
-            pairs["split"] = assign_split(sc.scene, pairs["index"], settings)
+            per_scene, lineage = scene_lineage(sc)
+            pairs = pairs.merge(lineage, on="index", how="left")
+            pairs["split"] = by_scene[sc.scene] if by_scene is not None else frame_splits(pairs["index"], settings)
             patches_by_index = {i: g for i, g in sc.patches[sc.patches.kept].groupby("index")} if len(sc.patches) else {}
             for _, p in pairs.sort_values("index").iterrows():
+                coeffs = _coefficients(p.get("colour_coefficients"))
                 base = {
                     "scene": sc.scene, "frame": p["name"], "index": int(p["index"]), "split": p["split"], "kept": bool(p["kept"]),
                     "reasons": p["reasons"], "review": p["review"], "bpr_status": p["status"], "bpr_flags": p["flags"],
@@ -146,7 +338,11 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                     "scene_holdout_psnr": float(sc.gate.get("mean_holdout_psnr", float("nan"))), "scene_gate_passed": bool(sc.gate.get("passed", False)),
                     **{c: p[c] for c in POSE_COLUMNS}, **{c + "_init": p[c + "_init"] for c in POSE_COLUMNS},
                     **{c: p.get(c) for c in ("quality", "quality_scorer", "hole_share", "camera_distance", "centroid_offset_px", "lowfreq_psnr",
-                                             "blur_magnitude_px", "blur_minor_px", "blur_orientation_deg")},
+                                             "blur_magnitude_px", "blur_minor_px", "blur_orientation_deg", "colour_model")},
+                    "colour_coefficients": None if coeffs is None else [float(v) for v in coeffs.reshape(-1)],
+                    "sharp_colour_matched": bool(settings.match_colour and coeffs is not None and p["kept"]),
+                    **per_scene,
+                    **{c: (None if pd.isna(p[c]) else p[c]) for c in lineage.columns if c != "index"},
                 }
                 blurry_rel = sharp_rel = None
                 width = height = None
@@ -158,11 +354,17 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                     blurry_rel = f"{p['split']}/blurry/{sc.scene}/{stem}"
                     sharp_rel = f"{p['split']}/sharp/{sc.scene}/{stem}"
                     _place(p["blurry_path"], tmp / blurry_rel)
-                    _place(p["sharp_path"], tmp / sharp_rel)
+                    if base["sharp_colour_matched"]:
+                        (tmp / sharp_rel).parent.mkdir(parents=True, exist_ok=True)
+                        write_image(tmp / sharp_rel, match_colour(read_image(p["sharp_path"]), coeffs))
+                    else:
+                        _place(p["sharp_path"], tmp / sharp_rel)
                 rows.append({**base, "kind": "pair", "blurry_path": blurry_rel, "sharp_path": sharp_rel, "image_width": width, "image_height": height,
                              "patch": None, "patch_x": 0 if width else None, "patch_y": 0 if width else None, "patch_width": width, "patch_height": height})
                 if p["kept"] and settings.write_patches and p["index"] in patches_by_index:
                     sharp_img = read_image(p["sharp_path"])
+                    if base["sharp_colour_matched"]:
+                        sharp_img = match_colour(sharp_img, coeffs)
                     for q in patches_by_index[p["index"]].itertuples(index=False):
                         stem = Path(p["name"]).stem
                         rel = {k: f"{p['split']}/patches/{k}/{sc.scene}/{stem}_p{q.patch:03d}.png" for k in ("blurry", "sharp")}
@@ -173,17 +375,34 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                         rows.append({**base, "kind": "patch", "blurry_path": rel["blurry"], "sharp_path": rel["sharp"], "image_width": width,
                                      "image_height": height, "patch": q.patch, "patch_x": q.x, "patch_y": q.y, "patch_width": q.width,
                                      "patch_height": q.height, "hole_share": q.hole_share})
+            write_scene_tables(sc, tmp / "scenes" / sc.scene)
         manifest = pd.DataFrame(rows, columns=MANIFEST_SCHEMA.names)
         write_table(manifest, tmp / "manifest.parquet", MANIFEST_SCHEMA)
         from .figures import write_figures
 
         figures = write_figures(scenes, manifest, tmp, tmp / "figures", settings.contact_sheet_pairs)
-        (tmp / "README.md").write_text(dataset_card(scenes, manifest, figures))
+        (tmp / "README.md").write_text(dataset_card(scenes, manifest, figures, settings))
         (tmp / "summary.json").write_text(json.dumps(summary(scenes, manifest), indent=2))
     pairs = manifest[manifest.kind == "pair"]
-    log.info("dataset: %d scenes, %d pairs, %d kept (%d train / %d test), %d patches", len(scenes), len(pairs), int(pairs.kept.sum()),
-             int((pairs.kept & (pairs.split == "train")).sum()), int((pairs.kept & (pairs.split == "test")).sum()), int((manifest.kind == "patch").sum()))
+    kept = {split: int((pairs.kept & (pairs.split == split)).sum()) for split in SPLITS}
+    log.info("dataset: %d scenes, %d pairs, %d kept (%d train / %d val / %d test), %d patches", len(scenes), len(pairs), int(pairs.kept.sum()),
+             kept["train"], kept["val"], kept["test"], int((manifest.kind == "patch").sum()))
+    for split in ("test", "val"):
+        if not kept[split]:
+            assigned = int((pairs.split == split).sum())
+            log.warning("the %s split holds no kept pair (%s)%s", split, f"its {assigned} pairs were all rejected" if assigned else "no pairs assigned to it",
+                        ": evaluate will mark it 'no images'" if split == "test" else ": NAFNet will train without validation")
     return manifest
+
+
+def write_scene_tables(sc: SceneInputs, folder: Path) -> None:
+    """``scenes/<scene>/``: the scene's tables as the build wrote them (``files``) and ``scene.json`` (the sheet's
+    row, SfM's summary and the 3DGS gate)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, path in sc.files.items():
+        shutil.copyfile(path, folder / name)
+    info = {"scene": sc.scene, "sheet": sc.sheet, "sfm": sc.sfm, "3dgs": sc.gate}
+    (folder / "scene.json").write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
 
 
 def summary(scenes: list[SceneInputs], manifest: pd.DataFrame) -> dict:
@@ -193,29 +412,80 @@ def summary(scenes: list[SceneInputs], manifest: pd.DataFrame) -> dict:
                               "pairs": int((pairs.scene == sc.scene).sum()), "kept": int((pairs.kept & (pairs.scene == sc.scene)).sum())} for sc in scenes},
         "pairs": int(len(pairs)), "kept": int(pairs.kept.sum()), "rejected": int((~pairs.kept).sum()),
         "rejected_by_reason": count_reasons(pairs), "patches": int((manifest.kind == "patch").sum()),
-        "splits": {s: int((pairs.kept & (pairs.split == s)).sum()) for s in ("train", "test")},
+        "splits": {s: int((pairs.kept & (pairs.split == s)).sum()) for s in SPLITS},
+        "split_scenes": {s: sorted(pairs.loc[pairs.split == s, "scene"].unique().tolist()) for s in SPLITS},
     }
 
 
-def dataset_card(scenes: list[SceneInputs], manifest: pd.DataFrame, figures: dict[str, str]) -> str:
+def split_rule(scenes: list[str], s: PackSettings) -> str:
+    """One sentence for the card: how this dataset's splits were chosen."""
+    if len(scenes) < 2:
+        return (f"One scene, split by frames: the last {s.test_share:g} of its blurry frames (by index, kept or rejected) are `test`, "
+                f"the block of {s.val_share:g} before them `val`, the rest `train` (`pack.test_share`, `pack.val_share`).")
+    test = "named in `pack.test_scenes`" if s.test_scenes else f"a seeded choice of {s.test_share:g} of the scenes, at least one (`pack.test_share`)"
+    val = "named in `pack.val_scenes`" if s.val_scenes else f"a seeded choice of {s.val_share:g} of the other scenes (`pack.val_share`)"
+    seeded = f" Seeded choices rank the scenes by SHA-256 of `seed:scene` (`pack.seed` = {s.seed})." if not (s.test_scenes and s.val_scenes) else ""
+    return f"Split by whole scenes (no scene is in two splits): test scenes {test}, validation scenes {val}, the rest train.{seeded}"
+
+
+LOADING_RECIPE = """```python
+import os
+from datasets import Image, load_dataset
+
+root = "results/dataset"  # this folder
+rows = load_dataset("parquet", data_files=os.path.join(root, "manifest.parquet"), split="train")  # "train": all rows of the file
+pairs = rows.filter(lambda r: r["kind"] == "pair" and r["kept"] and r["split"] == "test")  # our split: train | val | test
+pairs = pairs.map(lambda r: {"blurry": os.path.join(root, r["blurry_path"]), "sharp": os.path.join(root, r["sharp_path"])})
+pairs = pairs.cast_column("blurry", Image()).cast_column("sharp", Image())  # PIL images, decoded when read
+```
+
+In DuckDB: `SELECT split, count(*) FROM 'manifest.parquet' WHERE kind = 'pair' AND kept GROUP BY split`."""
+
+
+def dataset_card(scenes: list[SceneInputs], manifest: pd.DataFrame, figures: dict[str, str], settings: PackSettings | None = None) -> str:
+    settings = settings or PackSettings()
     info = summary(scenes, manifest)
     pairs = manifest[manifest.kind == "pair"]
     scorer = ", ".join(sorted(pairs.quality_scorer.dropna().unique())) or "none"
+    splits = info["splits"]
     lines = [
         "# gs-realblur dataset", "",
         "Real blurry frames paired with sharp 3D Gaussian Splatting renders at their blur-aware refined camera poses (GS-RealBlur).",
         "Images are 8-bit sRGB PNG. `manifest.parquet` lists every pair (kept or rejected, with reasons) and every kept patch; "
         "poses are world-to-camera, quaternions wxyz.", "",
-        f"**{info['kept']} of {info['pairs']} pairs kept** ({info['splits']['train']} train, {info['splits']['test']} test), "
+        f"**{info['kept']} of {info['pairs']} pairs kept** ({splits['train']} train, {splits['val']} val, {splits['test']} test), "
         f"{info['patches']} patches; image quality scorer: {scorer}.", "",
-        "## Scenes", "", "| scene | held-out PSNR (dB) | 3DGS gate | pairs | kept |", "|---|---|---|---|---|",
+        "## Splits", "", split_rule([sc.scene for sc in scenes], settings), "",
+        "| split | scenes | kept pairs |", "|---|---|---|",
     ]
-    for name, s in info["scenes"].items():
+    lines += [f"| {s} | {', '.join(info['split_scenes'][s]) or '-'} | {splits[s]} |" for s in SPLITS]
+    lines += ["", "## Scenes", "", "| scene | held-out PSNR (dB) | 3DGS gate | pairs | kept | notes |", "|---|---|---|---|---|---|"]
+    for sc in scenes:
+        s = info["scenes"][sc.scene]
         psnr = f"{s['holdout_psnr']:.2f}" if s["holdout_psnr"] is not None else "-"
-        lines.append(f"| {name} | {psnr} | {'pass' if s['gate_passed'] else 'FAIL'} | {s['pairs']} | {s['kept']} |")
+        lines.append(f"| {sc.scene} | {psnr} | {'pass' if s['gate_passed'] else 'FAIL'} | {s['pairs']} | {s['kept']} | {sc.sheet.get('notes', '') or ''} |")
     lines += ["", "## Rejected pairs by reason", "", "| reason | pairs |", "|---|---|"]
     lines += [f"| {r} | {n} |" for r, n in info["rejected_by_reason"].items()] or ["| (none) | 0 |"]
-    lines += ["", "A pair rejected for several reasons counts under each.", "", "## Figures", ""]
+    lines += ["", "A pair rejected for several reasons counts under each.", "",
+              "## Lineage: from a pair back to the original frame", "",
+              "The blurry images are **not** the original frames: each is the extracted frame (the capture decoded, scaled by "
+              "`extract.downscale`) resampled to the undistorted PINHOLE camera of its scene, the camera the sharp render uses, so the two "
+              "align pixel for pixel. To map a pair back:", "",
+              "- `source_path` is the blurry capture (video or image folder), `source_index` the frame's position in it (decoded order, "
+              "or the sorted folder), `source_time` its video timestamp in seconds, `source_name` the original file name (image folders) "
+              "or the video's name; `sharp_source_path` is the capture the 3DGS scene was built from, `scene_notes` the sheet's notes.",
+              "- `camera_model`, `fx fy cx cy`, `camera_width camera_height`: the undistorted camera of the pair (patches: the full "
+              "image's, shifted by `patch_x patch_y`). `source_camera_model` and `source_camera_params` (COLMAP's parameter order) are the "
+              "camera SfM estimated for the extracted frames of `frame_width` x `frame_height`: a pixel (u, v) of the pair is at "
+              "`cam.img_from_cam([[(u - cx) / fx, (v - cy) / fy, 1]])` in the extracted frame, with `cam = pycolmap.Camera(model=source_camera_model, "
+              "width=frame_width, height=frame_height, params=source_camera_params)`; the extracted frame is frame `source_index` of the capture, "
+              "scaled down by `extract.downscale`.",
+              "- `scenes/<scene>/frames.parquet` is the scene's extraction table (every sharp and blurry frame: `index`, `source_index`, "
+              "`time`, `source`; its `path` column is relative to the build folder), `scenes/<scene>/cameras.parquet` the camera table, "
+              "`scenes/<scene>/scene.json` the sheet row, SfM summary and 3DGS gate; the manifest's `scene_sfm_*`, `scene_3dgs_*`, "
+              "`scene_holdout_*` and `scene_gate_*` columns repeat their main numbers.", "",
+              "## Loading", "", "Paths in the manifest are relative to this folder. With Hugging Face `datasets`:", "", LOADING_RECIPE, "",
+              "## Figures", ""]
     lines += [f"![{name}]({path})" for name, path in figures.items()]
     kept = pairs[pairs.kept]
     if len(kept):

@@ -5,8 +5,11 @@ Indicators (all per pair):
 - ``camera_distance``: distance from the refined blurry camera centre to the nearest 3DGS training camera,
   in mean spacings of consecutive sharp cameras (extrapolation away from what the model saw);
 - ``centroid_offset_px``: residual blur-kernel centroid offset after BPR (refine_bpr's final value);
-- ``lowfreq_psnr``: PSNR (dB) between the x4 area-downsampled render and blurry frame (low frequencies
-  agree when the pose and the exposure match; blur barely changes them);
+- ``lowfreq_psnr``: PSNR (dB) between the x4 area-downsampled render, mapped by the pair's colour model,
+  and blurry frame (low frequencies agree when the pose matches; blur barely changes them);
+- ``colour_model`` / ``colour_coefficients``: the colour model render -> blurry frame (gsrealblur.photometric,
+  fitted on the pair averaged over ``colour_fit_downsample`` pixels per side; 12 numbers ``[A | b]``): the
+  exposure and white-balance difference between the two passes, applied before the two comparisons;
 - ``blur_magnitude_px`` / ``blur_minor_px`` / ``blur_orientation_deg``: the kernel estimated between the
   full-resolution render and the blurry frame (gsrealblur.bpr.kernel), on ``device`` (auto = CUDA when
   available; recorded per pair).
@@ -27,6 +30,7 @@ from ..bpr.refine import area_downsample
 from ..deblur.metrics import psnr
 from ..geometry import camera_center, quat_to_rotmat
 from ..geometry.align import mean_spacing
+from ..photometric import apply_colour, as_list, check_model, fit_lowpassed
 from ..io import SCORES_SCHEMA, read_image, write_table  # noqa: F401 (schema re-exported)
 from ..tensors import describe_device, pick_device, set_torch_threads
 from .quality import make_scorer
@@ -44,7 +48,12 @@ class ScoreSettings:
     hole_alpha: float = 0.5
     kernel_size: int = 31
     kernel_lambda: float = 1e3
+    colour_model: str = "gain_offset"  # none | gain_offset | affine (gsrealblur.photometric)
+    colour_fit_downsample: int = 16  # full-resolution pixels per side averaged for the colour fit
     device: str = "auto"  # auto | cpu | cuda: where the kernel estimate runs
+
+    def __post_init__(self):
+        check_model(self.colour_model, "score.colour_model")
 
     @classmethod
     def from_config(cls, cfg: dict) -> "ScoreSettings":
@@ -85,18 +94,24 @@ def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_
     for i, pair in enumerate(renders.sort_values("index").itertuples(index=False)):
         r = ref.loc[pair.index]
         render, blurry = read_image(pair.sharp_path), read_image(pair.blurry_path)
+        quality = scorer.score(render)  # the render as it will be packed (before any colour mapping)
         alpha = read_image(pair.alpha_path)
         alpha = alpha if alpha.ndim == 2 else alpha[..., 0]
         centre = pose_centre(r)
         dist = float(np.linalg.norm(train_centres - centre, axis=1).min() / spacing) if len(train_centres) and spacing > 0 else float("nan")
-        kernel = estimate_kernel(torch.from_numpy(render).to(device).permute(2, 0, 1).double(), torch.from_numpy(blurry).to(device).permute(2, 0, 1).double(),
-                                 size=settings.kernel_size, lam=settings.kernel_lambda)
+        render_t, blurry_t = torch.from_numpy(render).to(device).double(), torch.from_numpy(blurry).to(device).double()
+        coeffs = fit_lowpassed(render_t, blurry_t, settings.colour_model, settings.colour_fit_downsample, torch.from_numpy(alpha).to(device).double())
+        if settings.colour_model != "none":
+            render_t = apply_colour(render_t, coeffs)
+            render = render_t.cpu().numpy().astype(np.float32)
+        kernel = estimate_kernel(render_t.permute(2, 0, 1), blurry_t.permute(2, 0, 1), size=settings.kernel_size, lam=settings.kernel_lambda)
         ks = kernel_stats(kernel)
         rows.append({
-            "scene": scene, "index": int(pair.index), "name": pair.name, "quality": scorer.score(render), "quality_scorer": scorer.name,
+            "scene": scene, "index": int(pair.index), "name": pair.name, "quality": quality, "quality_scorer": scorer.name,
             "hole_share": float((alpha < settings.hole_alpha).mean()), "camera_distance": dist,
             "centroid_offset_px": float(r["centroid_offset_final_px"]), "lowfreq_psnr": lowfreq_psnr(render, blurry),
             "blur_magnitude_px": ks["magnitude_px"], "blur_minor_px": ks["minor_px"], "blur_orientation_deg": ks["orientation_deg"], "device": where,
+            "colour_model": settings.colour_model, "colour_coefficients": as_list(coeffs),
         })
         if (i + 1) % 10 == 0 or i + 1 == len(renders):
             log.info("scene %s: scored %d/%d pairs (%.1f s)", scene, i + 1, len(renders), time.perf_counter() - t0)

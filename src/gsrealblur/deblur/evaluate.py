@@ -5,6 +5,11 @@ sharp}`` (two folders matched by file name) or ``{name, blurry}`` (no ground tru
 PSNR/SSIM under the benchmark's ``protocol`` (``realblur``: intensity scaling + ECC homography + masked
 metrics; ``plain``), LPIPS when ``lpips_weights`` is configured. Without: the no-reference scorer (MUSIQ
 etc. with local weights, else PIQE). The blurry input itself is scored as the baseline row.
+
+A dataset benchmark whose split holds no kept pair (every test pair rejected by the gates or in review)
+does not stop the rule: its summary rows say ``images = 0`` and ``note = "no images: <why>"``, the
+Markdown table shows "no images" with the reason, and the other benchmarks are scored as usual. Folder
+benchmarks that are missing or empty remain errors (a wrong path in the config).
 """
 
 from __future__ import annotations
@@ -57,6 +62,7 @@ SUMMARY_SCHEMA = pa.schema(
         pa.field("noref_scorer", pa.string()),
         pa.field("seconds_per_megapixel", pa.float64()),
         pa.field("device", pa.string()),  # where the model ran: cpu, cuda:0 (card name)
+        pa.field("note", pa.string()),  # "" when scored; "no images: <why>" for a dataset split without kept pairs
     ]
 )
 
@@ -81,19 +87,34 @@ class EvaluateSettings:
         return settings_from_config(cls, cfg, "evaluate")
 
 
-def benchmark_pairs(bench: dict) -> tuple[list[PairRecord], str]:
+def empty_split_reason(dataset_dir: str | Path, split: str) -> str:
+    """Why a dataset's ``split`` has no kept pair, from its manifest: no pairs assigned, or all rejected (with the reasons)."""
+    m = pd.read_parquet(Path(dataset_dir) / "manifest.parquet", columns=["kind", "kept", "split", "reasons"])
+    pairs = m[(m.kind == "pair") & (m.split == split)]
+    if not len(pairs):
+        keys = f" (pack.{split}_scenes / pack.{split}_share)" if split in ("test", "val") else ""
+        return f"the '{split}' split of {dataset_dir} has no pairs{keys}"
+    reasons = pd.Series([r for text in pairs.reasons.fillna("") for r in text.split()]).value_counts()
+    why = ", ".join(f"{r} {n}" for r, n in reasons.items()) or "no reason recorded"
+    return f"all {len(pairs)} pairs of the '{split}' split of {dataset_dir} were rejected ({why})"
+
+
+def benchmark_pairs(bench: dict) -> tuple[list[PairRecord], str, str]:
+    """A benchmark's pairs, its protocol and, when a dataset split has no kept pair, why (else "")."""
     name = bench.get("name", "?")
     if "dataset" in bench:
-        pairs = manifest_pairs(bench["dataset"], bench.get("split", "test"))
+        split = bench.get("split", "test")
+        pairs = manifest_pairs(bench["dataset"], split)
         protocol = bench.get("protocol", "realblur")
-    elif "blurry" in bench:
+        return pairs, protocol, "" if pairs else empty_split_reason(bench["dataset"], split)
+    if "blurry" in bench:
         pairs = folder_pairs(bench["blurry"], bench.get("sharp"))
         protocol = bench.get("protocol", "realblur") if bench.get("sharp") else "noref"
     else:
         raise ValueError(f"evaluate.benchmarks entry {name!r} needs 'dataset' or 'blurry' (and optionally 'sharp')")
     if not pairs:
-        raise ValueError(f"benchmark {name!r} has no images (for a dataset: its '{bench.get('split', 'test')}' split is empty)")
-    return pairs, protocol
+        raise ValueError(f"benchmark {name!r} has no images")
+    return pairs, protocol, ""
 
 
 class Lpips:
@@ -124,10 +145,17 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
     lpips = Lpips(settings.lpips_weights, device) if settings.lpips_weights else None
     if not settings.benchmarks:
         raise ValueError("evaluate.benchmarks is empty: name at least one benchmark (a dataset folder or blurry/sharp folders)")
-    rows = []
+    if outputs_dir is not None:
+        Path(outputs_dir).mkdir(parents=True, exist_ok=True)  # the rule's output folder, even when no benchmark has images
+    rows, empty = [], []
     for bench in settings.benchmarks:
-        pairs, protocol = benchmark_pairs(bench)
+        pairs, protocol, why = benchmark_pairs(bench)
         name = bench["name"]
+        if not pairs:
+            log.warning("benchmark %s: no images (%s); marked 'no images' in the summary", name, why)
+            empty += [{"benchmark": name, "method": method, "protocol": protocol, "images": 0, "noref_scorer": "", "note": f"no images: {why}"}
+                      for method in ("input", "nafnet")]
+            continue
         t_bench = time.perf_counter()
         for i, p in enumerate(pairs):
             blurry = read_image(p.blurry)
@@ -160,11 +188,17 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
                .reset_index())
     summary["seconds_per_megapixel"] = summary.seconds_per_megapixel / summary.megapixels.where(summary.method == "nafnet")
     summary = summary.drop(columns="megapixels")
+    summary["note"] = ""
+    if empty:
+        summary = pd.concat([summary, pd.DataFrame(empty)], ignore_index=True) if len(summary) else pd.DataFrame(empty)
+        order = {b["name"]: k for k, b in enumerate(settings.benchmarks)}  # the config's order of benchmarks
+        summary = summary.sort_values("benchmark", key=lambda c: c.map(order), kind="stable").reset_index(drop=True)
     summary["device"] = where
-    summary = write_table(summary[SUMMARY_SCHEMA.names], out_summary, SUMMARY_SCHEMA)
+    summary = write_table(summary.reindex(columns=SUMMARY_SCHEMA.names), out_summary, SUMMARY_SCHEMA)
     Path(out_markdown).write_text(markdown_table(summary))
     for r in summary.itertuples():
-        log.info("%s %s: PSNR %.2f SSIM %.4f noref %.1f (%d images)", r.benchmark, r.method, r.psnr, r.ssim, r.noref, r.images)
+        if r.images:
+            log.info("%s %s: PSNR %.2f SSIM %.4f noref %.1f (%d images)", r.benchmark, r.method, r.psnr, r.ssim, r.noref, r.images)
     return table
 
 
@@ -186,10 +220,16 @@ def markdown_table(summary: pd.DataFrame) -> str:
             if not len(s):
                 continue
             s = s.iloc[0]
+            if not s.images:
+                cells += ["no images"] * (1 if s.protocol == "noref" else 3)
+                continue
             cells += [fmt(s.noref, 2)] if s.protocol == "noref" else [fmt(s.psnr, 2), fmt(s.ssim, 4), fmt(s.lpips, 3)]
         lines.append("| " + " | ".join(cells) + " |")
     prot = ", ".join(f"{b}: {summary[summary.benchmark == b].protocol.iloc[0]}" for b in benches)
     lines += ["", f"Protocols: {prot}. `input` is the blurry image itself. LPIPS '-' = no LPIPS weights configured."]
+    notes = summary[summary.note.fillna("") != ""].drop_duplicates("benchmark") if "note" in summary else summary.iloc[:0]
+    if len(notes):
+        lines += [""] + [f"**{r.benchmark}**: {r.note}." for r in notes.itertuples()]
     if "device" in summary:
         lines += ["", f"Device: {', '.join(dict.fromkeys(summary.device))}."]
     return "\n".join(lines) + "\n"

@@ -4,8 +4,9 @@ One settings object, one readable loop (after gsplat's simple_trainer): random a
 and rot90, batch ``batch_size``, AdamW (betas 0.9/0.999), cosine learning rate ``lr`` -> ``lr_min`` over
 ``iterations``, PSNR loss (NAFNet's: 10 log10 MSE per image) or L1. With probability ``cutmix.prob`` a
 sample gets a pasted patch pair: from the dynamic-object bank (``dynamic``) or from another training
-pair (``plain``). Validation PSNR/SSIM (plain protocol) on the test split every ``val_every``
-iterations; a checkpoint every ``checkpoint_every`` (a killed run resumes from it); seeded.
+pair (``plain``). Validation PSNR/SSIM (plain protocol) on the validation split (``val``, never the
+test split) every ``val_every`` iterations and at the end, skipped with a logged reason when that split
+is empty; a checkpoint every ``checkpoint_every`` (a killed run resumes from it); seeded.
 
 ``processes`` > 1 trains with DistributedDataParallel, one process per GPU (or CPU share): every rank
 draws the same global batch from the seeded RNG and trains on its ``batch_size / processes`` slice, the
@@ -71,7 +72,7 @@ class TrainDeblurSettings:
     loss: str = "psnr"  # psnr | l1
     cutmix: CutMixSettings = field(default_factory=CutMixSettings)
     val_every: int = 5000
-    val_images: int = 8  # test-split images used for validation during training
+    val_images: int = 8  # val-split images used for validation during training (the first, by scene and frame)
     checkpoint_every: int = 1000
     log_every: int = 100
     seed: int = 0
@@ -142,6 +143,9 @@ class DeblurTrainer:
         self.device = device if device is not None else pick_device(s.device, "train_deblur.device")
         self.data = PairCache(train_pairs, s.cache, cache_dir)
         self.val = val_pairs[: s.val_images]
+        if not self.val and rank == 0:
+            log.warning("no validation: %s; training runs without val PSNR/SSIM",
+                        "the dataset's val split holds no kept pair (pack.val_scenes / pack.val_share)" if not val_pairs else "train_deblur.val_images is 0")
         self.bank = PatchBank(bank_dir) if (s.cutmix.mode == "dynamic" and bank_dir is not None) else None
         if s.cutmix.mode == "dynamic" and (self.bank is None or len(self.bank) == 0):
             log.warning("CutMix-Dynamic: the dynamic-object bank is empty; training without pasted patches")
@@ -257,8 +261,9 @@ class DeblurTrainer:
             running.append(float(loss.detach()))
             self.elapsed = time.perf_counter() - t0
             last = self.iteration == s.iterations
-            val = self.validate_on_rank0() if (s.val_every > 0 and self.iteration % s.val_every == 0) or last else (None, None)
-            if self.iteration % s.log_every == 0 or val[0] is not None:
+            due = (s.val_every > 0 and self.iteration % s.val_every == 0) or last
+            val = self.validate_on_rank0() if due and self.val else (None, None)  # the same on every rank: val_pairs are shared
+            if self.iteration % s.log_every == 0 or val[0] is not None or last:
                 mean_loss = self.mean_over_ranks(float(np.mean(running)))
                 self.log_rows.append({"iteration": self.iteration, "elapsed_s": self.elapsed, "loss": mean_loss, "lr": lr,
                                       "val_psnr": val[0], "val_ssim": val[1]})

@@ -1,0 +1,132 @@
+"""The pose benchmark's synthetic blur: sized in pixels (or camera spacings), its blur length, the frame counts."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from conftest import ROOT
+from gsrealblur.analysis.pose_benchmark import (BENCH_SCHEMA, FRAMES_SCHEMA, VARIANTS, BenchmarkSettings, blur_length_px, frame_counts, grid_points,
+                                                offset_pose, random_path, size_path, summary_markdown, summary_table)
+from gsrealblur.bpr.refine import Camera
+from gsrealblur.geometry import so3_exp
+
+CAMERA = Camera(320, 240, 277.0, 277.0, 160.0, 120.0)
+
+
+def scene_points(rng, n=400):
+    """Points on a wall 2-6 units in front of a camera at the origin looking down +z."""
+    z = rng.uniform(2.0, 6.0, n)
+    x, y = rng.uniform(-0.55, 0.55, n) * z, rng.uniform(-0.42, 0.42, n) * z
+    return np.stack([x, y, z], -1)
+
+
+def test_grid_points_keep_one_visible_point_per_cell():
+    rng = np.random.default_rng(0)
+    behind = np.array([[0.0, 0.0, -3.0], [50.0, 0.0, 3.0]])  # behind the camera, outside the image
+    points = np.concatenate([scene_points(rng), behind])
+    grid = grid_points(points, np.eye(3), np.zeros(3), CAMERA)
+    assert 40 <= len(grid) <= 48 and not any((grid == b).all(1).any() for b in behind)
+    cells = {(int(u * 8 // 320), int(v * 6 // 240)) for u, v in grid[:, :2] / grid[:, 2:] * 277.0 + [160.0, 120.0]}
+    assert len(cells) == len(grid)
+
+
+def test_blur_length_is_the_demo_captures_measure():
+    from gsrealblur.capture.demo import _blur_length
+
+    rng = np.random.default_rng(1)
+    points = scene_points(rng, 48)
+    poses = [offset_pose(np.eye(3), np.zeros(3), o) for o in np.linspace(0, 1, 9)[:, None] * np.array([0.01, -0.02, 0.0, 0.05, 0.0, 0.01])]
+    K = np.array([[CAMERA.fx, 0, CAMERA.cx], [0, CAMERA.fy, CAMERA.cy], [0, 0, 1]])
+    assert blur_length_px(points, poses, CAMERA) == pytest.approx(_blur_length(points, poses, K), rel=1e-9)
+    # a pure yaw of a small angle moves every point by about fx * angle pixels
+    yaw = [(so3_exp(np.array([0.0, a, 0.0])), np.zeros(3)) for a in np.linspace(0, 0.01, 11)]
+    assert blur_length_px(points[np.abs(points[:, 0] / points[:, 2]) < 0.1], yaw, CAMERA) == pytest.approx(277.0 * 0.01, rel=0.02)
+
+
+@pytest.mark.parametrize("spacing", [0.05, 1.0, 20.0])
+def test_paths_sized_in_pixels_land_on_their_target_whatever_the_camera_spacing(spacing):
+    """GS-Blur's path (0.5 x spacing) blurs by hundreds of px when cameras are far apart; sized in pixels
+    it lands on the target, for close and far cameras alike, and keeps its shape."""
+    rng = np.random.default_rng(2)
+    points = grid_points(scene_points(rng), np.eye(3), np.zeros(3), CAMERA)
+    s = BenchmarkSettings(samples=31)
+    for target in (4.0, 12.0, 20.0):
+        path = random_path(rng, spacing, s)
+        sized, scale = size_path(path, np.eye(3), np.zeros(3), points, CAMERA, target)
+        poses = [offset_pose(np.eye(3), np.zeros(3), o) for o in sized]
+        assert blur_length_px(points, poses, CAMERA) == pytest.approx(target, rel=0.01)
+        assert np.allclose(sized, scale * path)
+    far = blur_length_px(points, [offset_pose(np.eye(3), np.zeros(3), o) for o in random_path(np.random.default_rng(3), 20.0, s)], CAMERA)
+    assert far > 100  # what size_by spacing gives with cameras 20 units apart
+
+
+def test_spacing_keeps_gs_blurs_paths():
+    """size_by spacing draws exactly the paths of before (same seed, same rng sequence)."""
+    s = BenchmarkSettings(size_by="spacing", samples=11)
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    order = int(b.integers(1, 5))
+    trans = np.stack([b.uniform(-1, 1, order + 1), b.uniform(-1, 1, order + 1), b.uniform(-0.1, 0.1, order + 1)], -1)
+    trans = trans - trans.mean(0)
+    trans *= 0.5 * 2.0 / np.linalg.norm(trans, axis=1).max()
+    path = random_path(a, 2.0, s)
+    assert np.linalg.norm(path[:, 3:], axis=1).max() <= 0.5 * 2.0 + 1e-9
+    assert np.allclose(path[0, 3:], trans[0]) and np.allclose(path[-1, 3:], trans[-1])
+
+
+def test_settings_check_their_values_and_match_the_schema_defaults():
+    with pytest.raises(ValueError, match="size_by is 'px'"):
+        BenchmarkSettings(size_by="px")
+    with pytest.raises(ValueError, match=r"blur_px is \[20.0, 4.0\]"):
+        BenchmarkSettings.from_config({"blur_px": [20, 4]})
+    with pytest.raises(ValueError, match="translation_factor or rotation_range must be > 0"):
+        BenchmarkSettings(translation_factor=0.0, rotation_range=0.0)
+    assert BenchmarkSettings.from_config({"blur_px": [2, 8]}).blur_px == (2.0, 8.0)
+    props = yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text())["properties"]["pose_benchmark"]["properties"]
+    defaults = BenchmarkSettings()
+    for key in ("size_by", "blur_px", "translation_factor", "device"):
+        value = props[key]["default"]
+        assert (tuple(value) if isinstance(value, list) else value) == getattr(defaults, key), key
+    shipped = yaml.safe_load((ROOT / "config/config.yaml").read_text())["pose_benchmark"]
+    assert shipped["size_by"] == "pixels" and tuple(shipped["blur_px"]) == (4.0, 20.0)
+
+
+def test_frame_counts_and_markdown_report_registered_frames():
+    frames = pd.DataFrame([
+        {"scene": "s", "view": f"v{i}.png", "source_view": "000000.png", "size_by": "pixels", "target_px": t, "blur_px": t + 0.1,
+         "motion_scale": 0.2, "registered": ok, "reason": "" if ok else "too few 2D-3D matches (3 < 25) | x"}
+        for i, (t, ok) in enumerate([(4.0, True), (9.0, True), (19.0, False)])
+    ], columns=FRAMES_SCHEMA.names)
+    rows = []
+    for view in ("v0.png", "v1.png"):
+        for variant in VARIANTS:
+            for ref in ("midpoint", "mean"):
+                err = np.nan if (view, variant) == ("v1.png", "centroid") else 0.1
+                rows.append({"scene": "s", "view": view, "variant": variant, "reference": ref, "rotation_error_deg": err, "translation_error": 0.01,
+                             "translation_error_spacing": 0.02, "blur_px": 4.0, "device": "cpu", "backend": "torch"})
+    bench = pd.DataFrame(rows, columns=BENCH_SCHEMA.names)
+    counts = frame_counts(frames, bench, BenchmarkSettings())
+    assert (counts["total"], counts["registered"]) == (3, 2)
+    assert counts["per_variant"] == {"none": 2, "appearance": 2, "centroid": 1, "both": 2}
+    assert counts["blur_px_failed"]["max"] == pytest.approx(19.1) and counts["blur_px_range"] == [4.0, 20.0]
+    json.dumps(counts)  # the summary.json
+    summary = summary_table(bench)
+    assert summary.set_index(["reference", "variant"]).loc[("midpoint", "centroid"), "frames"] == 1
+    md = summary_markdown("s", summary, "cpu, rasterizer torch", counts, frames)
+    assert "**2 of 3 synthetic frames registered** (paths sized to 4-20 px of blur; blur 4.1-19.1 px, median 9.1)" in md
+    assert "none 2, appearance 2, centroid 1, both 2" in md and "| v2.png | 000000.png | 19.0 | 19.1 | no: too few 2D-3D matches (3 < 25) / x |" in md
+
+
+def test_no_registered_frame_still_gives_a_summary():
+    """A run where no synthetic frame registered (a 30-step 3DGS, a hard scene): typed empty tables, zero counts."""
+    from gsrealblur.analysis.pose_benchmark import _typed
+
+    frames = _typed([{"scene": "s", "view": "v0.png", "source_view": "a.png", "size_by": "pixels", "target_px": 9.0, "blur_px": 9.0,
+                      "motion_scale": 0.1, "registered": False, "reason": "too few features (3)"}], FRAMES_SCHEMA)
+    bench = _typed([], BENCH_SCHEMA)
+    summary = summary_table(bench)
+    counts = frame_counts(frames, bench, BenchmarkSettings())
+    assert summary.empty and (counts["total"], counts["registered"], counts["blur_px_registered"]) == (1, 0, None)
+    assert "**0 of 1 synthetic frames registered**" in summary_markdown("s", summary, "", counts, frames)
