@@ -196,9 +196,10 @@ def test_an_exposure_and_white_balance_shift_barely_moves_the_refined_pose_with_
         rot_b, t_b, out_b = _refined_pose(scene, shifted, rot0, t0, s)
         correction[model] = misalignment_px(means, rot0, t0, rot_a, t_a)
         effect[model] = misalignment_px(means, rot_b, t_b, rot_a, t_a)
-        colour[model] = np.diag(out_b["colour"][:, :3].numpy())
+        colour[model] = out_b["colour"].numpy()
     # measured: 0.003 px against a 0.87 px correction with the model (0.4%), 0.31 px without (36%)
-    assert colour["gain_offset"][0] > colour["gain_offset"][1] > colour["gain_offset"][2] > 1.0  # the shift's sRGB gains, warmer
-    np.testing.assert_array_equal(colour["none"], [1.0, 1.0, 1.0])
+    grey = colour["gain_offset"][:, :3] @ np.full(3, 0.5) + colour["gain_offset"][:, 3]  # where the fit sends sRGB mid-grey
+    assert grey[0] > grey[1] > grey[2] > 0.505, grey  # the shift: sRGB(0.214 x 1.43, x 1.3, x 1.14) = 0.59, 0.57, 0.54 (fitted: 0.60, 0.56, 0.52)
+    np.testing.assert_array_equal(colour["none"], np.eye(3, 4))
     assert effect["gain_offset"] < 0.1 * correction["gain_offset"], (effect, correction)
     assert effect["none"] > 0.1 * correction["none"] and effect["none"] > 10 * effect["gain_offset"], (effect, correction)

@@ -232,6 +232,11 @@ def assert_same_dataset(a: Path, b: Path, rtol: float = 1e-3, max_pixel_step: in
             continue
         if pd.api.types.is_float_dtype(ma[col]):
             np.testing.assert_allclose(ma[col].to_numpy(float), mb[col].to_numpy(float), rtol=rtol, atol=1e-4, equal_nan=True, err_msg=col)
+        elif ma[col].map(lambda v: isinstance(v, (list, np.ndarray))).any():  # list columns (colour coefficients, camera parameters)
+            for va, vb in zip(ma[col], mb[col]):
+                assert (va is None) == (vb is None), col
+                if va is not None:
+                    np.testing.assert_allclose(np.asarray(va, float), np.asarray(vb, float), rtol=rtol, atol=1e-4, err_msg=col)
         else:
             assert ma[col].astype(object).where(ma[col].notna(), None).tolist() == mb[col].astype(object).where(mb[col].notna(), None).tolist(), col
     files = lambda w: sorted(p.relative_to(w / "results/dataset") for p in (w / "results/dataset").rglob("*.png") if "figures" not in p.parts)  # noqa: E731
