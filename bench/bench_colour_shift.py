@@ -11,7 +11,7 @@ against BPR's own correction (refined vs initial pose, same measure). Writes res
 and .md.
 
     python bench/bench_colour_shift.py                       # the demo build in results/
-    python bench/bench_colour_shift.py --work /tmp/demo --frames 20
+    python bench/bench_colour_shift.py --work path/to/another/build --frames 20
 """
 
 from __future__ import annotations

@@ -38,12 +38,11 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
-import torch.nn.functional as F
 
 from ..config import settings_from_config
 from ..geometry import quat_to_rotmat, rotation_error_deg, rotmat_to_quat
 from ..geometry.lie import so3_exp_torch
-from ..photometric import apply_colour, check_model, fit_lowpassed, gains
+from ..photometric import apply_colour, check_model, fit_lowpassed, gains, lowpass
 from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path, read_image_uint8, uint8_to_float, write_table  # noqa: F401 (schema re-exported)
 from ..splat.gaussians import activated
 from ..splat.ply import load_ply
@@ -112,12 +111,7 @@ class Camera:
         return max(1, int(round(self.width * scale))), max(1, int(round(self.height * scale)))
 
 
-def area_downsample(img: torch.Tensor, factor: int) -> torch.Tensor:
-    """(H, W, C) -> (H // f, W // f, C) by averaging f x f blocks (the trailing rows/columns are dropped)."""
-    if factor == 1:
-        return img
-    h, w = (img.shape[0] // factor) * factor, (img.shape[1] // factor) * factor
-    return F.avg_pool2d(img[:h, :w].permute(2, 0, 1)[None], factor)[0].permute(1, 2, 0)
+area_downsample = lowpass  # (H, W, C) -> (H // f, W // f, C) by averaging f x f blocks (gsrealblur.photometric)
 
 
 class FrozenScene:
