@@ -14,11 +14,11 @@ each warning saying what to do, when (thresholds in :class:`CheckSettings`, conf
   red/green or blue/green ratio differs by more than ``max_white_balance_shift`` (white balance);
 * the "sharp" pass is not clearly sharper (median below ``min_sharpness_ratio`` x the blurry pass's),
   or its median sharpness is below ``min_sharpness`` at the analysis size;
-* signs of stabilisation cropping: a similarity transform (ORB features, RANSAC) between consecutive
+* signs of stabilisation cropping: a similarity transform (tracked corners, RANSAC) between consecutive
   frames whose scale steps jitter from one frame pair to the next by more than ``max_scale_jitter``
   (median of |Δ log scale|). A smooth camera move changes scale smoothly; an electronic stabiliser that
   re-crops each frame does not. It is a heuristic: it cannot prove stabilisation, nor rule it out. A
-  smooth 30 fps pan measures about 0.1%, the demo's sparse sweep 0.2%, a re-crop of +-1% about 1%.
+  smooth 30 fps pan measures about 0.02%, the demo's sparse sweep 0.05%, a re-crop of +-1% about 0.9%.
   Not measured on frames under 320 px (too few features) nor on image folders;
 * HDR video (PQ/HLG), which is converted to 8 bits without tone mapping.
 
@@ -226,20 +226,26 @@ def _folder_info(path: Path, settings: CheckSettings) -> tuple[dict, list[list[n
 
 
 def similarity_scale(a: np.ndarray, b: np.ndarray, min_inliers: int = 30, min_inlier_share: float = 0.5) -> float | None:
-    """Scale of the similarity transform taking grey frame ``a`` to ``b`` (ORB + RANSAC), or None when
-    the fit is unsure (few features or matches, or a motion a similarity does not explain: parallax)."""
-    orb = cv2.ORB_create(nfeatures=800)
-    ka, da = orb.detectAndCompute(a, None)
-    kb, db = orb.detectAndCompute(b, None)
-    if da is None or db is None or len(ka) < min_inliers or len(kb) < min_inliers:
+    """Scale of the similarity transform taking grey frame ``a`` to ``b``, or None when the fit is unsure
+    (few trackable corners, or a motion a similarity does not explain: parallax).
+
+    Corners of ``a`` (Shi-Tomasi) are tracked into ``b`` with pyramidal Lucas-Kanade, kept where the
+    backward track returns within 0.5 px, and a similarity is fitted to them with RANSAC (seeded, so the
+    same frames give the same scale). Sub-pixel tracks measure scale to about 0.03% on a 320 px pan,
+    blurred or not, where matching ORB keypoints (pixel positions on a pyramid) gave 0.2-0.5%.
+    """
+    corners = cv2.goodFeaturesToTrack(a, maxCorners=600, qualityLevel=0.005, minDistance=6, blockSize=7)
+    if corners is None or len(corners) < min_inliers:
         return None
-    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(da, db)
-    if len(matches) < min_inliers:
+    lk = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.003)}
+    tracked, found, _ = cv2.calcOpticalFlowPyrLK(a, b, corners, None, **lk)
+    back, found_back, _ = cv2.calcOpticalFlowPyrLK(b, a, tracked, None, **lk)
+    good = (found[:, 0] == 1) & (found_back[:, 0] == 1) & (np.linalg.norm((back - corners)[:, 0], axis=1) < 0.5)
+    if good.sum() < min_inliers:
         return None
-    src = np.float32([ka[m.queryIdx].pt for m in matches])
-    dst = np.float32([kb[m.trainIdx].pt for m in matches])
-    matrix, inliers = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=1.5, maxIters=2000, confidence=0.999, refineIters=10)
-    if matrix is None or inliers is None or int(inliers.sum()) < max(min_inliers, min_inlier_share * len(matches)):
+    cv2.setRNGSeed(0)
+    matrix, inliers = cv2.estimateAffinePartial2D(corners[good], tracked[good], method=cv2.RANSAC, ransacReprojThreshold=1.0, maxIters=2000, confidence=0.999, refineIters=10)
+    if matrix is None or inliers is None or int(inliers.sum()) < max(min_inliers, min_inlier_share * good.sum()):
         return None
     return float(math.hypot(matrix[0, 0], matrix[1, 0]))
 
@@ -301,7 +307,7 @@ def _measure(runs: list[list[np.ndarray]], stabilisation: bool) -> dict:
         "median_abs_scale_step": float(np.median(steps)) if steps else None,
         "median_scale_jitter": float(np.median(jitter)) if jitter else None,
         "max_scale_jitter": float(np.max(jitter)) if jitter else None,
-        **({} if jitter else {"reason": "too few matched features between consecutive frames (or runs shorter than 3 frames)"}),
+        **({} if jitter else {"reason": "too few corners tracked between consecutive frames, or motion a similarity does not explain (strong motion blur that changes from frame to frame, parallax), or runs shorter than 3 frames"}),
     }
     return out
 
