@@ -36,8 +36,7 @@ from output import write_results  # noqa: E402
 
 from gsrealblur.bpr.refine import BPRSettings, refine_scene, scene_scale_from_poses  # noqa: E402
 from gsrealblur.geometry import quat_to_rotmat, rotation_error_deg  # noqa: E402
-from gsrealblur.io import linear_to_srgb, read_image, read_table, srgb_to_linear, write_image  # noqa: E402
-from gsrealblur.sfm.model import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA  # noqa: E402
+from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, linear_to_srgb, read_image, read_table, srgb_to_linear, write_image  # noqa: E402
 from gsrealblur.splat.ply import load_ply  # noqa: E402
 
 GAIN = np.array([1.3 * 1.1, 1.3, 1.3 * 0.88])  # linear-light gain per channel: exposure x1.3 and a white-balance shift

@@ -163,7 +163,7 @@ render:
 score:
   scorer: auto                  # auto (musiq when weights is set, else piqe) | musiq | piqe
   weights: null                 # local pyiqa MUSIQ KonIQ checkpoint (never downloaded), e.g. models/musiq_koniq.pth
-  hole_alpha: 0.5               # render pixels with coverage below this are holes
+  hole_alpha: 0.5               # render pixels with coverage below this are holes (score's hole_share and filter's patches)
   kernel_size: 31               # blur-kernel window for the blur magnitude / orientation (px)
   kernel_lambda: 1000.0
   colour_model: gain_offset     # render -> blurry colour model before lowfreq_psnr and the kernel (recorded per pair)
@@ -183,7 +183,6 @@ filter:
                                 # median 4.8; paper.yaml: 3.0)
   max_centroid_offset_px: 2.0   # residual blur-kernel centroid offset after BPR
   min_lowfreq_psnr: null        # PSNR (dB) of the x4-downsampled render vs blurry frame
-  hole_alpha: 0.5
   patches:
     size: 128                   # paper trains on 256 crops; the demo frames are 320x240
     stride: 96
@@ -244,7 +243,7 @@ train_deblur:
 
 # Deblurring benchmarks (rule evaluate): {name, dataset[, split]} or {name, blurry[, sharp]}; protocol realblur | plain.
 evaluate:
-  benchmarks:
+  benchmarks:                   # not the default ([], no benchmark): the demo scores its own dataset's test split
     - {name: demo-test, dataset: results/dataset, protocol: realblur}
   tile: 512
   overlap: 32
@@ -273,6 +272,8 @@ pose_benchmark:
   blur_px: [4.0, 20.0]          # [min, max] px: the demo capture's blur_min_px..blur_max_px
   translation_factor: 0.5       # GS-Blur: x mean spacing of consecutive sharp cameras (with pixels: the path's shape only)
   rotation_range: 0.0094248     # GS-Blur: 0.003 pi rad per axis (likewise)
+  initial_offset_spacing: 0.0   # extra initial pose offset (x mean camera spacing) added to the registered pose, for harder starts
+  initial_offset_deg: 0.0       # likewise, a rotation offset in degrees
   noise: 0.0
   seed: 0
   device: auto

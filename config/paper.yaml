@@ -160,7 +160,6 @@ filter:
   max_camera_distance: 3.0
   max_centroid_offset_px: 2.0
   min_lowfreq_psnr: null
-  hole_alpha: 0.5
   patches:
     size: 256
     stride: 256

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -13,15 +14,9 @@ import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-def _find_shared_data() -> Path:
-    """$GSREALBLUR_SHARED_DATA, else ../shared/data beside the checkout (the tests that need it skip without it)."""
-    for candidate in (os.environ.get("GSREALBLUR_SHARED_DATA"), ROOT / ".." / "shared" / "data"):
-        if candidate and Path(candidate).is_dir():
-            return Path(candidate).resolve()
-    return (ROOT / ".." / "shared" / "data").resolve()
-
-
-SHARED_DATA = _find_shared_data()
+# Real photographs that travel with the clone (tests/data/README.md); no test reads outside the checkout.
+DATA = ROOT / "tests" / "data"
+LUND = "lund/images"  # 19 consecutive street photos (Lund 11-29), 800x600: SfM on real photos
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 
 TINY_DEMO = {
@@ -54,6 +49,58 @@ FAST_WORKFLOW = {
 }
 
 
+# --------------------------------------------------------------------------------------------------
+# Skip policy. `make test` lists every skip with its reason (-rs). With GSREALBLUR_STRICT_SKIPS=1 (set by
+# .ci/run) the run fails when a test skips for a reason that does not match this allow-list: only a missing
+# GPU (CUDA) or the CUDA-only gsplat extra may skip in CI. Everything else the suite needs is installed
+# there (chromium/chromedriver by .ci/run, the [test] extras by `make test`) or is part of the clone.
+ALLOWED_SKIPS = (
+    re.compile(r"\bCUDA\b|\bGPU\b"),  # no CUDA device: test_cuda.py, gsplat parity in test_rasterize.py
+    re.compile(r"\bgsplat\b"),  # the [cuda] extra (gsplat) not installed
+)
+STRICT_SKIPS_ENV = "GSREALBLUR_STRICT_SKIPS"
+_skips: list[tuple[str, str]] = []
+
+
+def _skip_reason(report) -> str:
+    longrepr = report.longrepr
+    reason = longrepr[2] if isinstance(longrepr, tuple) and len(longrepr) == 3 else str(longrepr)
+    return reason.removeprefix("Skipped: ")
+
+
+def _record_skip(report) -> None:
+    if report.skipped and not hasattr(report, "wasxfail"):
+        _skips.append((report.nodeid, _skip_reason(report)))
+
+
+def pytest_runtest_logreport(report):
+    _record_skip(report)
+
+
+def pytest_collectreport(report):  # a module-level skip / importorskip
+    _record_skip(report)
+
+
+def disallowed_skips() -> list[tuple[str, str]]:
+    return [(node, reason) for node, reason in _skips if not any(p.search(reason) for p in ALLOWED_SKIPS)]
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if os.environ.get(STRICT_SKIPS_ENV) == "1" and disallowed_skips() and session.exitstatus == pytest.ExitCode.OK:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    bad = disallowed_skips()
+    if os.environ.get(STRICT_SKIPS_ENV) != "1" or not bad:
+        return
+    terminalreporter.section("skips outside the allow-list", sep="=", red=True, bold=True)
+    for node, reason in bad:
+        terminalreporter.line(f"{node}: {reason}", red=True)
+    terminalreporter.line(f"{len(bad)} skip(s) not allowed with {STRICT_SKIPS_ENV}=1 (allowed: missing GPU/CUDA or gsplat; "
+                          "tests/conftest.py ALLOWED_SKIPS): the run fails", red=True, bold=True)
+
+
 def bundled_photo(name: str = "chelsea", size: tuple[int, int] = (640, 480)) -> np.ndarray:
     """A photograph bundled with scikit-image (in the installed package, nothing outside the clone), resized
     to ``size`` (w, h), as float32 sRGB (H, W, 3) in [0, 1]."""
@@ -63,10 +110,11 @@ def bundled_photo(name: str = "chelsea", size: tuple[int, int] = (640, 480)) -> 
     return cv2.resize(getattr(data, name)(), size, interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
 
 
-def shared_data(name: str) -> Path:
-    path = SHARED_DATA / name
+def repo_data(name: str) -> Path:
+    """``tests/data/<name>``. It is part of the clone, so a missing folder fails the test (never a skip)."""
+    path = DATA / name
     if not path.exists():
-        pytest.skip(f"shared test data {path} not present")
+        pytest.fail(f"test data {path} is missing: it belongs to the repository (tests/data/README.md)", pytrace=False)
     return path
 
 

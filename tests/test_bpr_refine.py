@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from conftest import bundled_photo
-from gsrealblur.bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, _viewmat, refine_frame, refine_scene
+from gsrealblur.bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, refine_frame, refine_scene
+from gsrealblur.geometry.lie import viewmat
 from gsrealblur.geometry import rotation_error_deg, rotmat_to_quat, so3_exp
 from gsrealblur.io import linear_to_srgb, read_image, srgb_to_linear, write_image
 from gsrealblur.splat.ply import save_ply
@@ -36,7 +37,7 @@ def blurry_frame(scene, rot_mid, t_mid, extent, samples=16):
     acc = torch.zeros(H, W, 3)
     for s in np.linspace(-0.5, 0.5, samples):
         r = so3_exp(np.array([0.0, s * extent, 0.0])) @ rot_mid
-        img, _ = scene.render(_viewmat(torch.tensor(r, dtype=torch.float32), torch.tensor(t_mid, dtype=torch.float32)))
+        img, _ = scene.render(viewmat(torch.tensor(r, dtype=torch.float32), torch.tensor(t_mid, dtype=torch.float32)))
         acc += torch.from_numpy(srgb_to_linear(img.numpy()).astype(np.float32))
     return torch.from_numpy(linear_to_srgb((acc / samples).numpy()).astype(np.float32))
 

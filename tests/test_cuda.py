@@ -107,7 +107,8 @@ def test_auto_backend_picks_gsplat_on_cuda_and_torch_without_it():
 # ---------------------------------------------------------------------------------------------- 3DGS
 def synthetic_scene_data(n_views: int = 6):
     """Views of the plane scene rendered on the CPU (uint8 frames) and SfM-like points to start from."""
-    from gsrealblur.bpr.refine import Camera, _viewmat
+    from gsrealblur.bpr.refine import Camera
+    from gsrealblur.geometry.lie import viewmat
     from gsrealblur.geometry import so3_exp
     from gsrealblur.splat.gaussians import activated
     from gsrealblur.splat.rasterize import rasterize
@@ -120,7 +121,7 @@ def synthetic_scene_data(n_views: int = 6):
     for i in range(n_views):
         rot = torch.tensor(so3_exp(np.array([0.0, 0.04 * (i - n_views / 2), 0.0])), dtype=torch.float32)
         t = torch.tensor([0.08 * (i - n_views / 2), 0.0, 0.0])
-        vm = _viewmat(rot, t)
+        vm = viewmat(rot, t)
         with torch.no_grad():
             img, _, _ = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], vm[None], cam.K()[None], W, H, sh_degree=0, backend="torch")
         u8 = (img[0].clamp(0, 1) * 255).round().to(torch.uint8)
@@ -164,14 +165,14 @@ def plane_ply(tmp_path_factory):
 
 
 def blurred_frame(scene, rot_mid: np.ndarray, t_mid: np.ndarray, extent: float, samples: int = 12) -> torch.Tensor:
-    from gsrealblur.bpr.refine import _viewmat
+    from gsrealblur.geometry.lie import viewmat
     from gsrealblur.geometry import so3_exp
     from gsrealblur.io import linear_to_srgb, srgb_to_linear
 
     acc = np.zeros((H, W, 3), np.float32)
     for s in np.linspace(-0.5, 0.5, samples):
         r = so3_exp(np.array([0.0, s * extent, 0.0])) @ rot_mid
-        img, _ = scene.render(_viewmat(torch.tensor(r, dtype=torch.float32), torch.tensor(t_mid, dtype=torch.float32)))
+        img, _ = scene.render(viewmat(torch.tensor(r, dtype=torch.float32), torch.tensor(t_mid, dtype=torch.float32)))
         acc += srgb_to_linear(img.cpu().numpy()).astype(np.float32)
     return torch.from_numpy(linear_to_srgb(acc / samples).astype(np.float32))
 

@@ -12,11 +12,11 @@ import skimage.data
 from gsrealblur.io import POSES_REFINED_SCHEMA
 from gsrealblur.curate.filter import (FilterSettings, PatchSettings, ReviewFileError, count_reasons, filter_scene, patch_boxes,
                                       read_reviews)
-from gsrealblur.curate.pack import MANIFEST_SCHEMA, PackSettings, SceneInputs, pack_dataset
-from gsrealblur.curate.quality import make_scorer, piqe
+from gsrealblur.curate.pack import PackSettings, SceneInputs, pack_dataset
+from gsrealblur.metrics import make_scorer, piqe
 from gsrealblur.curate.review import ReviewStore
 from gsrealblur.io import SCORES_SCHEMA
-from gsrealblur.io import POSE_COLUMNS, read_image, write_image
+from gsrealblur.io import MANIFEST_SCHEMA, POSE_COLUMNS, read_image, write_image
 
 
 def photo(name="astronaut", size=(320, 240)):
@@ -181,16 +181,23 @@ def test_review_store_survives_concurrent_writers_and_undo(tmp_path):
     path = tmp_path / "reviews" / "s1.tsv"
     store = ReviewStore(path)
 
+    errors: list[str] = []
+
     def worker(k):
-        for i in range(20):
-            store.set(f"{k}_{i:02d}.png", "accept" if i % 2 else "reject")
-            read_reviews(path)  # the file is a valid table at every moment
+        try:
+            for i in range(20):
+                store.set(f"{k}_{i:02d}.png", "accept" if i % 2 else "reject")
+                seen = read_reviews(path)  # the file is a valid table at every moment, holding this writer's decision
+                assert f"{k}_{i:02d}.png" in set(seen.name), f"{k}_{i:02d}.png missing after its write"
+        except Exception as e:  # noqa: BLE001 - an exception in a thread would only be a warning: report it to the test
+            errors.append(f"writer {k}: {type(e).__name__}: {e}")
 
     threads = [threading.Thread(target=worker, args=(k,)) for k in range(4)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
+    assert errors == []
     table = read_reviews(path)
     assert len(table) == 80 and set(table.decision) == {"accept", "reject"}
     store.set("0_00.png", "accept")

@@ -9,11 +9,18 @@ import torch
 from gsrealblur.deblur.blur_stats import BlurStatsSettings, pair_kernel_stats
 from gsrealblur.deblur.cutmix import DYNAMIC_CLASSES, HogPeopleDetector, build_bank, paste, soft_mask
 from gsrealblur.deblur.data import PairRecord, augment, folder_pairs
-from gsrealblur.deblur.metrics import full_reference
+from gsrealblur.metrics import full_reference
 from gsrealblur.deblur.nafnet import NAFNet, NAFNetConfig, count_parameters
 from gsrealblur.deblur.train import CutMixSettings, DeblurTrainer, TrainDeblurSettings, cosine_lr, deblur_image, psnr_loss
 from gsrealblur.io import write_image
 
+# COCO's 80 detection classes in their index order (as YOLOv8 and the COCO API number them)
+COCO80 = tuple(n.replace("_", " ") for n in (
+    "person bicycle car motorcycle airplane bus train truck boat traffic_light fire_hydrant stop_sign parking_meter bench bird cat dog "
+    "horse sheep cow elephant bear zebra giraffe backpack umbrella handbag tie suitcase frisbee skis snowboard sports_ball kite "
+    "baseball_bat baseball_glove skateboard surfboard tennis_racket bottle wine_glass cup fork knife spoon bowl banana apple sandwich "
+    "orange broccoli carrot hot_dog pizza donut cake chair couch potted_plant bed dining_table toilet tv laptop mouse remote keyboard "
+    "cell_phone microwave oven toaster sink refrigerator book clock vase scissors teddy_bear hair_drier toothbrush").split())
 TINY = NAFNetConfig(width=8, enc_blocks=[1, 1], middle_blocks=1, dec_blocks=[1, 1])
 
 
@@ -27,13 +34,28 @@ def one_torch_thread():
 
 
 def test_nafnet_is_the_identity_at_initialisation_and_keeps_odd_sizes():
+    """Zero-initialised residual scales: a fresh NAFBlock returns its input, so the fresh network is
+    ``x + ending(U-Net of plain convolutions)`` (the same net with every block removed)."""
+    from gsrealblur.deblur.nafnet import NAFBlock
+
     torch.manual_seed(0)
+    block = NAFBlock(8)
+    z = torch.randn(2, 8, 9, 11)
+    assert torch.equal(block(z), z)
     model = NAFNet(TINY)
     x = torch.rand(2, 3, 37, 50)
-    y = model(x)
-    assert y.shape == x.shape
-    # zero-initialised residual scales: every NAFBlock is the identity, so out = x + ending(intro(x)) chain
-    assert all(float(b.beta.detach().abs().max()) == 0 for b in model.modules() if hasattr(b, "beta"))
+    with torch.no_grad():
+        y = model(x)
+        assert y.shape == x.shape
+        bare = NAFNet(NAFNetConfig(width=TINY.width, enc_blocks=[0] * len(TINY.enc_blocks), middle_blocks=0, dec_blocks=[0] * len(TINY.dec_blocks)))
+        bare.load_state_dict({k: v for k, v in model.state_dict().items() if k in bare.state_dict()})
+        torch.testing.assert_close(y, bare(x), rtol=0, atol=1e-6)
+        trained = NAFNet(TINY)
+        trained.load_state_dict(model.state_dict())
+        for m in trained.modules():
+            if isinstance(m, NAFBlock):
+                m.beta.data.fill_(0.1)
+        assert (trained(x) - y).abs().max() > 1e-3  # the blocks do act once their scales move
     paper = NAFNet(NAFNetConfig())
     assert 15e6 < count_parameters(paper) < 20e6  # NAFNet-width32 deblurring model: ~17 M parameters
 
@@ -128,16 +150,20 @@ def make_pairs(tmp_path, n=4, size=(128, 96), blur=5):
     return pairs
 
 
-def test_training_beats_the_blurry_input(tmp_path):
+def test_training_beats_the_blurry_input_on_held_out_images(tmp_path):
+    """Trained on three photos, scored on a fourth it never saw (the same 5-px motion blur)."""
     pairs = make_pairs(tmp_path)
     assert folder_pairs(tmp_path / "blurry", tmp_path / "sharp") == pairs
+    train, held_out = pairs[:3], pairs[3:]
     s = TrainDeblurSettings(model=TINY, iterations=300, batch_size=4, crop_size=64, lr=2e-3, val_every=0, checkpoint_every=0, log_every=100,
                             cutmix=CutMixSettings(mode="plain", prob=0.3, soft_border=2))
-    trainer = DeblurTrainer(pairs, pairs, None, s)
+    trainer = DeblurTrainer(train, held_out, None, s)
+    untrained, _ = trainer.validate()
     trainer.train()
     psnr_out, _ = trainer.validate()
-    psnr_in = np.mean([full_reference(cv2.imread(str(p.blurry))[..., ::-1] / 255.0, cv2.imread(str(p.sharp))[..., ::-1] / 255.0, "plain")["psnr"] for p in pairs])
-    assert psnr_out > psnr_in + 0.2, (psnr_out, psnr_in)  # measured: 27.0 -> 27.4 dB (5-px blur, 300 iterations)
+    psnr_in = np.mean([full_reference(cv2.imread(str(p.blurry))[..., ::-1] / 255.0, cv2.imread(str(p.sharp))[..., ::-1] / 255.0, "plain")["psnr"] for p in held_out])
+    # measured: untrained 14.2 dB (a random ending conv), input 29.78, trained 29.97 (lr 0: stays at 14.2)
+    assert untrained < psnr_in - 10 and psnr_out > psnr_in + 0.1, (untrained, psnr_out, psnr_in)
     assert trainer.pasted > 0
 
 
@@ -175,7 +201,9 @@ def test_bank_keeps_only_dynamic_classes_and_records_the_detector(tmp_path):
     assert table.class_name.tolist() == ["person", "person"] and (table.detector == "fake").all()  # chair (62) dropped, clipped dog too small
     b = cv2.imread(str(tmp_path / "bank" / table.blurry_path[0]))
     assert b.shape == (60, 40, 3)
-    assert set(DYNAMIC_CLASSES) == {0, 1, 2, 3, 5, 7, 15, 16, 32}
+    # the ids are COCO's (the 80-class order YOLOv8 predicts in), checked name by name against that list
+    assert {COCO80[i] for i in DYNAMIC_CLASSES} == set(DYNAMIC_CLASSES.values()) and len(DYNAMIC_CLASSES) == 9
+    assert all(COCO80[i] == name for i, name in DYNAMIC_CLASSES.items())
     assert HogPeopleDetector()(np.zeros((64, 64, 3), np.float32)) == []  # smaller than its 64x128 window
 
 

@@ -23,8 +23,7 @@ def test_torch_load_is_always_weights_only_and_nothing_unpickles_or_shells_out()
 def test_a_table_with_a_missing_column_names_the_file_and_the_column(tmp_path):
     import pytest
 
-    from gsrealblur.curate.filter import PAIRS_SCHEMA
-    from gsrealblur.io import TableSchemaError, read_table
+    from gsrealblur.io import PAIRS_SCHEMA, TableSchemaError, read_table
 
     path = tmp_path / "pairs.parquet"
     import pyarrow as pa

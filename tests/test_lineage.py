@@ -8,7 +8,8 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-from gsrealblur.curate.pack import MANIFEST_SCHEMA, PackSettings, SceneInputs, pack_dataset, scene_lineage
+from gsrealblur.curate.pack import PackSettings, SceneInputs, pack_dataset, scene_lineage
+from gsrealblur.io import MANIFEST_SCHEMA
 from test_curate import GATE, run_filter
 
 SFM = {"scene": "s1", "frames": 24, "registered": 23, "share": 23 / 24, "mapper": "global", "points3D": 4321, "mean_reprojection_error_px": 0.61,

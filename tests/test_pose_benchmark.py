@@ -8,8 +8,8 @@ import pytest
 import yaml
 
 from conftest import ROOT
-from gsrealblur.analysis.pose_benchmark import (BENCH_SCHEMA, FRAMES_SCHEMA, VARIANTS, BenchmarkSettings, blur_length_px, frame_counts, grid_points,
-                                                offset_pose, random_path, size_path, summary_markdown, summary_table)
+from gsrealblur.analysis.pose_benchmark import VARIANTS, BenchmarkSettings, blur_length_px, frame_counts, grid_points, offset_pose, random_path, size_path, summary_markdown, summary_table
+from gsrealblur.io import POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA
 from gsrealblur.bpr.refine import Camera
 from gsrealblur.geometry import so3_exp
 
@@ -98,7 +98,7 @@ def test_frame_counts_and_markdown_report_registered_frames():
         {"scene": "s", "view": f"v{i}.png", "source_view": "000000.png", "size_by": "pixels", "target_px": t, "blur_px": t + 0.1,
          "motion_scale": 0.2, "registered": ok, "reason": "" if ok else "too few 2D-3D matches (3 < 25) | x"}
         for i, (t, ok) in enumerate([(4.0, True), (9.0, True), (19.0, False)])
-    ], columns=FRAMES_SCHEMA.names)
+    ], columns=POSE_BENCH_FRAMES_SCHEMA.names)
     rows = []
     for view in ("v0.png", "v1.png"):
         for variant in VARIANTS:
@@ -106,7 +106,7 @@ def test_frame_counts_and_markdown_report_registered_frames():
                 err = np.nan if (view, variant) == ("v1.png", "centroid") else 0.1
                 rows.append({"scene": "s", "view": view, "variant": variant, "reference": ref, "rotation_error_deg": err, "translation_error": 0.01,
                              "translation_error_spacing": 0.02, "blur_px": 4.0, "device": "cpu", "backend": "torch"})
-    bench = pd.DataFrame(rows, columns=BENCH_SCHEMA.names)
+    bench = pd.DataFrame(rows, columns=POSE_BENCH_ERRORS_SCHEMA.names)
     counts = frame_counts(frames, bench, BenchmarkSettings())
     assert (counts["total"], counts["registered"]) == (3, 2)
     assert counts["per_variant"] == {"none": 2, "appearance": 2, "centroid": 1, "both": 2}
@@ -124,8 +124,8 @@ def test_no_registered_frame_still_gives_a_summary():
     from gsrealblur.analysis.pose_benchmark import _typed
 
     frames = _typed([{"scene": "s", "view": "v0.png", "source_view": "a.png", "size_by": "pixels", "target_px": 9.0, "blur_px": 9.0,
-                      "motion_scale": 0.1, "registered": False, "reason": "too few features (3)"}], FRAMES_SCHEMA)
-    bench = _typed([], BENCH_SCHEMA)
+                      "motion_scale": 0.1, "registered": False, "reason": "too few features (3)"}], POSE_BENCH_FRAMES_SCHEMA)
+    bench = _typed([], POSE_BENCH_ERRORS_SCHEMA)
     summary = summary_table(bench)
     counts = frame_counts(frames, bench, BenchmarkSettings())
     assert summary.empty and (counts["total"], counts["registered"], counts["blur_px_registered"]) == (1, 0, None)

@@ -16,7 +16,34 @@ def test_slurm_profile_parses_and_names_the_gpu_rules():
     assert set(profile["set-resources"]) == GPU_RULES
 
 
+# The rules that run torch/COLMAP work on several threads, and the config section whose num_threads they take
+THREADED_RULES = {"reconstruct": "reconstruct", "estimate_pose": "estimate_pose", "train_3dgs": "train_3dgs", "refine_bpr": "refine_bpr",
+                  "pose_benchmark": "refine_bpr", "render": "render", "score": "score", "train_deblur": "train_deblur",
+                  "evaluate": "evaluate", "blur_stats": "blur_stats"}
+
+
+def _expected_threads() -> dict[str, int]:
+    """{rule: threads}: THREADED_RULES at config.yaml's num_threads, other rules at the number their rule
+    file gives (1 when it gives none). A threaded rule that lost its ``threads:`` fails here."""
+    config = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+    out, from_config = {}, set()
+    for smk in (ROOT / "workflow/rules").glob("*.smk"):
+        for rule, body in re.findall(r"^rule (\w+):\n(.*?)(?=^\S|\Z)", smk.read_text(), flags=re.M | re.S):
+            m = re.search(r"^\s+threads: (?:(\d+)|config\[\"(\w+)\"\]\[\"num_threads\"\])\s*$", body, flags=re.M)
+            if m and m.group(1):
+                out[rule] = int(m.group(1))
+            elif m:
+                from_config.add(rule)
+                assert THREADED_RULES.get(rule) == m.group(2), (rule, m.group(2))
+    assert from_config == set(THREADED_RULES), sorted(set(THREADED_RULES) ^ from_config)
+    return {**out, **{rule: int(config[section]["num_threads"]) for rule, section in THREADED_RULES.items()}}
+
+
 def test_every_job_declares_threads_memory_runtime_and_gpu_under_the_slurm_profile(tmp_path):
+    """Each planned job shows the threads its rule declares (the number, or its section's num_threads), its
+    memory, runtime and partition, and a GPU exactly for the GPU rules."""
+    expected = _expected_threads()
+    assert all(expected[rule] == 2 for rule in THREADED_RULES)  # config.yaml's num_threads: each shows as "threads: 2"
     work = make_workdir(tmp_path)
     out = run_snakemake(work, "-n", "--profile", str(ROOT / "workflow/profiles/slurm"), "--executor", "dryrun").stdout
     jobs = re.findall(r"^(?:local)?rule (\w+):\n(.*?)(?=^\S|\Z)", out, flags=re.M | re.S)
@@ -27,7 +54,8 @@ def test_every_job_declares_threads_memory_runtime_and_gpu_under_the_slurm_profi
         seen.add(rule)
         res = dict(kv.split("=", 1) for kv in re.search(r"resources: (.*)", body).group(1).split(", "))
         assert int(res["mem_mb"]) >= 1000 and int(res["runtime"]) >= 10, rule
-        assert re.search(r"threads: \d+", body) or "threads" not in body, rule
+        threads = re.search(r"^\s+threads: (\d+)", body, flags=re.M)
+        assert (int(threads.group(1)) if threads else 1) == expected.get(rule, 1), (rule, body)
         if rule in GPU_RULES:
             assert res.get("gpu") == "1" and res["slurm_partition"] == "gpu", rule
         else:

@@ -107,7 +107,9 @@ def test_keyboard_review_in_a_headless_browser_writes_the_decisions_file(server)
         status = browser.find_element(By.ID, "status")
         wait = WebDriverWait(browser, 10)
         wait.until(lambda b: status.get_attribute("data-name") == "000001.png")
-        assert browser.execute_script("return document.getElementById('blurry').naturalWidth") in (0, 320)
+        loaded = "const i = document.getElementById('blurry'); return i.complete ? i.naturalWidth : -1"
+        wait.until(lambda b: b.execute_script(loaded) != -1)
+        assert browser.execute_script(loaded) == 320  # the blurry frame was served and decoded (0: a broken image)
         body = browser.find_element(By.TAG_NAME, "body")
 
         def press(key, expect_name):

@@ -10,13 +10,12 @@ import pandas as pd
 import pycolmap
 import pytest
 
-from conftest import SMALL_DEMO, shared_data
+from conftest import LUND, SMALL_DEMO, repo_data
 from gsrealblur.analysis.pose_accuracy import pose_accuracy
 from gsrealblur.capture.demo import DemoSettings, make_demo_capture
 from gsrealblur.capture.frames import ExtractSettings, extract_scene
-from gsrealblur.io import read_table
+from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_table
 from gsrealblur.sfm import reconstruct as recon
-from gsrealblur.sfm.model import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA
 from gsrealblur.sfm.reconstruct import SfMError, SfMSettings, covisibility_components, keep_largest_component, reconstruct_scene
 from gsrealblur.sfm.register import RegisterSettings, RegistrationError, estimate_scene_poses
 
@@ -77,7 +76,7 @@ def test_blurry_frames_of_another_scene_fail_with_reasons(demo_scene, tmp_path):
     other = tmp_path / "other"
     other.mkdir()
     w, h = SMALL_DEMO["width"], SMALL_DEMO["height"]
-    for i, f in enumerate(sorted(shared_data("et").glob("*.jpg"))[:5]):
+    for i, f in enumerate(sorted(repo_data(LUND).glob("*.jpg"))[:5]):  # a street in Lund
         cv2.imwrite(str(other / f"{i:06d}.png"), cv2.resize(cv2.imread(str(f)), (w, h), interpolation=cv2.INTER_AREA))
     blurry = frames[frames.role == "blurry"].head(5).copy()
     blurry["path"] = [str(other / f"{i:06d}.png") for i in range(5)]
@@ -103,52 +102,67 @@ def test_too_few_and_textureless_frames_give_scene_errors(tmp_path):
     assert not (tmp_path / "a" / "sfm").exists()  # nothing half-written
 
 
-@pytest.mark.parametrize("name, folder, downscale, min_registered, matching", [
-    ("kermit", "kermit", 1.0, 10, "auto"), ("et", "et", 1.0, 9, "auto"), ("lund", "lund/images", 1.5, 25, "sequential"),
-])
-def test_real_photographs(tmp_path, name, folder, downscale, min_registered, matching):
-    path = shared_data(folder)
-    frames = extract_scene(name, path, path, tmp_path / "frames", tmp_path / "frames.parquet", ExtractSettings(downscale=downscale), progress=False)
-    summary = run_reconstruct(tmp_path, name, frames, matching=matching)
-    assert summary["registered"] >= min_registered
-    assert summary["registered"] >= 0.9 * summary["frames"]
-    assert summary["mean_reprojection_error_px"] < 1.5
-    if name == "lund":  # the walk goes straight along a street, then the walker turns after frame 20
-        poses = read_table(tmp_path / "sharp_poses.parquet", SHARP_POSES_SCHEMA).set_index("index").dropna()
-        from gsrealblur.geometry import camera_center, quat_to_rotmat
-        rotations = [quat_to_rotmat(q) for q in poses[["qw", "qx", "qy", "qz"]].to_numpy()]
-        headings = pd.Series([r[2] for r in rotations], index=poses.index)
-        centres = np.array([camera_center(r, t) for r, t in zip(rotations, poses[["tx", "ty", "tz"]].to_numpy())])
-        straight_dir = np.mean([headings[i] for i in range(16) if i in headings.index], axis=0)
-        straight_dir /= np.linalg.norm(straight_dir)
-        angle = lambda d: np.degrees(np.arccos(np.clip(np.dot(straight_dir, d), -1, 1)))
-        cone = max(angle(headings[i]) for i in range(16) if i in headings.index)
-        turned = np.median([angle(headings[i]) for i in headings.index if i >= 24])
-        # GLOMAP lands in one of two solutions here depending on thread scheduling (the turn measures ~20 or ~42
-        # degrees, both with a straight first stretch); either is the walked shape, a broken model is not.
-        assert cone < 10, f"the first 16 frames should look the same way, spread {cone:.1f} deg"
-        assert turned > max(12.0, 1.5 * cone), f"frames 24+ turned only {turned:.1f} deg (straight spread {cone:.1f})"
-        first_stretch = centres[: int((poses.index <= 20).sum())]
-        spread = np.linalg.svd(first_stretch - first_stretch.mean(0), compute_uv=False)
-        assert spread[1] < 0.15 * spread[0], f"the first 21 camera centres are not on a line: {spread}"
+@pytest.fixture(scope="module")
+def lund(tmp_path_factory):
+    """The Lund street walk in tests/data (19 real photos, 640x480) through extract -> reconstruct, once.
+
+    Sequential matching: the path a video takes (more than reconstruct.exhaustive_max_frames frames)."""
+    root = tmp_path_factory.mktemp("lund")
+    path = repo_data(LUND)
+    frames = extract_scene("lund", path, path, root / "frames", root / "frames.parquet", ExtractSettings(), progress=False)
+    summary = run_reconstruct(root, "lund", frames, matching="sequential")
+    return {"root": root, "frames": frames, "summary": summary}
 
 
-def test_incremental_fallback_when_global_fails(tmp_path, monkeypatch):
-    path = shared_data("kermit")
-    frames = extract_scene("k", path, path, tmp_path / "frames", tmp_path / "frames.parquet", ExtractSettings(), progress=False)
+# Frames 11-24 of the Lund walk look along the street, from frame 25 on the walker has turned (SOURCE.md).
+LUND_STRAIGHT = 14
+
+
+def test_real_photographs(lund):
+    """Real photos: (nearly) every frame registered, sub-pixel reprojection, and the walked shape: a straight
+    stretch looking along the direction of walking, then a turn."""
+    from gsrealblur.geometry import camera_center, quat_to_rotmat
+
+    summary = lund["summary"]
+    assert summary["frames"] == 19 and summary["registered"] >= 18  # measured 19/19 (GLOMAP, 1-4 threads)
+    assert summary["mapper"] == "global" and summary["matching"] == "sequential"
+    assert summary["mean_reprojection_error_px"] < 1.0  # measured 0.45-0.47 px
+    poses = read_table(lund["root"] / "sharp_poses.parquet", SHARP_POSES_SCHEMA).set_index("index").dropna()
+    rotations = [quat_to_rotmat(q) for q in poses[["qw", "qx", "qy", "qz"]].to_numpy()]
+    headings = pd.Series([r[2] for r in rotations], index=poses.index)  # viewing directions in the world
+    centres = pd.DataFrame([camera_center(r, t) for r, t in zip(rotations, poses[["tx", "ty", "tz"]].to_numpy())], index=poses.index)
+    straight = [i for i in headings.index if i < LUND_STRAIGHT]
+    assert len(straight) >= LUND_STRAIGHT - 1
+    straight_dir = np.mean([headings[i] for i in straight], axis=0)
+    straight_dir /= np.linalg.norm(straight_dir)
+    angle = lambda d: np.degrees(np.arccos(np.clip(np.dot(straight_dir, d), -1, 1)))
+    cone = max(angle(headings[i]) for i in straight)
+    turned = np.median([angle(headings[i]) for i in headings.index if i >= LUND_STRAIGHT])
+    # measured: cone 4.4-4.9 deg, turned 16-18 deg, off-line spread 0.004, walk vs view 3 deg
+    assert cone < 10, f"frames 11-24 should look the same way, spread {cone:.1f} deg"
+    assert turned > max(12.0, 1.5 * cone), f"frames 25+ turned only {turned:.1f} deg (straight spread {cone:.1f})"
+    stretch = centres.loc[straight].to_numpy()
+    _, spread, axes = np.linalg.svd(stretch - stretch.mean(0), full_matrices=False)
+    assert spread[1] < 0.05 * spread[0], f"the camera centres of frames 11-24 are not on a line: {spread}"
+    walk = min(angle(axes[0]), angle(-axes[0]))  # the principal axis has no sign
+    assert walk < 15, f"the cameras of the straight stretch should look along the walk, not {walk:.1f} deg off it"
+
+
+def test_incremental_fallback_when_global_fails(demo_scene, tmp_path, monkeypatch):
+    """Global mapping finds no model: the incremental mapper runs and its model is kept. On the synthetic demo:
+    COLMAP's incremental mapper is not reliable on the Lund forward walk (tests/data/lund/SOURCE.md)."""
+    frames = demo_scene["frames"]
     real = recon.run_mapper
     monkeypatch.setattr(recon, "run_mapper", lambda kind, *a, **k: None if kind == "global" else real(kind, *a, **k))
-    summary = run_reconstruct(tmp_path, "k", frames)
+    summary = run_reconstruct(tmp_path, "demo", frames)
     assert summary["mapper"] == "incremental" and summary["fallback"]["global_share"] == 0.0
-    assert summary["registered"] >= 10
+    assert summary["fallback"]["incremental_share"] == 1.0 and summary["registered"] == SMALL_DEMO["sharp_frames"]
 
 
-def test_covisibility_components(tmp_path):
-    path = shared_data("kermit")
-    frames = extract_scene("k", path, path, tmp_path / "frames", tmp_path / "frames.parquet", ExtractSettings(), progress=False)
-    run_reconstruct(tmp_path, "k", frames, mapper="incremental")
-    rec = pycolmap.Reconstruction(str(tmp_path / "sfm" / "sparse"))
+def test_covisibility_components(lund):
+    rec = pycolmap.Reconstruction(str(lund["root"] / "sfm" / "sparse"))
     n = rec.num_reg_images()
+    assert n >= 18
     assert len(covisibility_components(rec, 15)) == 1
     assert len(covisibility_components(rec, 10**9)) == n  # nobody shares that many points
     dropped = keep_largest_component(rec, 10**9)

@@ -4,8 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gsrealblur.io import read_table, write_table
-from gsrealblur.sfm.model import POSES_INITIAL_SCHEMA
+from gsrealblur.io import POSES_INITIAL_SCHEMA, read_table, write_table
 from gsrealblur.sfm.register import RegistrationError
 from gsrealblur.shards import Shard, ShardError, merge_scene_shards, merge_shard_tables, shard_names
 

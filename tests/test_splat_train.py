@@ -7,11 +7,10 @@ import pandas as pd
 import pytest
 import torch
 
-from gsrealblur.io import read_table
-from gsrealblur.sfm.model import SHARP_POSES_SCHEMA
+from gsrealblur.io import HOLDOUT_SCHEMA, SHARP_POSES_SCHEMA, read_table
 from gsrealblur.splat.ply import PlyError, load_ply, save_ply
 from gsrealblur.splat.strategy import DensifySettings
-from gsrealblur.splat.trainer import HOLDOUT_SCHEMA, Trainer, TrainSettings, load_scene, train_scene
+from gsrealblur.splat.trainer import Trainer, TrainSettings, load_scene, train_scene
 
 pytestmark = pytest.mark.slow
 

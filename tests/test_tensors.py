@@ -14,10 +14,22 @@ def test_set_torch_threads_warms_up_every_vector_math_op_before_raising_the_thre
     tensors.set_torch_threads(3)
     assert events[-1] == ("set_num_threads", 3) and [e for e in events if e[0] == "set_num_threads"] == [("set_num_threads", 3)]
     warmed = events[:-1]
-    assert {name for name, _ in warmed} == set(tensors._VECTOR_MATH)
-    assert len(warmed) == 2 * len(tensors._VECTOR_MATH)  # float32 and float64
+    assert len(warmed) == 2 * len(tensors._VECTOR_MATH) and {name for name, _ in warmed} == set(tensors._VECTOR_MATH)  # float32 and float64
     # torch splits these ops over its threads above 2,048 elements: the warm-up stays on the calling thread
     assert all(n < 2048 for _, n in warmed)
+
+
+def test_the_warm_up_covers_every_op_the_installed_torch_sends_to_mkl():
+    """Read from the installed torch's own ATen/cpu/vml.h (an independent source): each op it implements
+    with MKL's vector math (an uncommented ``IMPLEMENT_VML_MKL(op, ...)``) must be warmed up."""
+    import re
+    from pathlib import Path
+
+    header = Path(torch.__file__).parent / "include" / "ATen" / "cpu" / "vml.h"
+    text = "\n".join(line for line in header.read_text().splitlines() if not line.lstrip().startswith("//"))
+    mkl_ops = set(re.findall(r"^IMPLEMENT_VML_MKL\((\w+),", text, flags=re.M))
+    assert len(mkl_ops) >= 10, header  # the header's form changed: read it again
+    assert mkl_ops - set(tensors._VECTOR_MATH) == set()
 
 
 def test_the_warm_up_ops_are_real_torch_ops_with_finite_results():

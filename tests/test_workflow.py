@@ -60,7 +60,8 @@ def test_demo_build_outputs(built):
     assert gate["passed"] and gate["steps"] == 30
     refined = pd.read_parquet(built / "results/scenes/demo/poses_refined.parquet")
     renders = pd.read_parquet(built / "results/scenes/demo/renders.parquet")
-    assert len(refined) == len(frames[frames.role == "blurry"]) and set(renders.index) <= set(range(len(refined)))
+    assert len(refined) == len(frames[frames.role == "blurry"])
+    assert set(renders["index"]) == set(refined.loc[refined.status != "skipped", "index"]) and len(renders) == len(set(renders["index"]))
     # (a 30-step 3DGS renders too poorly for its synthetic frames to register reliably: only the table's form is checked here;
     # the benchmark's numbers come from the demo build)
     bench = pd.read_parquet(built / "results/scenes/demo/pose_benchmark/errors.parquet")
@@ -85,7 +86,7 @@ def test_demo_build_outputs(built):
     # curated and packed: one manifest row per blurry frame, every one with its verdict
     import pyarrow.parquet as pq
 
-    from gsrealblur.curate.pack import MANIFEST_SCHEMA
+    from gsrealblur.io import MANIFEST_SCHEMA
 
     manifest = pq.read_table(built / "results/dataset/manifest.parquet")
     assert manifest.schema.equals(MANIFEST_SCHEMA)

@@ -1,5 +1,8 @@
 """Tables that pass between stages (explicit pyarrow schemas), atomic writes, image read/write.
 
+Every stage table's schema lives here, under one name per table (``<TABLE>_SCHEMA``), so that a reader
+needs no import of the stage that writes it (the review server, the shard merge: no torch).
+
 Images in memory are float32 in [0, 1], sRGB unless a function says linear, numpy layout (H, W, 3)
 RGB; torch code uses (C, H, W).
 """
@@ -85,6 +88,79 @@ def write_table(df: pd.DataFrame, path: str | Path, schema: pa.Schema) -> pd.Dat
     return table.to_pandas()
 
 
+# Rule reconstruct (cameras.parquet): the undistorted PINHOLE camera of the scene, one row per camera.
+CAMERAS_SCHEMA = pa.schema(
+    [
+        pa.field("camera_id", pa.int32()),
+        pa.field("model", pa.string()),  # PINHOLE after undistortion
+        pa.field("width", pa.int32()),
+        pa.field("height", pa.int32()),
+        pa.field("fx", pa.float64()),
+        pa.field("fy", pa.float64()),
+        pa.field("cx", pa.float64()),
+        pa.field("cy", pa.float64()),
+        pa.field("source_model", pa.string()),  # the camera SfM estimated, before undistortion
+        pa.field("source_width", pa.int32()),
+        pa.field("source_height", pa.int32()),
+        pa.field("source_params", pa.list_(pa.float64())),
+    ]
+)
+
+# Rule reconstruct (sharp_poses.parquet): one row per sharp frame (registered or not). reason is "" when registered.
+SHARP_POSES_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("held_out", pa.bool_()),
+        pa.field("registered", pa.bool_()),
+        pa.field("reason", pa.string()),
+        *POSE_FIELDS,
+        pa.field("num_points3D", pa.int32()),
+        pa.field("reprojection_error", pa.float64()),  # mean over the frame's observations, px
+    ]
+)
+
+# Rule estimate_pose (poses_initial.parquet): one row per blurry frame (registered or not); status "registered" | "failed".
+POSES_INITIAL_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("status", pa.string()),
+        pa.field("reason", pa.string()),
+        pa.field("num_keypoints", pa.int32()),
+        pa.field("num_matches", pa.int32()),
+        pa.field("num_inliers", pa.int32()),
+        pa.field("inlier_ratio", pa.float64()),
+        pa.field("reprojection_error", pa.float64()),  # mean over inliers, px
+        *POSE_FIELDS,
+        pa.field("retrieved", pa.string()),  # the sharp frames matched against, space separated
+        pa.field("undistorted_path", pa.string()),  # PINHOLE-undistorted blurry frame ("" if failed)
+    ]
+)
+
+# Rule train_3dgs: the held-out sharp frames' PSNR/SSIM (holdout.parquet) and the training log (train_log.parquet).
+HOLDOUT_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("psnr", pa.float64()),
+        pa.field("ssim", pa.float64()),
+    ]
+)
+
+SPLAT_TRAIN_LOG_SCHEMA = pa.schema(
+    [
+        pa.field("step", pa.int32()),
+        pa.field("elapsed_s", pa.float64()),
+        pa.field("loss", pa.float64()),
+        pa.field("num_gaussians", pa.int32()),
+        pa.field("holdout_psnr", pa.float64()),  # null except at evaluation steps
+    ]
+)
+
 # Per-frame tables of the alignment stages (one row per blurry frame; see the stages that write them).
 _POSE_INIT_FIELDS = [pa.field(c + "_init", pa.float64()) for c in POSE_COLUMNS]
 
@@ -151,6 +227,244 @@ SCORES_SCHEMA = pa.schema(
         pa.field("device", pa.string()),  # where the kernel estimate ran
         pa.field("colour_model", pa.string()),  # none | gain_offset | affine (gsrealblur.photometric)
         pa.field("colour_coefficients", pa.list_(pa.float64())),  # 12 numbers [A | b] row-major: blurry ~ A render + b
+    ]
+)
+
+# Rule filter: one row per pair (pairs.parquet) and per patch box (patches.parquet).
+PAIRS_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("kept", pa.bool_()),
+        pa.field("reasons", pa.string()),  # automatic reasons, space-separated ('' = none)
+        pa.field("review", pa.string()),  # accept | reject | '' (not reviewed)
+        pa.field("review_note", pa.string()),
+    ]
+)
+
+PATCHES_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("name", pa.string()),
+        pa.field("patch", pa.int32()),
+        pa.field("x", pa.int32()),
+        pa.field("y", pa.int32()),
+        pa.field("width", pa.int32()),
+        pa.field("height", pa.int32()),
+        pa.field("hole_share", pa.float64()),
+        pa.field("kept", pa.bool_()),
+        pa.field("reason", pa.string()),  # '' | holes
+    ]
+)
+
+# Rule pack: the dataset's manifest.parquet, one row per pair or patch.
+MANIFEST_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("frame", pa.string()),  # frame file name within the scene
+        pa.field("index", pa.int32()),
+        pa.field("kind", pa.string()),  # pair | patch
+        pa.field("split", pa.string()),  # train | val | test
+        pa.field("kept", pa.bool_()),
+        pa.field("reasons", pa.string()),  # why rejected (space-separated; '' when kept on its merits)
+        pa.field("review", pa.string()),  # accept | reject | ''
+        pa.field("blurry_path", pa.string()),  # relative to the dataset folder; null when not written (rejected)
+        pa.field("sharp_path", pa.string()),
+        pa.field("image_width", pa.int32()),
+        pa.field("image_height", pa.int32()),
+        pa.field("patch", pa.int32()),  # patch number within the frame; null for pairs
+        pa.field("patch_x", pa.int32()),  # patch box in image pixels (pairs: the whole image)
+        pa.field("patch_y", pa.int32()),
+        pa.field("patch_width", pa.int32()),
+        pa.field("patch_height", pa.int32()),
+        *_POSE_INIT_FIELDS,  # estimate_pose's world-to-camera pose (wxyz, t)
+        *POSE_FIELDS,  # BPR-refined world-to-camera pose
+        pa.field("delta_rotation_deg", pa.float64()),
+        pa.field("delta_translation", pa.float64()),  # scene units
+        pa.field("bpr_status", pa.string()),
+        pa.field("bpr_flags", pa.string()),
+        pa.field("bpr_kernel_magnitude_px", pa.float64()),
+        pa.field("bpr_kernel_orientation_deg", pa.float64()),
+        pa.field("quality", pa.float64()),
+        pa.field("quality_scorer", pa.string()),
+        pa.field("hole_share", pa.float64()),  # of the pair; patches: of the patch
+        pa.field("camera_distance", pa.float64()),
+        pa.field("centroid_offset_px", pa.float64()),
+        pa.field("lowfreq_psnr", pa.float64()),
+        pa.field("blur_magnitude_px", pa.float64()),
+        pa.field("blur_minor_px", pa.float64()),
+        pa.field("blur_orientation_deg", pa.float64()),
+        # colour model render -> blurry frame fitted by score (gsrealblur.photometric): blurry ~ A sharp + b, 12 numbers [A | b] row-major
+        pa.field("colour_model", pa.string()),
+        pa.field("colour_coefficients", pa.list_(pa.float64())),
+        pa.field("sharp_colour_matched", pa.bool_()),  # pack.match_colour: the packed sharp image had the colour model applied
+        pa.field("scene_holdout_psnr", pa.float64()),
+        pa.field("scene_gate_passed", pa.bool_()),
+        # lineage: where the blurry frame came from (frames.parquet of the scene, packed in scenes/<scene>/)
+        pa.field("source_path", pa.string()),  # the blurry capture: video file or image folder, as the sheet names it
+        pa.field("source_name", pa.string()),  # original file name (image folder) or the video's file name; null if unknown
+        pa.field("source_index", pa.int32()),  # position in the video (decoded order) or in the sorted image folder
+        pa.field("source_time", pa.float64()),  # video timestamp in seconds; null for image folders
+        pa.field("frame_width", pa.int32()),  # the extracted frame (after extract.downscale, before undistortion)
+        pa.field("frame_height", pa.int32()),
+        pa.field("sharp_source_path", pa.string()),  # the sharp capture the scene's 3DGS model was built from
+        pa.field("scene_notes", pa.string()),  # the scene sheet's notes
+        # the pair's camera: undistorted PINHOLE intrinsics of the blurry frame and the render (cameras.parquet)
+        pa.field("camera_model", pa.string()),
+        pa.field("camera_width", pa.int32()),
+        pa.field("camera_height", pa.int32()),
+        pa.field("fx", pa.float64()),
+        pa.field("fy", pa.float64()),
+        pa.field("cx", pa.float64()),  # of the full image; a patch's principal point is (cx - patch_x, cy - patch_y)
+        pa.field("cy", pa.float64()),
+        pa.field("source_camera_model", pa.string()),  # the camera SfM estimated for the extracted frames (with distortion)
+        pa.field("source_camera_params", pa.list_(pa.float64())),  # in COLMAP's parameter order for that model
+        # the scene's SfM (sfm/summary.json) and 3DGS (3dgs/gate.json) summaries
+        pa.field("scene_sfm_mapper", pa.string()),
+        pa.field("scene_sfm_frames", pa.int32()),  # sharp frames given to SfM
+        pa.field("scene_sfm_registered", pa.int32()),
+        pa.field("scene_sfm_points3d", pa.int64()),
+        pa.field("scene_sfm_reprojection_error_px", pa.float64()),
+        pa.field("scene_sfm_track_length", pa.float64()),
+        pa.field("scene_holdout_ssim", pa.float64()),
+        pa.field("scene_gate_psnr", pa.float64()),
+        pa.field("scene_3dgs_steps", pa.int32()),
+        pa.field("scene_3dgs_gaussians", pa.int64()),
+    ]
+)
+
+# Rule dynamic_bank: the CutMix-Dynamic patch bank (bank.parquet), one row per patch.
+BANK_SCHEMA = pa.schema(
+    [
+        pa.field("patch", pa.int32()),
+        pa.field("class_id", pa.int32()),
+        pa.field("class_name", pa.string()),
+        pa.field("score", pa.float64()),
+        pa.field("detector", pa.string()),  # yolov8:<weights file> | opencv-hog-people
+        pa.field("source", pa.string()),  # the pair the patch comes from
+        pa.field("x", pa.int32()),
+        pa.field("y", pa.int32()),
+        pa.field("width", pa.int32()),
+        pa.field("height", pa.int32()),
+        pa.field("blurry_path", pa.string()),  # relative to the bank folder
+        pa.field("sharp_path", pa.string()),
+    ]
+)
+
+# Rule train_deblur: NAFNet's training log (results/deblur/train_log.parquet).
+DEBLUR_TRAIN_LOG_SCHEMA = pa.schema(
+    [
+        pa.field("iteration", pa.int64()),
+        pa.field("elapsed_s", pa.float64()),
+        pa.field("loss", pa.float64()),
+        pa.field("lr", pa.float64()),
+        pa.field("val_psnr", pa.float64()),
+        pa.field("val_ssim", pa.float64()),
+    ]
+)
+
+# Rule evaluate: one row per image and method (metrics.parquet) and per benchmark, method, protocol (summary.parquet).
+EVAL_METRICS_SCHEMA = pa.schema(
+    [
+        pa.field("benchmark", pa.string()),
+        pa.field("image", pa.string()),
+        pa.field("method", pa.string()),  # input | nafnet
+        pa.field("protocol", pa.string()),  # realblur | plain | noref
+        pa.field("psnr", pa.float64()),
+        pa.field("ssim", pa.float64()),
+        pa.field("lpips", pa.float64()),
+        pa.field("noref", pa.float64()),
+        pa.field("noref_scorer", pa.string()),
+        pa.field("seconds", pa.float64()),  # deblurring time of the image (nafnet rows)
+        pa.field("megapixels", pa.float64()),
+    ]
+)
+
+EVAL_SUMMARY_SCHEMA = pa.schema(
+    [
+        pa.field("benchmark", pa.string()),
+        pa.field("method", pa.string()),
+        pa.field("protocol", pa.string()),
+        pa.field("images", pa.int64()),
+        pa.field("psnr", pa.float64()),
+        pa.field("ssim", pa.float64()),
+        pa.field("lpips", pa.float64()),
+        pa.field("noref", pa.float64()),
+        pa.field("noref_scorer", pa.string()),
+        pa.field("seconds_per_megapixel", pa.float64()),
+        pa.field("device", pa.string()),  # where the model ran: cpu, cuda:0 (card name)
+        pa.field("note", pa.string()),  # "" when scored; "no images: <why>" for a dataset split without kept pairs
+    ]
+)
+
+# Rule blur_stats: one row per image (blur_stats.parquet).
+BLUR_STATS_SCHEMA = pa.schema(
+    [
+        pa.field("dataset", pa.string()),
+        pa.field("image", pa.string()),
+        pa.field("magnitude_px", pa.float64()),
+        pa.field("minor_px", pa.float64()),
+        pa.field("orientation_deg", pa.float64()),
+        pa.field("centroid_offset_px", pa.float64()),
+        pa.field("device", pa.string()),  # where the kernel estimate ran
+    ]
+)
+
+# Rule pose_accuracy (synthetic scenes): per-frame pose errors against the ground truth (pose_errors.parquet).
+POSE_ERRORS_SCHEMA = pa.schema(
+    [
+        pa.field("role", pa.string()),
+        pa.field("index", pa.int32()),
+        pa.field("rotation_error_deg", pa.float64()),
+        pa.field("translation_error", pa.float64()),  # scene units (ground truth's)
+        pa.field("translation_error_spacing", pa.float64()),  # in mean sharp-camera spacings
+    ]
+)
+
+# Rule pose_benchmark: per view, variant and reference (pose_benchmark/errors.parquet), per synthetic frame
+# (frames.parquet) and per reference and variant (summary.parquet).
+POSE_BENCH_ERRORS_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("view", pa.string()),
+        pa.field("variant", pa.string()),
+        pa.field("reference", pa.string()),  # midpoint | mean
+        pa.field("rotation_error_deg", pa.float64()),
+        pa.field("translation_error", pa.float64()),
+        pa.field("translation_error_spacing", pa.float64()),
+        pa.field("blur_px", pa.float64()),
+        pa.field("device", pa.string()),  # where renders and refinement ran
+        pa.field("backend", pa.string()),  # rasterizer: torch | gsplat
+    ]
+)
+
+# One row per synthetic blurry frame, registered or not.
+POSE_BENCH_FRAMES_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("view", pa.string()),  # the synthetic frame
+        pa.field("source_view", pa.string()),  # the held-out sharp view it was made from
+        pa.field("size_by", pa.string()),  # pixels | spacing
+        pa.field("target_px", pa.float64()),  # the blur length drawn from blur_px (NaN with size_by spacing)
+        pa.field("blur_px", pa.float64()),  # the blur length the path has (mean image path of the view's scene points)
+        pa.field("motion_scale", pa.float64()),  # path size relative to GS-Blur's spacing-sized path (1 with size_by spacing)
+        pa.field("registered", pa.bool_()),
+        pa.field("reason", pa.string()),  # why it did not register ("" when it did)
+    ]
+)
+
+POSE_BENCH_SUMMARY_SCHEMA = pa.schema(
+    [
+        pa.field("reference", pa.string()),
+        pa.field("variant", pa.string()),
+        pa.field("frames", pa.int64()),  # registered frames this variant scored
+        pa.field("translation_spacing_mean", pa.float64()),
+        pa.field("translation_spacing_median", pa.float64()),
+        pa.field("translation_mean", pa.float64()),
+        pa.field("rotation_deg_mean", pa.float64()),
+        pa.field("rotation_deg_median", pa.float64()),
     ]
 )
 

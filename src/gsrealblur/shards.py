@@ -5,6 +5,9 @@ A shard is named ``"<k>of<n>"`` (1-based, e.g. ``"2of3"``) and holds the blurry 
 shards take about equally long even when one part of the capture is harder than another. Each frame's
 work (registration, BPR, render, score) depends only on that frame and the fixed scene model, so a
 merged table is the same for any number of shards.
+
+The scene-level registration check (``check_registered_share``) lives here too: a shard sees only part of
+the scene, so the merge runs it, and ``sfm.register`` runs it when a scene is not sharded (torch-free).
 """
 
 from __future__ import annotations
@@ -18,6 +21,28 @@ import pandas as pd
 import pyarrow as pa
 
 log = logging.getLogger(__name__)
+
+DEFAULT_MIN_REGISTERED_SHARE = 0.3  # estimate_pose.min_registered_share when the config leaves it out
+
+
+class RegistrationError(RuntimeError):
+    """Too few blurry frames of a scene registered; the message names the scene."""
+
+
+def check_registered_share(scene: str, table: pd.DataFrame, min_registered_share: float) -> None:
+    """Raise RegistrationError when fewer than ``min_registered_share`` of the scene's blurry frames
+    (rows of a poses_initial table) registered; the message gives the most common reasons."""
+    n_ok = int((table.status == "registered").sum())
+    share = n_ok / max(1, len(table))
+    if share < min_registered_share:
+        reasons = table.loc[table.status != "registered", "reason"].value_counts().head(3)
+        raise RegistrationError(
+            f"scene '{scene}': only {n_ok}/{len(table)} blurry frames registered ({100 * share:.0f}% < "
+            f"estimate_pose.min_registered_share = {100 * min_registered_share:.0f}%); most common reasons: "
+            + "; ".join(f"{r} ({n})" for r, n in reasons.items())
+            + ". Check that both videos show the same scene and that the handheld path stays inside the gimbal path"
+        )
+
 
 SHARD_NAME = re.compile(r"^(?P<k>[1-9][0-9]*)of(?P<n>[1-9][0-9]*)$")
 MAX_SHARDS = 999
@@ -89,8 +114,7 @@ def merge_shard_tables(tables: dict[str, pd.DataFrame], schema: pa.Schema, what:
 
 def _table_schemas() -> dict[str, pa.Schema]:
     """The shard tables' schemas, from torch-free modules (a merge job should not pay for importing torch)."""
-    from .io import POSES_REFINED_SCHEMA, RENDERS_SCHEMA, SCORES_SCHEMA
-    from .sfm.model import POSES_INITIAL_SCHEMA
+    from .io import POSES_INITIAL_SCHEMA, POSES_REFINED_SCHEMA, RENDERS_SCHEMA, SCORES_SCHEMA
 
     return {"poses_initial": POSES_INITIAL_SCHEMA, "poses_refined": POSES_REFINED_SCHEMA, "renders": RENDERS_SCHEMA, "scores": SCORES_SCHEMA}
 
@@ -109,8 +133,6 @@ def merge_scene_shards(scene: str, table: str, shard_paths: list[str | Path], ou
     tables = {Path(p).parent.name: read_table(p, schema) for p in shard_paths}
     merged = merge_shard_tables(tables, schema, f"scene '{scene}' {table}")
     if table == "poses_initial" and min_registered_share is not None:
-        from .sfm.checks import check_registered_share
-
         check_registered_share(scene, merged, min_registered_share)
     merged = write_table(merged, out_path, schema)
     log.info("scene %s: %s merged from %d shards (%d rows)", scene, table, len(tables), len(merged))

@@ -53,6 +53,33 @@ def stage_settings(section):
     return stable({k: v for k, v in config[section].items() if k != "num_threads"})
 
 
+# The manual review decisions, <REVIEWS>/<scene>.tsv: written by rule review (and `gsrealblur review`, whose
+# --reviews default is the same folder), read by rule filter (curate.smk's review_file).
+REVIEWS = "config/reviews"
+# What the workflow itself builds and other rules take as input: never an external file (no existence check).
+_BUILT = {os.path.abspath("results/dataset")}
+
+
+def _unique(paths):
+    return list(dict.fromkeys(p for p in paths if p))
+
+
+def optional_file(section, key):
+    """Input: the file at config ``section.key`` (local weights) when set, else none. As an input, Snakemake
+    refuses to start when it is missing (naming it) and reruns the rule (and what follows) when it changes;
+    the script still gets the path through the section's ``settings`` param."""
+    value = config[section].get(key)
+    return [str(value)] if value else []
+
+
+def external_folders(entries, roles=("blurry", "sharp")):
+    """Input: the folders ``roles`` of config entries ({name, blurry, sharp} ...), so a missing one fails
+    the dry run and a changed one reruns the rule. Folders the workflow builds stay out (they are outputs of
+    other rules, listed as those rules' inputs already)."""
+    return _unique(str(e[r]) for e in entries or [] for r in roles
+                   if e.get(r) and os.path.abspath(str(e[r])) not in _BUILT)
+
+
 def scene_config(scene, section):
     """Config section ``section`` as one scene sees it: its override file (``scene_overrides``/<scene>.yaml,
     keys of workflow/schemas/scene_overrides.schema.yaml) merged over the config."""

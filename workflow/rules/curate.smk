@@ -1,10 +1,12 @@
 # Curation and packing: scores and indicators, gates and manual review, patches, the dataset folder.
 import os
 
+from gsrealblur.curate.filter import HOLE_ALPHA
+
 
 def review_file(scene):
     """The scene's manual decisions when the file exists (editing it reruns filter and pack only)."""
-    path = f"config/reviews/{scene}.tsv"
+    path = f"{REVIEWS}/{scene}.tsv"
     return path if os.path.exists(path) else []
 
 
@@ -20,6 +22,7 @@ rule score:
         renders="results/scenes/{scene}/shards/{shard}/renders.parquet",
         refined="results/scenes/{scene}/shards/{shard}/poses_refined.parquet",
         sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
+        weights=optional_file("score", "weights"),  # MUSIQ checkpoint (score.weights; not per scene)
     output:
         scores="results/scenes/{scene}/shards/{shard}/scores.parquet",
     params:
@@ -51,6 +54,7 @@ rule filter:
     params:
         scene="{scene}",
         settings=stable(config["filter"]),
+        hole_alpha=config["score"].get("hole_alpha", HOLE_ALPHA),  # score's threshold, for the patches' hole share
     log:
         "results/logs/filter/{scene}.log",
     benchmark:
@@ -105,5 +109,7 @@ rule review:
     params:
         scene=config.get("scene", ""),
         port=config["review"]["port"],
+        results="results",
+        reviews=REVIEWS,
     script:
         "../scripts/review.py"

@@ -1,6 +1,6 @@
 # Frame shards: estimate_pose, refine_bpr, render and score run once per shard of a scene's blurry
 # frames (results/scenes/{scene}/shards/{k}of{n}/); merge_shards joins each table for the scene.
-from gsrealblur.sfm.checks import DEFAULT_MIN_REGISTERED_SHARE
+from gsrealblur.shards import DEFAULT_MIN_REGISTERED_SHARE
 
 
 rule merge_shards:

@@ -196,7 +196,6 @@ properties:
       max_camera_distance: {type: [number, "null"], minimum: 0}
       max_centroid_offset_px: {type: [number, "null"], minimum: 0}
       min_lowfreq_psnr: {type: [number, "null"]}
-      hole_alpha: {type: number, minimum: 0, maximum: 1}
       patches:
         type: object
         additionalProperties: false
@@ -215,7 +214,7 @@ properties:
       seed: {type: integer, minimum: 0, default: 0, description: "seed of the choice of test and validation scenes by share"}
       match_colour: {type: boolean, default: false, description: "apply each pair's colour model (score's colour_coefficients) to the packed sharp image, so it matches the blurry frame's exposure and white balance"}
       write_patches: {type: boolean, default: true}
-      contact_sheet_pairs: {type: integer, minimum: 1, default: 8}
+      contact_sheet_pairs: {type: integer, minimum: 1, default: 6}
   review:
     type: object
     additionalProperties: false

@@ -4,9 +4,8 @@ from pathlib import Path
 
 from gsrealblur.analysis.pose_accuracy import refinement_accuracy, refinement_markdown
 from gsrealblur.io import POSES_REFINED_SCHEMA
-from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, read_table
+from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_table
 from gsrealblur.logs import script_logging
-from gsrealblur.sfm.model import POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA
 
 with script_logging(snakemake.log[0], f"bpr_accuracy scene '{snakemake.params.scene}'") as log:
     metrics = refinement_accuracy(

@@ -24,4 +24,5 @@ with script_logging(snakemake.log[0], f"filter scene '{snakemake.params.scene}'"
         FilterSettings.from_config(snakemake.params.settings),
         snakemake.output.pairs,
         snakemake.output.patches,
+        hole_alpha=snakemake.params.hole_alpha,
     )

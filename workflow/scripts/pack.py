@@ -5,11 +5,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from gsrealblur.curate.filter import PAIRS_SCHEMA, PATCHES_SCHEMA
 from gsrealblur.curate.pack import PackSettings, SceneInputs, pack_dataset
-from gsrealblur.io import FRAMES_SCHEMA, POSES_REFINED_SCHEMA, RENDERS_SCHEMA, SCORES_SCHEMA, read_table
+from gsrealblur.io import CAMERAS_SCHEMA, FRAMES_SCHEMA, PAIRS_SCHEMA, PATCHES_SCHEMA, POSES_REFINED_SCHEMA, RENDERS_SCHEMA, SCORES_SCHEMA, read_table
 from gsrealblur.logs import script_logging
-from gsrealblur.sfm.model import CAMERAS_SCHEMA
 
 
 def checked(path, schema):

@@ -2,10 +2,9 @@
 import json
 from pathlib import Path
 
-from gsrealblur.analysis.pose_accuracy import POSE_ERRORS_SCHEMA, metrics_markdown, pose_accuracy
-from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, read_table, write_table
+from gsrealblur.analysis.pose_accuracy import metrics_markdown, pose_accuracy
+from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSE_ERRORS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_table, write_table
 from gsrealblur.logs import script_logging
-from gsrealblur.sfm.model import POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA
 
 with script_logging(snakemake.log[0], f"pose_accuracy scene '{snakemake.params.scene}'") as log:
     metrics, errors = pose_accuracy(

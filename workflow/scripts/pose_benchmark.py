@@ -3,12 +3,10 @@ import json
 import shutil
 from pathlib import Path
 
-from gsrealblur.analysis.pose_benchmark import (BENCH_SCHEMA, FRAMES_SCHEMA, SUMMARY_SCHEMA, BenchmarkSettings, frame_counts, run_pose_benchmark,
-                                                summary_markdown, summary_table)
+from gsrealblur.analysis.pose_benchmark import BenchmarkSettings, frame_counts, run_pose_benchmark, summary_markdown, summary_table
 from gsrealblur.bpr.refine import BPRSettings, scene_scale_from_poses
-from gsrealblur.io import atomic_path, read_table, write_table
+from gsrealblur.io import CAMERAS_SCHEMA, POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA, POSE_BENCH_SUMMARY_SCHEMA, SHARP_POSES_SCHEMA, atomic_path, read_table, write_table
 from gsrealblur.logs import script_logging
-from gsrealblur.sfm.model import CAMERAS_SCHEMA, SHARP_POSES_SCHEMA
 from gsrealblur.sfm.register import RegisterSettings
 
 with script_logging(snakemake.log[0], f"pose_benchmark scene '{snakemake.params.scene}'"):
@@ -23,10 +21,10 @@ with script_logging(snakemake.log[0], f"pose_benchmark scene '{snakemake.params.
         BPRSettings.from_config(snakemake.params.bpr), RegisterSettings.from_config(snakemake.params.register),
         settings, work, scene_scale_from_poses(sharp), num_threads=snakemake.threads,
     )
-    write_table(bench, snakemake.output.table, BENCH_SCHEMA)
-    write_table(frames, snakemake.output.frames, FRAMES_SCHEMA)
+    write_table(bench, snakemake.output.table, POSE_BENCH_ERRORS_SCHEMA)
+    write_table(frames, snakemake.output.frames, POSE_BENCH_FRAMES_SCHEMA)
     summary = summary_table(bench)
-    write_table(summary, snakemake.output.summary, SUMMARY_SCHEMA)
+    write_table(summary, snakemake.output.summary, POSE_BENCH_SUMMARY_SCHEMA)
     counts = frame_counts(frames, bench, settings)
     with atomic_path(snakemake.output.counts) as tmp:
         tmp.write_text(json.dumps(counts, indent=2) + "\n")

@@ -3,9 +3,8 @@ import json
 from pathlib import Path
 
 from gsrealblur.bpr.refine import BPRSettings, refine_scene, scene_scale_from_poses
-from gsrealblur.io import read_table
+from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_table
 from gsrealblur.logs import script_logging
-from gsrealblur.sfm.model import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA
 from gsrealblur.shards import Shard
 
 shard = Shard.parse(snakemake.params.shard)

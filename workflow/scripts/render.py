@@ -1,9 +1,8 @@
 """Rule render: sharp counterparts at the refined poses."""
 from gsrealblur.io import POSES_REFINED_SCHEMA
 from gsrealblur.bpr.render import render_scene
-from gsrealblur.io import read_table
+from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, read_table
 from gsrealblur.logs import script_logging
-from gsrealblur.sfm.model import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA
 
 with script_logging(snakemake.log[0], f"render scene '{snakemake.params.scene}' shard {snakemake.wildcards.shard}"):
     render_scene(

@@ -3,4 +3,4 @@ from gsrealblur.curate.review import serve
 
 if not snakemake.params.scene:
     raise SystemExit("error: name the scene to review: snakemake review --config scene=NAME")
-serve(snakemake.params.scene, "results", "config/reviews", snakemake.params.port)
+serve(snakemake.params.scene, snakemake.params.results, snakemake.params.reviews, snakemake.params.port)

@@ -2,9 +2,8 @@
 from gsrealblur.io import POSES_REFINED_SCHEMA
 from gsrealblur.io import RENDERS_SCHEMA
 from gsrealblur.curate.score import ScoreSettings, score_scene
-from gsrealblur.io import read_table
+from gsrealblur.io import SHARP_POSES_SCHEMA, read_table
 from gsrealblur.logs import script_logging
-from gsrealblur.sfm.model import SHARP_POSES_SCHEMA
 
 with script_logging(snakemake.log[0], f"score scene '{snakemake.params.scene}' shard {snakemake.wildcards.shard}"):
     score_scene(

@@ -2,8 +2,7 @@
 from pathlib import Path
 
 from gsrealblur.logs import script_logging
-from gsrealblur.io import read_table
-from gsrealblur.sfm.model import SHARP_POSES_SCHEMA
+from gsrealblur.io import SHARP_POSES_SCHEMA, read_table
 from gsrealblur.splat.trainer import TrainSettings, train_scene
 
 with script_logging(snakemake.log[0], f"train_3dgs scene '{snakemake.params.scene}'"):

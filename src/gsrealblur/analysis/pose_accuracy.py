@@ -11,19 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 
 from ..geometry import align_trajectory, camera_center, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, umeyama
-
-POSE_ERRORS_SCHEMA = pa.schema(
-    [
-        pa.field("role", pa.string()),
-        pa.field("index", pa.int32()),
-        pa.field("rotation_error_deg", pa.float64()),
-        pa.field("translation_error", pa.float64()),  # scene units (ground truth's)
-        pa.field("translation_error_spacing", pa.float64()),  # in mean sharp-camera spacings
-    ]
-)
+from ..io import POSE_ERRORS_SCHEMA
 
 
 def _poses(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:

@@ -35,9 +35,10 @@ import pyarrow as pa
 import pycolmap
 import torch
 
-from ..bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, _viewmat, refine_frame
+from ..bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, refine_frame
 from ..geometry import camera_center, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
-from ..io import linear_to_srgb, read_image, srgb_to_linear, write_image
+from ..geometry.lie import viewmat
+from ..io import POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA, linear_to_srgb, read_image, srgb_to_linear, write_image
 from ..sfm.register import ObservationBank, RegisterSettings, register_frames
 from ..tensors import describe_device, pick_backend, pick_device
 
@@ -50,55 +51,12 @@ VARIANTS = {
     "both": {"appearance": True, "centroid": True},
 }
 
-BENCH_SCHEMA = pa.schema(
-    [
-        pa.field("scene", pa.string()),
-        pa.field("view", pa.string()),
-        pa.field("variant", pa.string()),
-        pa.field("reference", pa.string()),  # midpoint | mean
-        pa.field("rotation_error_deg", pa.float64()),
-        pa.field("translation_error", pa.float64()),
-        pa.field("translation_error_spacing", pa.float64()),
-        pa.field("blur_px", pa.float64()),
-        pa.field("device", pa.string()),  # where renders and refinement ran
-        pa.field("backend", pa.string()),  # rasterizer: torch | gsplat
-    ]
-)
-
-# One row per synthetic blurry frame, registered or not.
-FRAMES_SCHEMA = pa.schema(
-    [
-        pa.field("scene", pa.string()),
-        pa.field("view", pa.string()),  # the synthetic frame
-        pa.field("source_view", pa.string()),  # the held-out sharp view it was made from
-        pa.field("size_by", pa.string()),  # pixels | spacing
-        pa.field("target_px", pa.float64()),  # the blur length drawn from blur_px (NaN with size_by spacing)
-        pa.field("blur_px", pa.float64()),  # the blur length the path has (mean image path of the view's scene points)
-        pa.field("motion_scale", pa.float64()),  # path size relative to GS-Blur's spacing-sized path (1 with size_by spacing)
-        pa.field("registered", pa.bool_()),
-        pa.field("reason", pa.string()),  # why it did not register ("" when it did)
-    ]
-)
-
-SUMMARY_SCHEMA = pa.schema(
-    [
-        pa.field("reference", pa.string()),
-        pa.field("variant", pa.string()),
-        pa.field("frames", pa.int64()),  # registered frames this variant scored
-        pa.field("translation_spacing_mean", pa.float64()),
-        pa.field("translation_spacing_median", pa.float64()),
-        pa.field("translation_mean", pa.float64()),
-        pa.field("rotation_deg_mean", pa.float64()),
-        pa.field("rotation_deg_median", pa.float64()),
-    ]
-)
-
 
 @dataclass(frozen=True)
 class BenchmarkSettings:
     """Config key ``pose_benchmark``."""
 
-    views: int = 8  # held-out views used (all if fewer)
+    views: int = 2  # held-out views used (all if fewer)
     blurs_per_view: int = 2
     samples: int = 121
     translation_factor: float = 0.5  # x mean spacing of consecutive sharp cameras (the path's shape; its size with size_by spacing)
@@ -248,7 +206,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
             acc = torch.zeros(camera.height, camera.width, 3)
             with torch.no_grad():
                 for r, t in poses:
-                    img, _ = frozen.render(_viewmat(torch.from_numpy(r).float(), torch.from_numpy(t).float()))
+                    img, _ = frozen.render(viewmat(torch.from_numpy(r).float(), torch.from_numpy(t).float()))
                     acc += torch.from_numpy(srgb_to_linear(img.cpu().numpy()).astype(np.float32))
             lin = (acc / len(poses)).numpy()
             if settings.noise > 0:
@@ -293,7 +251,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
                 rows.append({"scene": scene, "view": name, "variant": variant, "reference": ref, "rotation_error_deg": er, "translation_error": et,
                              "translation_error_spacing": es, "blur_px": tr["blur_px"], "device": where, "backend": backend})
         log.info("benchmark frame %s: done", name)
-    return _typed(rows, BENCH_SCHEMA), _typed(frames, FRAMES_SCHEMA)
+    return _typed(rows, POSE_BENCH_ERRORS_SCHEMA), _typed(frames, POSE_BENCH_FRAMES_SCHEMA)
 
 
 def _typed(rows: list[dict], schema: pa.Schema) -> pd.DataFrame:

@@ -40,13 +40,13 @@ import pyarrow.parquet as pq
 import torch
 
 from ..config import settings_from_config
-from ..geometry import quat_to_rotmat, rotation_error_deg, rotmat_to_quat
-from ..geometry.lie import so3_exp_torch
+from ..geometry import camera_center, quat_to_rotmat, rotation_error_deg, rotmat_to_quat
+from ..geometry.lie import so3_exp_torch, viewmat
 from ..photometric import apply_colour, check_model, fit_lowpassed, gains, lowpass
-from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path, read_image_uint8, uint8_to_float, write_table  # noqa: F401 (schema re-exported)
+from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path, read_image_uint8, uint8_to_float, write_table
 from ..splat.gaussians import activated
 from ..splat.ply import load_ply
-from ..splat.rasterize import rasterize
+from ..splat.rasterize import rasterize, visible_mask
 from ..tensors import describe_device, pick_backend, pick_device, set_torch_threads
 from .kernel import centroid, estimate_kernel, geometric_centre, kernel_stats
 
@@ -65,9 +65,9 @@ class BPRSettings:
     appearance_intensity_scale: float = 255.0
     appearance: bool = True  # include the appearance term (ablation switch)
     centroid: bool = True  # include the centroid term (ablation switch)
-    iterations: int = 60
-    lr_rotation: float = 3e-4  # radians
-    lr_translation: float = 2e-4  # x scene scale
+    iterations: int = 30
+    lr_rotation: float = 9e-4  # radians
+    lr_translation: float = 6e-4  # x scene scale
     lr_final_factor: float = 0.1
     downsample: int = 4
     appearance_render_scale: float = 1.0  # 1: render full, then area-downsample; < 1: splat directly at 1 / downsample (biased, see docs)
@@ -128,17 +128,17 @@ class FrozenScene:
         self.backend = backend
 
     def visible_from(self, viewmat: torch.Tensor, margin: float = 0.25) -> "FrozenScene":
-        """A view of this scene restricted to Gaussians in front of the camera whose centres project
-        within the image enlarged by ``margin`` on each side (same result for poses near ``viewmat``)."""
-        cam = viewmat[:3, :3] @ self.params["means"].T + viewmat[:3, 3:4]
-        z = cam[2]
-        u = self.camera.fx * cam[0] / z.clamp(min=1e-6) + self.camera.cx
-        v = self.camera.fy * cam[1] / z.clamp(min=1e-6) + self.camera.cy
-        mw, mh = margin * self.camera.width, margin * self.camera.height
-        keep = (z > 0.01) & (u > -mw) & (u < self.camera.width + mw) & (v > -mh) & (v < self.camera.height + mh)
+        """A view of this scene restricted to the Gaussians whose splat reaches into the image of pose
+        ``viewmat`` enlarged by ``margin`` x its size on each side (``splat.rasterize.visible_mask``: the
+        renderer's own footprint, so a large Gaussian near the camera whose centre lies outside the view is
+        kept). At ``viewmat`` it renders exactly what the whole scene renders; the margin keeps that true
+        for the small moves of a refinement. BPR and the render stage both render through it."""
+        cam, p = self.camera, self.params
+        keep = visible_mask(p["means"], p["quats"], p["scales"], p["opacities"], viewmat.to(self.device), cam.K(1.0, self.device),
+                            cam.width, cam.height, margin)
         sub = object.__new__(FrozenScene)
         sub.sh_degree, sub.camera, sub.backend, sub.device = self.sh_degree, self.camera, self.backend, self.device
-        sub.params = {k: val[keep] for k, val in self.params.items()}
+        sub.params = {k: val[keep] for k, val in p.items()}
         return sub
 
     def render(self, viewmat: torch.Tensor, scale: float = 1.0, size: tuple[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -154,11 +154,6 @@ class FrozenScene:
         return colors[0].clamp(0, 1), alphas[0, ..., 0]
 
 
-def _viewmat(rot: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    top = torch.cat([rot, t[:, None]], dim=1)
-    return torch.cat([top, torch.tensor([[0.0, 0, 0, 1]], dtype=rot.dtype, device=rot.device)], dim=0)
-
-
 class FrameObjective:
     """The BPR loss of one blurry frame as a function of (omega, dT)."""
 
@@ -166,7 +161,7 @@ class FrameObjective:
         self.device = scene.device
         rot0, t0, blurry = rot0.to(self.device), t0.to(self.device), blurry.to(self.device)
         self.s, self.rot0, self.t0 = s, rot0, t0
-        self.scene = scene.visible_from(_viewmat(rot0, t0))  # the pose moves little: render only what it sees
+        self.scene = scene.visible_from(viewmat(rot0, t0))  # the pose moves little: render only what it sees
         # Each term compares the blurry frame area-downsampled by an integer factor n (cropped to a multiple
         # of n) with a render of the camera with K / n on exactly that grid, or a full render downsampled.
         self.blurry_app = area_downsample(blurry, s.downsample)
@@ -191,7 +186,7 @@ class FrameObjective:
 
     def __call__(self, omega: torch.Tensor, dt: torch.Tensor) -> dict:
         rot, t = self.pose(omega, dt)
-        vm = _viewmat(rot, t)
+        vm = viewmat(rot, t)
         out = {}
         renders: dict[float, tuple[torch.Tensor, torch.Tensor]] = {}
 
@@ -395,5 +390,5 @@ def scene_scale_from_poses(sharp_poses: pd.DataFrame) -> float:
     """1.1 x the largest distance of a registered sharp camera from their mean (the 3DGS scene scale)."""
     ok = sharp_poses[sharp_poses.registered]
     rots = quat_to_rotmat(ok[["qw", "qx", "qy", "qz"]].to_numpy())
-    centres = np.stack([-r.T @ t for r, t in zip(rots, ok[["tx", "ty", "tz"]].to_numpy())])
+    centres = np.stack([camera_center(r, t) for r, t in zip(rots, ok[["tx", "ty", "tz"]].to_numpy())])
     return float(np.linalg.norm(centres - centres.mean(0), axis=1).max() * 1.1)

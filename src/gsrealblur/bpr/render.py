@@ -13,9 +13,10 @@ import pandas as pd
 import torch
 
 from ..geometry import quat_to_rotmat
-from ..io import RENDERS_SCHEMA, atomic_dir, read_image, write_image, write_table  # noqa: F401 (schema re-exported)
+from ..geometry.lie import viewmat
+from ..io import RENDERS_SCHEMA, atomic_dir, read_image, write_image, write_table
 from ..tensors import describe_device, pick_backend, pick_device, set_torch_threads
-from .refine import Camera, FrozenScene, _viewmat
+from .refine import Camera, FrozenScene
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +52,9 @@ def render_scene(scene: str, refined: pd.DataFrame, poses_initial: pd.DataFrame,
                 frozen = FrozenScene(ply, Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)), backend, torch_device)
             rot = torch.from_numpy(quat_to_rotmat([fr.qw, fr.qx, fr.qy, fr.qz])).float()
             t = torch.tensor([fr.tx, fr.ty, fr.tz], dtype=torch.float32)
-            with torch.no_grad():
-                render, alpha = frozen.render(_viewmat(rot, t))
+            with torch.no_grad():  # the Gaussians BPR rendered (FrozenScene.visible_from): the same image as all of them
+                vm = viewmat(rot, t)
+                render, alpha = frozen.visible_from(vm, margin=0.0).render(vm)
             render, alpha = render.cpu().numpy(), alpha.cpu().numpy()
             blurry = read_image(paths[fr["index"]])
             name = fr["name"]

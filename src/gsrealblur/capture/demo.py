@@ -31,7 +31,8 @@ import torch.nn.functional as F
 from skimage import data as skdata
 from skimage.transform import resize
 
-from ..geometry import look_at, quat_to_rotmat, rotmat_to_quat, so3_exp
+from ..geometry import camera_center, look_at, quat_to_rotmat, rotmat_to_quat, so3_exp
+from ..geometry.lie import camera_center_torch
 from ..io import GROUND_TRUTH_SCHEMA, atomic_path, linear_to_srgb, srgb_to_linear, write_table
 
 log = logging.getLogger(__name__)
@@ -192,7 +193,7 @@ class RenderResult:
 def camera_rays(rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int, offset: tuple[float, float] = (0.5, 0.5)) -> tuple[torch.Tensor, torch.Tensor]:
     """World-space ray origin (3,) and directions (H*W, 3) through pixel positions (j + ox, i + oy)."""
     rot_t = torch.as_tensor(rot, dtype=torch.float64)
-    eye = -rot_t.T @ torch.as_tensor(t, dtype=torch.float64)
+    eye = camera_center_torch(rot_t, torch.as_tensor(t, dtype=torch.float64))
     jj, ii = torch.meshgrid(torch.arange(width, dtype=torch.float64), torch.arange(height, dtype=torch.float64), indexing="xy")
     x = (jj + offset[0] - K[0, 2]) / K[0, 0]
     y = (ii + offset[1] - K[1, 2]) / K[1, 1]
@@ -308,7 +309,7 @@ def exposure_trajectory(n_samples: int, rng: np.random.Generator) -> tuple[np.nd
 def apply_offset(mid: tuple[np.ndarray, np.ndarray], offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pose with the camera rotated by exp(offset[:3]) (in the camera frame) and its centre moved by offset[3:]."""
     rot0, t0 = mid
-    centre = -rot0.T @ t0 + rot0.T @ offset[3:]
+    centre = camera_center(rot0, t0) + rot0.T @ offset[3:]
     rot = so3_exp(offset[:3]) @ rot0
     return rot, -rot @ centre
 

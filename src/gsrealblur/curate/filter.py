@@ -19,49 +19,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
-import pyarrow as pa
 
-from ..io import read_image, write_table
+from ..io import PAIRS_SCHEMA, PATCHES_SCHEMA, read_image, write_table
 
 log = logging.getLogger(__name__)
 
 HARD_REASONS = ("not_registered", "scene_gate_failed", "pose_flagged")  # no usable render: review cannot override
 REVIEW_COLUMNS = ("name", "decision", "note", "time")
 DECISIONS = ("accept", "reject")
-
-PAIRS_SCHEMA = pa.schema(
-    [
-        pa.field("scene", pa.string()),
-        pa.field("index", pa.int32()),
-        pa.field("name", pa.string()),
-        pa.field("kept", pa.bool_()),
-        pa.field("reasons", pa.string()),  # automatic reasons, space-separated ('' = none)
-        pa.field("review", pa.string()),  # accept | reject | '' (not reviewed)
-        pa.field("review_note", pa.string()),
-    ]
-)
-
-PATCHES_SCHEMA = pa.schema(
-    [
-        pa.field("scene", pa.string()),
-        pa.field("index", pa.int32()),
-        pa.field("name", pa.string()),
-        pa.field("patch", pa.int32()),
-        pa.field("x", pa.int32()),
-        pa.field("y", pa.int32()),
-        pa.field("width", pa.int32()),
-        pa.field("height", pa.int32()),
-        pa.field("hole_share", pa.float64()),
-        pa.field("kept", pa.bool_()),
-        pa.field("reason", pa.string()),  # '' | holes
-    ]
-)
+# score.hole_alpha's default, its one setting: render pixels whose coverage alpha is below it are holes, in score's
+# hole_share of a pair and in filter's hole share of a patch (here, torch-free, so that review imports no torch).
+HOLE_ALPHA = 0.5
 
 
 @dataclass(frozen=True)
 class PatchSettings:
-    size: int = 256
-    stride: int = 256
+    size: int = 128
+    stride: int = 96
     max_hole_share: float = 0.0
 
 
@@ -71,12 +45,11 @@ class FilterSettings:
 
     scene_gate: bool = True
     musiq_min: float | None = 63.0  # the paper's image gate
-    piqe_max: float | None = 50.0  # the weights-free fallback's gate (PIQE: lower is better; > 50 is "poor")
-    max_hole_share: float | None = 0.02
-    max_camera_distance: float | None = 3.0
+    piqe_max: float | None = 60.0  # the weights-free fallback's gate (PIQE: lower is better; > 50 is "poor"; demo-calibrated)
+    max_hole_share: float | None = 0.03
+    max_camera_distance: float | None = 7.0
     max_centroid_offset_px: float | None = 2.0
     min_lowfreq_psnr: float | None = None
-    hole_alpha: float = 0.5
     patches: PatchSettings = field(default_factory=PatchSettings)
 
     @classmethod
@@ -155,7 +128,8 @@ def patch_boxes(width: int, height: int, size: int, stride: int) -> list[tuple[i
 
 
 def filter_scene(scene: str, refined: pd.DataFrame, scores: pd.DataFrame, renders: pd.DataFrame, gate: dict, reviews: pd.DataFrame,
-                 settings: FilterSettings, pairs_path, patches_path) -> tuple[pd.DataFrame, pd.DataFrame]:
+                 settings: FilterSettings, pairs_path, patches_path, hole_alpha: float = HOLE_ALPHA) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``hole_alpha``: ``score.hole_alpha``, the threshold of score's ``hole_share``, applied to the patches."""
     gate_passed = bool(gate.get("passed", False))
     by_index = scores.set_index("index") if len(scores) else None
     decisions = {r.name: r for r in reviews.itertuples(index=False)}
@@ -183,7 +157,7 @@ def filter_scene(scene: str, refined: pd.DataFrame, scores: pd.DataFrame, render
     p = settings.patches
     for pair in pairs[pairs.kept].itertuples(index=False):
         alpha = read_image(alpha_paths[pair.index])[..., 0]
-        holes = alpha < settings.hole_alpha
+        holes = alpha < hole_alpha
         for k, (x, y, w, h) in enumerate(patch_boxes(alpha.shape[1], alpha.shape[0], p.size, p.stride)):
             share = float(holes[y : y + h, x : x + w].mean())
             ok = share <= p.max_hole_share

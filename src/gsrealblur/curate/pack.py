@@ -35,91 +35,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 
-from ..io import POSE_COLUMNS, atomic_dir, read_image, write_image, write_table
+from ..io import MANIFEST_SCHEMA, POSE_COLUMNS, atomic_dir, read_image, write_image, write_table
 from ..photometric import from_list
 from .filter import count_reasons
 
 log = logging.getLogger(__name__)
 
-_POSE = [pa.field(c, pa.float64()) for c in POSE_COLUMNS]
-_POSE_INIT = [pa.field(c + "_init", pa.float64()) for c in POSE_COLUMNS]
-
-MANIFEST_SCHEMA = pa.schema(
-    [
-        pa.field("scene", pa.string()),
-        pa.field("frame", pa.string()),  # frame file name within the scene
-        pa.field("index", pa.int32()),
-        pa.field("kind", pa.string()),  # pair | patch
-        pa.field("split", pa.string()),  # train | val | test
-        pa.field("kept", pa.bool_()),
-        pa.field("reasons", pa.string()),  # why rejected (space-separated; '' when kept on its merits)
-        pa.field("review", pa.string()),  # accept | reject | ''
-        pa.field("blurry_path", pa.string()),  # relative to the dataset folder; null when not written (rejected)
-        pa.field("sharp_path", pa.string()),
-        pa.field("image_width", pa.int32()),
-        pa.field("image_height", pa.int32()),
-        pa.field("patch", pa.int32()),  # patch number within the frame; null for pairs
-        pa.field("patch_x", pa.int32()),  # patch box in image pixels (pairs: the whole image)
-        pa.field("patch_y", pa.int32()),
-        pa.field("patch_width", pa.int32()),
-        pa.field("patch_height", pa.int32()),
-        *_POSE_INIT,  # estimate_pose's world-to-camera pose (wxyz, t)
-        *_POSE,  # BPR-refined world-to-camera pose
-        pa.field("delta_rotation_deg", pa.float64()),
-        pa.field("delta_translation", pa.float64()),  # scene units
-        pa.field("bpr_status", pa.string()),
-        pa.field("bpr_flags", pa.string()),
-        pa.field("bpr_kernel_magnitude_px", pa.float64()),
-        pa.field("bpr_kernel_orientation_deg", pa.float64()),
-        pa.field("quality", pa.float64()),
-        pa.field("quality_scorer", pa.string()),
-        pa.field("hole_share", pa.float64()),  # of the pair; patches: of the patch
-        pa.field("camera_distance", pa.float64()),
-        pa.field("centroid_offset_px", pa.float64()),
-        pa.field("lowfreq_psnr", pa.float64()),
-        pa.field("blur_magnitude_px", pa.float64()),
-        pa.field("blur_minor_px", pa.float64()),
-        pa.field("blur_orientation_deg", pa.float64()),
-        # colour model render -> blurry frame fitted by score (gsrealblur.photometric): blurry ~ A sharp + b, 12 numbers [A | b] row-major
-        pa.field("colour_model", pa.string()),
-        pa.field("colour_coefficients", pa.list_(pa.float64())),
-        pa.field("sharp_colour_matched", pa.bool_()),  # pack.match_colour: the packed sharp image had the colour model applied
-        pa.field("scene_holdout_psnr", pa.float64()),
-        pa.field("scene_gate_passed", pa.bool_()),
-        # lineage: where the blurry frame came from (frames.parquet of the scene, packed in scenes/<scene>/)
-        pa.field("source_path", pa.string()),  # the blurry capture: video file or image folder, as the sheet names it
-        pa.field("source_name", pa.string()),  # original file name (image folder) or the video's file name; null if unknown
-        pa.field("source_index", pa.int32()),  # position in the video (decoded order) or in the sorted image folder
-        pa.field("source_time", pa.float64()),  # video timestamp in seconds; null for image folders
-        pa.field("frame_width", pa.int32()),  # the extracted frame (after extract.downscale, before undistortion)
-        pa.field("frame_height", pa.int32()),
-        pa.field("sharp_source_path", pa.string()),  # the sharp capture the scene's 3DGS model was built from
-        pa.field("scene_notes", pa.string()),  # the scene sheet's notes
-        # the pair's camera: undistorted PINHOLE intrinsics of the blurry frame and the render (cameras.parquet)
-        pa.field("camera_model", pa.string()),
-        pa.field("camera_width", pa.int32()),
-        pa.field("camera_height", pa.int32()),
-        pa.field("fx", pa.float64()),
-        pa.field("fy", pa.float64()),
-        pa.field("cx", pa.float64()),  # of the full image; a patch's principal point is (cx - patch_x, cy - patch_y)
-        pa.field("cy", pa.float64()),
-        pa.field("source_camera_model", pa.string()),  # the camera SfM estimated for the extracted frames (with distortion)
-        pa.field("source_camera_params", pa.list_(pa.float64())),  # in COLMAP's parameter order for that model
-        # the scene's SfM (sfm/summary.json) and 3DGS (3dgs/gate.json) summaries
-        pa.field("scene_sfm_mapper", pa.string()),
-        pa.field("scene_sfm_frames", pa.int32()),  # sharp frames given to SfM
-        pa.field("scene_sfm_registered", pa.int32()),
-        pa.field("scene_sfm_points3d", pa.int64()),
-        pa.field("scene_sfm_reprojection_error_px", pa.float64()),
-        pa.field("scene_sfm_track_length", pa.float64()),
-        pa.field("scene_holdout_ssim", pa.float64()),
-        pa.field("scene_gate_psnr", pa.float64()),
-        pa.field("scene_3dgs_steps", pa.int32()),
-        pa.field("scene_3dgs_gaussians", pa.int64()),
-    ]
-)
 
 SPLITS = ("train", "val", "test")
 
@@ -135,7 +57,7 @@ class PackSettings:
     seed: int = 0  # the seeded choice of test/val scenes by share
     match_colour: bool = False  # apply each pair's colour model (score's colour_coefficients) to the packed sharp image and its patches
     write_patches: bool = True
-    contact_sheet_pairs: int = 8
+    contact_sheet_pairs: int = 6
 
     @classmethod
     def from_config(cls, cfg: dict) -> "PackSettings":

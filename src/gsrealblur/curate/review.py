@@ -248,10 +248,7 @@ def make_server(scene: str, renders: pd.DataFrame, scores: pd.DataFrame | None, 
 
 
 def serve(scene: str, results: str | Path = "results", reviews_dir: str | Path = "config/reviews", port: int = 8765) -> None:
-    from ..bpr.render import RENDERS_SCHEMA
-    from ..io import read_table
-    from .filter import PAIRS_SCHEMA
-    from .score import SCORES_SCHEMA
+    from ..io import PAIRS_SCHEMA, RENDERS_SCHEMA, SCORES_SCHEMA, read_table
 
     scene_dir = Path(results) / "scenes" / scene
     renders_path = scene_dir / "renders.parquet"

@@ -26,14 +26,13 @@ import pandas as pd
 import torch
 
 from ..bpr.kernel import estimate_kernel, kernel_stats
-from ..bpr.refine import area_downsample
-from ..deblur.metrics import psnr
 from ..geometry import camera_center, quat_to_rotmat
 from ..geometry.align import mean_spacing
-from ..photometric import apply_colour, as_list, check_model, fit_lowpassed
-from ..io import SCORES_SCHEMA, read_image, write_table  # noqa: F401 (schema re-exported)
+from ..io import SCORES_SCHEMA, read_image, write_table
+from ..metrics import make_scorer, psnr
+from ..photometric import apply_colour, as_list, check_model, fit_lowpassed, lowpass
 from ..tensors import describe_device, pick_device, set_torch_threads
-from .quality import make_scorer
+from .filter import HOLE_ALPHA
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +44,7 @@ class ScoreSettings:
 
     scorer: str = "auto"  # auto | musiq | piqe | another pyiqa metric name
     weights: str | None = None  # local checkpoint for a learned scorer (never downloaded)
-    hole_alpha: float = 0.5
+    hole_alpha: float = HOLE_ALPHA  # also the patches' hole threshold in filter
     kernel_size: int = 31
     kernel_lambda: float = 1e3
     colour_model: str = "gain_offset"  # none | gain_offset | affine (gsrealblur.photometric)
@@ -74,7 +73,7 @@ def camera_centres(poses: pd.DataFrame) -> np.ndarray:
 
 def lowfreq_psnr(render: np.ndarray, blurry: np.ndarray, factor: int = 4) -> float:
     to = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
-    return psnr(area_downsample(to(blurry), factor).numpy(), area_downsample(to(render), factor).numpy())
+    return psnr(lowpass(to(blurry), factor).numpy(), lowpass(to(render), factor).numpy())
 
 
 def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_poses: pd.DataFrame, settings: ScoreSettings, out_path,

@@ -10,40 +10,27 @@ orientation = angle of the major axis in [0, 180) degrees (x right, y down).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import torch
 
 from ..bpr.kernel import estimate_kernel, kernel_stats
-from ..io import read_image, write_table
+from ..io import BLUR_STATS_SCHEMA, read_image, write_table
 from ..tensors import describe_device, pick_device, set_torch_threads
 from .data import PairRecord
 
 log = logging.getLogger(__name__)
-
-BLUR_STATS_SCHEMA = pa.schema(
-    [
-        pa.field("dataset", pa.string()),
-        pa.field("image", pa.string()),
-        pa.field("magnitude_px", pa.float64()),
-        pa.field("minor_px", pa.float64()),
-        pa.field("orientation_deg", pa.float64()),
-        pa.field("centroid_offset_px", pa.float64()),
-        pa.field("device", pa.string()),  # where the kernel estimate ran
-    ]
-)
 
 
 @dataclass(frozen=True)
 class BlurStatsSettings:
     """Config key ``blur_stats``."""
 
-    datasets: list | None = None  # extra {name, blurry, sharp} folders besides our dataset
+    datasets: list = field(default_factory=list)  # extra {name, blurry, sharp} folders besides our dataset
     kernel_size: int = 41  # at the analysed resolution (odd)
     kernel_lambda: float = 1e3
     downscale: int = 1  # area-downscale both images by this factor first (4K data)

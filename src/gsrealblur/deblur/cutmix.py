@@ -17,33 +17,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import torch
 
-from ..io import atomic_dir, read_image, write_image, write_table
+from ..io import BANK_SCHEMA, atomic_dir, read_image, write_image, write_table
 from .data import PairRecord, to_tensor
 
 log = logging.getLogger(__name__)
 
 # COCO ids of the classes CutMix-Dynamic banks (GS-RealBlur).
 DYNAMIC_CLASSES = {0: "person", 1: "bicycle", 2: "car", 3: "motorcycle", 5: "bus", 7: "truck", 15: "cat", 16: "dog", 32: "sports ball"}
-
-BANK_SCHEMA = pa.schema(
-    [
-        pa.field("patch", pa.int32()),
-        pa.field("class_id", pa.int32()),
-        pa.field("class_name", pa.string()),
-        pa.field("score", pa.float64()),
-        pa.field("detector", pa.string()),  # yolov8:<weights file> | opencv-hog-people
-        pa.field("source", pa.string()),  # the pair the patch comes from
-        pa.field("x", pa.int32()),
-        pa.field("y", pa.int32()),
-        pa.field("width", pa.int32()),
-        pa.field("height", pa.int32()),
-        pa.field("blurry_path", pa.string()),  # relative to the bank folder
-        pa.field("sharp_path", pa.string()),
-    ]
-)
 
 
 @dataclass(frozen=True)

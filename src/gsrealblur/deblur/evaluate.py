@@ -21,50 +21,15 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import torch
 
-from ..curate.quality import import_pyiqa, make_scorer
-from ..io import read_image, write_image, write_table
+from ..io import EVAL_METRICS_SCHEMA, EVAL_SUMMARY_SCHEMA, read_image, write_image, write_table
+from ..metrics import full_reference, import_pyiqa, make_scorer
 from ..tensors import describe_device, pick_device, set_torch_threads
 from .data import PairRecord, folder_pairs, manifest_pairs
-from .metrics import full_reference
 from .train import deblur_image, load_model
 
 log = logging.getLogger(__name__)
-
-METRICS_SCHEMA = pa.schema(
-    [
-        pa.field("benchmark", pa.string()),
-        pa.field("image", pa.string()),
-        pa.field("method", pa.string()),  # input | nafnet
-        pa.field("protocol", pa.string()),  # realblur | plain | noref
-        pa.field("psnr", pa.float64()),
-        pa.field("ssim", pa.float64()),
-        pa.field("lpips", pa.float64()),
-        pa.field("noref", pa.float64()),
-        pa.field("noref_scorer", pa.string()),
-        pa.field("seconds", pa.float64()),  # deblurring time of the image (nafnet rows)
-        pa.field("megapixels", pa.float64()),
-    ]
-)
-
-SUMMARY_SCHEMA = pa.schema(
-    [
-        pa.field("benchmark", pa.string()),
-        pa.field("method", pa.string()),
-        pa.field("protocol", pa.string()),
-        pa.field("images", pa.int64()),
-        pa.field("psnr", pa.float64()),
-        pa.field("ssim", pa.float64()),
-        pa.field("lpips", pa.float64()),
-        pa.field("noref", pa.float64()),
-        pa.field("noref_scorer", pa.string()),
-        pa.field("seconds_per_megapixel", pa.float64()),
-        pa.field("device", pa.string()),  # where the model ran: cpu, cuda:0 (card name)
-        pa.field("note", pa.string()),  # "" when scored; "no images: <why>" for a dataset split without kept pairs
-    ]
-)
 
 
 @dataclass(frozen=True)
@@ -181,7 +146,7 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
                 rows.append(row)
             if (i + 1) % 10 == 0 or i + 1 == len(pairs):
                 log.info("benchmark %s: %d/%d images (%.0f s)", name, i + 1, len(pairs), time.perf_counter() - t_bench)
-    table = write_table(pd.DataFrame(rows, columns=METRICS_SCHEMA.names), out_table, METRICS_SCHEMA)
+    table = write_table(pd.DataFrame(rows, columns=EVAL_METRICS_SCHEMA.names), out_table, EVAL_METRICS_SCHEMA)
     summary = (table.groupby(["benchmark", "method", "protocol"], sort=False)
                .agg(images=("image", "count"), psnr=("psnr", "mean"), ssim=("ssim", "mean"), lpips=("lpips", "mean"), noref=("noref", "mean"),
                     noref_scorer=("noref_scorer", "first"), seconds_per_megapixel=("seconds", "sum"), megapixels=("megapixels", "sum"))
@@ -194,7 +159,7 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
         order = {b["name"]: k for k, b in enumerate(settings.benchmarks)}  # the config's order of benchmarks
         summary = summary.sort_values("benchmark", key=lambda c: c.map(order), kind="stable").reset_index(drop=True)
     summary["device"] = where
-    summary = write_table(summary.reindex(columns=SUMMARY_SCHEMA.names), out_summary, SUMMARY_SCHEMA)
+    summary = write_table(summary.reindex(columns=EVAL_SUMMARY_SCHEMA.names), out_summary, EVAL_SUMMARY_SCHEMA)
     Path(out_markdown).write_text(markdown_table(summary))
     for r in summary.itertuples():
         if r.images:

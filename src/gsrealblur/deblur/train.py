@@ -25,29 +25,17 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import torch
 import torch.distributed as dist
 
-from ..io import atomic_path, read_image, write_table
+from ..io import DEBLUR_TRAIN_LOG_SCHEMA, atomic_path, read_image, write_table
+from ..metrics import full_reference
 from ..tensors import describe_device, pick_device, set_torch_threads
 from .cutmix import PatchBank, paste, plain_cutmix_box
 from .data import PairCache, PairRecord, augment, to_tensor
-from .metrics import full_reference
 from .nafnet import NAFNet, NAFNetConfig, count_parameters
 
 log = logging.getLogger(__name__)
-
-TRAIN_LOG_SCHEMA = pa.schema(
-    [
-        pa.field("iteration", pa.int64()),
-        pa.field("elapsed_s", pa.float64()),
-        pa.field("loss", pa.float64()),
-        pa.field("lr", pa.float64()),
-        pa.field("val_psnr", pa.float64()),
-        pa.field("val_ssim", pa.float64()),
-    ]
-)
 
 
 @dataclass(frozen=True)
@@ -61,19 +49,19 @@ class CutMixSettings:
 class TrainDeblurSettings:
     """Config key ``train_deblur``."""
 
-    model: NAFNetConfig = field(default_factory=NAFNetConfig)
-    iterations: int = 200_000
-    batch_size: int = 8
-    crop_size: int = 256
+    model: NAFNetConfig = field(default_factory=lambda: NAFNetConfig(width=8, enc_blocks=[1, 1], middle_blocks=1, dec_blocks=[1, 1]))  # the demo's tiny NAFNet
+    iterations: int = 1000
+    batch_size: int = 4
+    crop_size: int = 96
     lr: float = 1e-3
     lr_min: float = 1e-6
     betas: tuple[float, float] = (0.9, 0.999)
     weight_decay: float = 0.0  # unconfirmed for the paper
     loss: str = "psnr"  # psnr | l1
     cutmix: CutMixSettings = field(default_factory=CutMixSettings)
-    val_every: int = 5000
-    val_images: int = 8  # val-split images used for validation during training (the first, by scene and frame)
-    checkpoint_every: int = 1000
+    val_every: int = 500
+    val_images: int = 4  # val-split images used for validation during training (the first, by scene and frame)
+    checkpoint_every: int = 250
     log_every: int = 100
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
@@ -191,7 +179,7 @@ class DeblurTrainer:
         state = {"digest": self.s.digest(), "iteration": self.iteration, "elapsed": self.elapsed, "pasted": self.pasted,
                  "model": self.model.state_dict(), "optimizer": self.opt.state_dict(), "torch_rng": torch.get_rng_state(),
                  "numpy_rng": json.dumps(self.rng.bit_generator.state),
-                 "log": {k: torch.tensor([float("nan") if r[k] is None else r[k] for r in self.log_rows], dtype=torch.float64) for k in TRAIN_LOG_SCHEMA.names}}
+                 "log": {k: torch.tensor([float("nan") if r[k] is None else r[k] for r in self.log_rows], dtype=torch.float64) for k in DEBLUR_TRAIN_LOG_SCHEMA.names}}
         with atomic_path(path) as tmp:
             torch.save(state, tmp)
 
@@ -213,7 +201,7 @@ class DeblurTrainer:
         self.iteration, self.elapsed, self.pasted = int(state["iteration"]), float(state["elapsed"]), int(state["pasted"])
         cols = state["log"]
         self.log_rows = [{k: (None if math.isnan(float(cols[k][i])) and k.startswith("val") else (int(cols[k][i]) if k == "iteration" else float(cols[k][i])))
-                          for k in TRAIN_LOG_SCHEMA.names} for i in range(len(cols["iteration"]))]
+                          for k in DEBLUR_TRAIN_LOG_SCHEMA.names} for i in range(len(cols["iteration"]))]
         log.info("resumed deblur training from iteration %d", self.iteration)
         return True
 
@@ -361,7 +349,7 @@ def run_training(train_pairs: list[PairRecord], val_pairs: list[PairRecord], ban
             "parameters": count_parameters(trainer.model), "pasted_patches": trainer.pasted, "settings": json.loads(json.dumps(asdict(settings), default=list)),
             "device": where, "processes": world, "devices": devices}
     if rank == 0:
-        table = write_table(pd.DataFrame(trainer.log_rows, columns=TRAIN_LOG_SCHEMA.names), log_path, TRAIN_LOG_SCHEMA)
+        table = write_table(pd.DataFrame(trainer.log_rows, columns=DEBLUR_TRAIN_LOG_SCHEMA.names), log_path, DEBLUR_TRAIN_LOG_SCHEMA)
         _plot(table, Path(plot_path))
         with atomic_path(model_path) as tmp:
             torch.save({"model": trainer.model.state_dict(), "config": json.dumps(asdict(settings.model)), "info": json.dumps(info)}, tmp)

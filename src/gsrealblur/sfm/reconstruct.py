@@ -21,8 +21,8 @@ import pycolmap
 
 from ..capture.frames import check_frames_readable
 from ..config import settings_from_config
-from ..io import atomic_dir, write_table
-from .model import CAMERAS_SCHEMA, NAN_POSE, SHARP_POSES_SCHEMA, cam_from_world, image_reprojection_errors, pose_of
+from ..io import CAMERAS_SCHEMA, NAN_POSE, SHARP_POSES_SCHEMA, atomic_dir, write_table
+from .model import cam_from_world, image_reprojection_errors, pose_of
 
 log = logging.getLogger(__name__)
 

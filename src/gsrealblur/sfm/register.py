@@ -22,10 +22,10 @@ import torch
 
 from ..capture.frames import unreadable_frames
 from ..config import settings_from_config
-from ..io import atomic_dir, write_table
+from ..io import NAN_POSE, POSES_INITIAL_SCHEMA, atomic_dir, write_table
+from ..shards import DEFAULT_MIN_REGISTERED_SHARE, RegistrationError, check_registered_share
 from ..tensors import set_torch_threads
-from .checks import DEFAULT_MIN_REGISTERED_SHARE, RegistrationError, check_registered_share  # noqa: F401 (RegistrationError re-exported)
-from .model import NAN_POSE, POSES_INITIAL_SCHEMA, pose_of
+from .model import pose_of
 from .reconstruct import SfMSettings, extract_sift
 
 log = logging.getLogger(__name__)

@@ -194,6 +194,39 @@ def _tile_lists(means2d, radii, depths, tile_size, tiles_x, tiles_y):
     return gid[perm], torch.bincount(tile, minlength=n_tiles), tiles_per_gauss
 
 
+def _extent(opac: torch.Tensor, a: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Half-widths (x, y) in pixels of the box where a splat's alpha drops below 1/255: sqrt(2 ln(255 o))
+    standard deviations per axis of the 2D covariance with diagonal (a, c)."""
+    sigmas = torch.sqrt(2.0 * torch.log(torch.clamp(opac * 255.0, min=1.0)))
+    return torch.ceil(sigmas * torch.sqrt(torch.clamp(a, min=0))), torch.ceil(sigmas * torch.sqrt(torch.clamp(c, min=0)))
+
+
+def _box_overlaps(means2d, rx, ry, x0: float, y0: float, x1: float, y1: float) -> torch.Tensor:
+    return (means2d[..., 0] + rx > x0) & (means2d[..., 0] - rx < x1) & (means2d[..., 1] + ry > y0) & (means2d[..., 1] - ry < y1)
+
+
+def visible_mask(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor, viewmat: torch.Tensor,
+                 K: torch.Tensor, width: int, height: int, margin: float = 0.0, near_plane: float = 0.01, far_plane: float = 1e10,
+                 eps2d: float = 0.3, rasterize_mode: str = "classic") -> torch.Tensor:
+    """(N,) bool: the Gaussians whose splat (the projected footprint this module's renderer draws: EWA
+    projection, alpha above 1/255) overlaps the image of one camera enlarged by ``margin`` x its width and
+    height on each side. With ``margin = 0`` rendering only these gives the same image as rendering all
+    (the others touch no pixel); a margin keeps that true for poses near ``viewmat``. A Gaussian whose
+    centre lies outside the view but whose splat reaches into it (a large one near the camera) is kept.
+    ``viewmat`` (4, 4) world-to-camera, ``K`` (3, 3)."""
+    with torch.no_grad():
+        covars = quat_scale_to_covar(quats, scales)
+        means2d, cov2d, det_raw, _, valid = project_gaussians(means, covars, viewmat[None], K[None], width, height, eps2d, near_plane, far_plane)
+        a, b, c = cov2d[0, :, 0, 0], cov2d[0, :, 0, 1], cov2d[0, :, 1, 1]
+        det = a * c - b * b
+        opac = opacities
+        if rasterize_mode == "antialiased":
+            opac = opac * torch.sqrt(torch.clamp(det_raw[0] / torch.where(det > 0, det, torch.ones_like(det)), min=0.0))
+        rx, ry = _extent(opac, a, c)
+        mw, mh = margin * width, margin * height
+        return valid[0] & (det > 0) & _box_overlaps(means2d[0], rx, ry, -mw, -mh, width + mw, height + mh)
+
+
 def _rasterize_torch(means, quats, scales, opacities, colors, viewmats, Ks, width, height, near_plane, far_plane,
                      eps2d, sh_degree, backgrounds, render_mode, rasterize_mode, tile_size, chunk_elements, composite):
     C, N = viewmats.shape[0], means.shape[0]
@@ -209,11 +242,8 @@ def _rasterize_torch(means, quats, scales, opacities, colors, viewmats, Ks, widt
     if rasterize_mode == "antialiased":
         opac = opac * torch.sqrt(torch.clamp(det_raw / det_safe, min=0.0))
     with torch.no_grad():
-        # Extent where alpha drops below 1/255: sqrt(2 ln(255 o)) standard deviations per axis.
-        sigmas = torch.sqrt(2.0 * torch.log(torch.clamp(opac * 255.0, min=1.0)))
-        rx = torch.ceil(sigmas * torch.sqrt(torch.clamp(a, min=0)))
-        ry = torch.ceil(sigmas * torch.sqrt(torch.clamp(c, min=0)))
-        inside = valid & (means2d[..., 0] + rx > 0) & (means2d[..., 0] - rx < width) & (means2d[..., 1] + ry > 0) & (means2d[..., 1] - ry < height)
+        rx, ry = _extent(opac, a, c)
+        inside = valid & _box_overlaps(means2d, rx, ry, 0.0, 0.0, width, height)
         radii = torch.stack([rx, ry], dim=-1).where(inside[..., None], torch.zeros_like(means2d)).to(torch.int32)
 
     # colours per camera

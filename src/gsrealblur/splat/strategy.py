@@ -28,11 +28,11 @@ class DensifySettings:
     grow_grad2d: float = 0.0002
     grow_scale3d: float = 0.01
     prune_scale3d: float = 0.1
-    refine_start: int = 500
-    refine_stop: int = 15000
+    refine_start: int = 100
+    refine_stop: int = 1000
     refine_every: int = 100
-    reset_every: int = 3000
-    max_gaussians: int = 1_000_000
+    reset_every: int = 0
+    max_gaussians: int = 200_000
 
 
 class DensifyStrategy:

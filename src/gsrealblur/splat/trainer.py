@@ -27,12 +27,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import pycolmap
 import torch
 
 from ..config import settings_from_config
-from ..io import atomic_path, read_image_uint8, uint8_to_float, write_image, write_table
+from ..geometry.lie import camera_center_torch
+from ..io import HOLDOUT_SCHEMA, SPLAT_TRAIN_LOG_SCHEMA, atomic_path, read_image_uint8, uint8_to_float, write_image, write_table
+from ..sfm.model import cam_from_world
 from ..tensors import describe_device, pick_backend, pick_device, set_torch_threads
 from .gaussians import PARAM_NAMES, activated, init_from_points
 from .losses import photometric_loss, psnr, ssim
@@ -41,26 +42,6 @@ from .rasterize import rasterize
 from .strategy import DensifySettings, DensifyStrategy
 
 log = logging.getLogger(__name__)
-
-HOLDOUT_SCHEMA = pa.schema(
-    [
-        pa.field("scene", pa.string()),
-        pa.field("index", pa.int32()),
-        pa.field("name", pa.string()),
-        pa.field("psnr", pa.float64()),
-        pa.field("ssim", pa.float64()),
-    ]
-)
-
-TRAIN_LOG_SCHEMA = pa.schema(
-    [
-        pa.field("step", pa.int32()),
-        pa.field("elapsed_s", pa.float64()),
-        pa.field("loss", pa.float64()),
-        pa.field("num_gaussians", pa.int32()),
-        pa.field("holdout_psnr", pa.float64()),  # null except at evaluation steps
-    ]
-)
 
 
 class TrainingError(RuntimeError):
@@ -71,9 +52,9 @@ class TrainingError(RuntimeError):
 class TrainSettings:
     """Config key ``train_3dgs``."""
 
-    max_steps: int = 30000
-    sh_degree: int = 3
-    sh_degree_interval: int = 1000
+    max_steps: int = 1500
+    sh_degree: int = 1
+    sh_degree_interval: int = 500
     init_opacity: float = 0.1
     init_scale: float = 1.0
     ssim_lambda: float = 0.2
@@ -85,10 +66,10 @@ class TrainSettings:
     sh0_lr: float = 2.5e-3
     shN_lr: float = 2.5e-3 / 20
     densify: DensifySettings = field(default_factory=DensifySettings)
-    gate_psnr: float = 36.0  # scenes whose mean held-out PSNR is below this are discarded
-    eval_every: int = 1000
-    checkpoint_every: int = 1000
-    log_every: int = 100
+    gate_psnr: float = 28.0  # scenes whose mean held-out PSNR is below this are discarded (paper: 36 dB after 30k steps)
+    eval_every: int = 500
+    checkpoint_every: int = 250
+    log_every: int = 50
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
     backend: str = "auto"  # auto | torch | gsplat
@@ -163,7 +144,7 @@ def load_scene(sfm_dir: str | Path, sharp_poses: pd.DataFrame, scene: str) -> Sc
     for image_id in sorted(rec.reg_image_ids()):
         img = rec.images[image_id]
         cam = rec.cameras[img.camera_id]
-        cfw = img.cam_from_world() if callable(img.cam_from_world) else img.cam_from_world
+        cfw = cam_from_world(img)
         viewmat = torch.eye(4)
         viewmat[:3] = torch.from_numpy(np.asarray(cfw.matrix())).float()
         K = torch.tensor([[cam.focal_length_x, 0, cam.principal_point_x], [0, cam.focal_length_y, cam.principal_point_y], [0, 0, 1]], dtype=torch.float32)
@@ -175,7 +156,7 @@ def load_scene(sfm_dir: str | Path, sharp_poses: pd.DataFrame, scene: str) -> Sc
         raise TrainingError(f"scene '{scene}': the SfM model has no 3D points to initialise from")
     pts = np.array([p.xyz for p in rec.points3D.values()])
     cols = np.array([p.color for p in rec.points3D.values()], dtype=np.float32) / 255.0
-    centres = torch.stack([-(v.viewmat[:3, :3].T @ v.viewmat[:3, 3]) for v in train])
+    centres = torch.stack([camera_center_torch(v.viewmat[:3, :3], v.viewmat[:3, 3]) for v in train])
     scale = float((centres - centres.mean(0)).norm(dim=1).max()) * 1.1
     h, w = train[0].image.shape[:2]
     return SceneData(train, holdout, pts, cols, w, h, max(scale, 1e-6))
@@ -216,7 +197,7 @@ class Trainer:
             "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
             "strategy": self.strategy.state_dict(), "generator": self.generator.get_state(),
             "torch_rng": torch.get_rng_state(), "device_rng": self._device_rng_state(), "order": torch.tensor(self.order, dtype=torch.long),
-            "log": {k: torch.tensor([r[k] if r[k] is not None else float("nan") for r in self.log_rows], dtype=torch.float64) for k in TRAIN_LOG_SCHEMA.names},
+            "log": {k: torch.tensor([r[k] if r[k] is not None else float("nan") for r in self.log_rows], dtype=torch.float64) for k in SPLAT_TRAIN_LOG_SCHEMA.names},
         }
 
     def _device_rng_state(self) -> torch.Tensor:
@@ -252,7 +233,7 @@ class Trainer:
         self.step, self.elapsed = int(state["step"]), float(state["elapsed"])
         cols = state["log"]
         self.log_rows = [
-            {k: (None if k == "holdout_psnr" and np.isnan(cols[k][i].item()) else (int(cols[k][i]) if k in ("step", "num_gaussians") else float(cols[k][i]))) for k in TRAIN_LOG_SCHEMA.names}
+            {k: (None if k == "holdout_psnr" and np.isnan(cols[k][i].item()) else (int(cols[k][i]) if k in ("step", "num_gaussians") else float(cols[k][i]))) for k in SPLAT_TRAIN_LOG_SCHEMA.names}
             for i in range(len(cols["step"]))
         ]
         log.info("resumed %s from step %d", self.scene, self.step)
@@ -366,7 +347,7 @@ def train_scene(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, out_
     out_dir.mkdir(parents=True, exist_ok=True)
     save_ply(out_dir / "scene.ply", trainer.params)
     write_table(holdout, out_dir / "holdout.parquet", HOLDOUT_SCHEMA)
-    log_table = write_table(pd.DataFrame(trainer.log_rows, columns=TRAIN_LOG_SCHEMA.names), out_dir / "train_log.parquet", TRAIN_LOG_SCHEMA)
+    log_table = write_table(pd.DataFrame(trainer.log_rows, columns=SPLAT_TRAIN_LOG_SCHEMA.names), out_dir / "train_log.parquet", SPLAT_TRAIN_LOG_SCHEMA)
     _plot_training(log_table, out_dir / "training.png", settings.gate_psnr, scene)
     with torch.no_grad():
         tiles = []
