@@ -34,7 +34,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 from output import write_results  # noqa: E402
 
-from gsrealblur.bpr.refine import BPRSettings, refine_scene, scene_scale_from_poses  # noqa: E402
+from gsrealblur.bpr.refine import refine_scene, scene_scale_from_poses  # noqa: E402
+from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
 from gsrealblur.geometry import quat_to_rotmat, rotation_error_deg  # noqa: E402
 from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, linear_to_srgb, read_image, read_table, srgb_to_linear, write_image  # noqa: E402
 from gsrealblur.splat.ply import load_ply  # noqa: E402

@@ -96,7 +96,10 @@ def bench_bpr(device: torch.device, backend: str, n: int, width: int, height: in
     """Seconds per BPR frame (``iterations`` Adam steps of the full objective, paper's kernel size)."""
     import tempfile
 
-    from gsrealblur.bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, refine_frame
+    from gsrealblur.bpr.objective import FrameObjective
+    from gsrealblur.bpr.optimise import refine_frame
+    from gsrealblur.bpr.scene import Camera, FrozenScene
+    from gsrealblur.bpr.settings import BPRSettings
     from gsrealblur.splat.ply import save_ply
 
     if device.type == "cuda":

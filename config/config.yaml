@@ -164,12 +164,18 @@ score:
   scorer: auto                  # auto (musiq when weights is set, else piqe) | musiq | piqe
   weights: null                 # local pyiqa MUSIQ KonIQ checkpoint (never downloaded), e.g. models/musiq_koniq.pth
   hole_alpha: 0.5               # render pixels with coverage below this are holes (score's hole_share and filter's patches)
-  kernel_size: 31               # blur-kernel window for the blur magnitude / orientation (px)
-  kernel_lambda: 1000.0
   colour_model: gain_offset     # render -> blurry colour model before lowfreq_psnr and the kernel (recorded per pair)
   colour_fit_downsample: 16     # full-resolution pixels per side averaged for the colour fit
   num_threads: 2
   device: auto                  # where the blur-kernel estimate runs
+
+# The blur measure of a pair: the kernel between its sharp image and its blurry one, its magnitude (2-sigma
+# extent of the major axis), minor axis and orientation. One measure for the manifest (rule score) and the blur
+# statistics of every dataset (rule blur_stats). BPR's centroid term has its own kernel (refine_bpr.kernel_*).
+blur_kernel:
+  kernel_size: 41               # window at the analysed resolution (odd): the demo's blur reaches 20 px
+  kernel_lambda: 1000.0         # for intensities in [0, 255]
+  downscale: 1                  # average both images over downscale x downscale blocks first (4K data)
 
 # Keep or reject every pair (rule filter); a null threshold turns that gate off.
 # Manual decisions: config/reviews/<scene>.tsv (written by `snakemake review --config scene=NAME`).
@@ -257,9 +263,6 @@ evaluate:
 # Blur statistics (rule blur_stats) of our dataset plus any paired folders: [{name, blurry, sharp}].
 blur_stats:
   datasets: []
-  kernel_size: 41
-  kernel_lambda: 1000.0
-  downscale: 1
   num_threads: 2
   device: auto
 

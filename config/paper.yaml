@@ -145,8 +145,6 @@ score:
   scorer: musiq
   weights: models/musiq_koniq_ckpt-e95806b9.pth   # pyiqa's KonIQ MUSIQ checkpoint, downloaded once by hand
   hole_alpha: 0.5
-  kernel_size: 101
-  kernel_lambda: 1000.0
   colour_model: gain_offset     # render -> blurry colour model before lowfreq_psnr and the kernel (recorded per pair)
   colour_fit_downsample: 16     # full-resolution pixels per side averaged for the colour fit
   num_threads: 16
@@ -228,10 +226,12 @@ evaluate:
   num_threads: 16
   device: auto
 
-blur_stats:
-  datasets: []
-  kernel_size: 101
+blur_kernel:
+  kernel_size: 101              # 4K blur of 60 px and more
   kernel_lambda: 1000.0
   downscale: 2
+
+blur_stats:
+  datasets: []
   num_threads: 16
   device: auto

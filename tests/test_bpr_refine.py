@@ -6,7 +6,11 @@ import pytest
 import torch
 
 from conftest import bundled_photo
-from gsrealblur.bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, refine_frame, refine_scene
+from gsrealblur.bpr.objective import FrameObjective
+from gsrealblur.bpr.optimise import refine_frame
+from gsrealblur.bpr.refine import refine_scene
+from gsrealblur.bpr.scene import Camera, FrozenScene
+from gsrealblur.bpr.settings import BPRSettings
 from gsrealblur.geometry.lie import viewmat
 from gsrealblur.geometry import rotation_error_deg, rotmat_to_quat, so3_exp
 from gsrealblur.io import linear_to_srgb, read_image, srgb_to_linear, write_image

@@ -5,7 +5,7 @@ import copy
 import pytest
 import yaml
 
-from conftest import ROOT, make_workdir, run_snakemake, shared_data, write_sheet
+from conftest import LUND, ROOT, make_workdir, repo_data, run_snakemake, write_sheet
 from gsrealblur.config import ConfigError, load_scene_sheet, validate_config
 
 CONFIG_SCHEMA = ROOT / "workflow" / "schemas" / "config.schema.yaml"
@@ -56,8 +56,8 @@ def sheet(tmp_path, rows):
 
 
 def test_scene_sheet_ok_with_folders_and_demo_paths(tmp_path):
-    kermit = str(shared_data("kermit"))
-    table = load_scene_sheet(sheet(tmp_path, [("k", kermit, kermit, "toy"), ("demo", "results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4", "")]), SCENES_SCHEMA)
+    lund = str(repo_data(LUND))
+    table = load_scene_sheet(sheet(tmp_path, [("k", lund, lund, "street"), ("demo", "results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4", "")]), SCENES_SCHEMA)
     assert table.scene.tolist() == ["k", "demo"]
 
 

@@ -107,7 +107,7 @@ def test_auto_backend_picks_gsplat_on_cuda_and_torch_without_it():
 # ---------------------------------------------------------------------------------------------- 3DGS
 def synthetic_scene_data(n_views: int = 6):
     """Views of the plane scene rendered on the CPU (uint8 frames) and SfM-like points to start from."""
-    from gsrealblur.bpr.refine import Camera
+    from gsrealblur.bpr.scene import Camera
     from gsrealblur.geometry.lie import viewmat
     from gsrealblur.geometry import so3_exp
     from gsrealblur.splat.gaussians import activated
@@ -178,7 +178,10 @@ def blurred_frame(scene, rot_mid: np.ndarray, t_mid: np.ndarray, extent: float, 
 
 
 def test_bpr_refines_a_pose_on_cuda_like_on_the_cpu(plane_ply):
-    from gsrealblur.bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, refine_frame
+    from gsrealblur.bpr.objective import FrameObjective
+    from gsrealblur.bpr.optimise import refine_frame
+    from gsrealblur.bpr.scene import Camera, FrozenScene
+    from gsrealblur.bpr.settings import BPRSettings
     from gsrealblur.geometry import so3_exp
     from gsrealblur.tensors import pick_backend
 

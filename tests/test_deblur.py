@@ -6,12 +6,14 @@ import pytest
 import skimage.data
 import torch
 
+from gsrealblur.bpr.kernel import BlurMeasureSettings
 from gsrealblur.deblur.blur_stats import BlurStatsSettings, pair_kernel_stats
 from gsrealblur.deblur.cutmix import DYNAMIC_CLASSES, HogPeopleDetector, build_bank, paste, soft_mask
 from gsrealblur.deblur.data import PairRecord, augment, folder_pairs
 from gsrealblur.metrics import full_reference
 from gsrealblur.deblur.nafnet import NAFNet, NAFNetConfig, count_parameters
-from gsrealblur.deblur.train import CutMixSettings, DeblurTrainer, TrainDeblurSettings, cosine_lr, deblur_image, psnr_loss
+from gsrealblur.deblur.inference import deblur_image
+from gsrealblur.deblur.train import CutMixSettings, DeblurTrainer, TrainDeblurSettings, cosine_lr, psnr_loss
 from gsrealblur.io import write_image
 
 # COCO's 80 detection classes in their index order (as YOLOv8 and the COCO API number them)
@@ -209,7 +211,7 @@ def test_bank_keeps_only_dynamic_classes_and_records_the_detector(tmp_path):
 
 def test_blur_stats_recovers_a_known_motion_blur(tmp_path):
     pairs = make_pairs(tmp_path, n=1, size=(200, 160), blur=9)
-    st = pair_kernel_stats(pairs[0], BlurStatsSettings(kernel_size=21))
+    st = pair_kernel_stats(pairs[0], BlurMeasureSettings(kernel_size=21))
     # a 9-px horizontal box: std 2.58 px -> 2-sigma extent ~10 px; orientation 0 (or 180)
     assert 8 < st["magnitude_px"] < 12 and st["minor_px"] < 3
     assert min(st["orientation_deg"], 180 - st["orientation_deg"]) < 5
@@ -239,7 +241,7 @@ def test_train_evaluate_and_blur_stats_take_snakemakes_threads_and_record_their_
     evaluate(tmp_path / "nafnet.pt", bench, tmp_path / "metrics.parquet", tmp_path / "summary.parquet", tmp_path / "summary.md", num_threads=3)
     assert (pd.read_parquet(tmp_path / "summary.parquet").device == "cpu").all()
     assert "Device: cpu." in (tmp_path / "summary.md").read_text()
-    table = blur_stats({"tiny": pairs}, BlurStatsSettings(kernel_size=21, device="cpu"), tmp_path / "stats.parquet", tmp_path / "stats.png",
+    table = blur_stats({"tiny": pairs}, BlurStatsSettings(device="cpu"), tmp_path / "stats.parquet", tmp_path / "stats.png",
                        tmp_path / "stats.md", num_threads=3)
     assert (table.device == "cpu").all() and "Kernels estimated on cpu." in (tmp_path / "stats.md").read_text()
     assert threads == [3, 3, 3]  # the one entry point, with the job's count

@@ -16,7 +16,8 @@ import yaml
 
 from conftest import ROOT
 from gsrealblur.analysis.pose_benchmark import BenchmarkSettings
-from gsrealblur.bpr.refine import BPRSettings
+from gsrealblur.bpr.kernel import BlurMeasureSettings
+from gsrealblur.bpr.settings import BPRSettings
 from gsrealblur.capture.check import CheckSettings
 from gsrealblur.capture.demo import DemoSettings
 from gsrealblur.capture.frames import ExtractSettings
@@ -35,7 +36,7 @@ SECTIONS = {
     "demo": DemoSettings, "extract": ExtractSettings, "check_capture": CheckSettings, "reconstruct": SfMSettings,
     "estimate_pose": RegisterSettings, "train_3dgs": TrainSettings, "refine_bpr": BPRSettings, "score": ScoreSettings,
     "filter": FilterSettings, "pack": PackSettings, "dynamic_bank": DynamicBankSettings, "train_deblur": TrainDeblurSettings,
-    "evaluate": EvaluateSettings, "blur_stats": BlurStatsSettings, "pose_benchmark": BenchmarkSettings,
+    "evaluate": EvaluateSettings, "blur_stats": BlurStatsSettings, "blur_kernel": BlurMeasureSettings, "pose_benchmark": BenchmarkSettings,
 }
 WORKFLOW_ONLY = {"num_threads"}  # read by the rules (threads:), not by the stage's settings
 MARKER = "not the default"

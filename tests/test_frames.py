@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import TINY_DEMO, shared_data
+from conftest import LUND, TINY_DEMO, repo_data
 from gsrealblur.capture.frames import CaptureError, ExtractSettings, FrameSource, apply_display_rotation, extract_scene, select_indices
 from gsrealblur.io import FRAMES_SCHEMA, read_table
 
@@ -83,15 +83,15 @@ def test_extract_demo_videos_and_determinism(tiny_demo, tmp_path):
 
 
 def test_extract_real_image_folder_with_selection_and_downscale(tmp_path):
-    kermit = shared_data("kermit")
-    table = extract(tmp_path, kermit, kermit, downscale=2, sharp={"stride": 2}, blurry={"max_frames": 4})
+    lund = repo_data(LUND)  # 19 photos 11.jpg-29.jpg, 800x600
+    table = extract(tmp_path, lund, lund, downscale=2, sharp={"stride": 2}, blurry={"max_frames": 4})
     sharp, blurry = table[table.role == "sharp"], table[table.role == "blurry"]
-    assert sharp.source_index.tolist() == [0, 2, 4, 6, 8, 10]
-    assert blurry.source_index.tolist() == [0, 3, 7, 10]
-    assert (table.width == 320).all() and (table.height == 240).all()
+    assert sharp.source_index.tolist() == list(range(0, 19, 2))
+    assert blurry.source_index.tolist() == [0, 6, 12, 18]
+    assert (table.width == 400).all() and (table.height == 300).all()
     assert table.time.isna().all() and (table.sharpness > 1).all()
     frame = cv2.imread(sharp.path.iloc[1])
-    original = cv2.resize(cv2.imread(str(sorted(kermit.glob("*.jpg"))[2])), (320, 240), interpolation=cv2.INTER_AREA)
+    original = cv2.resize(cv2.imread(str(sorted(lund.glob("*.jpg"))[2])), (400, 300), interpolation=cv2.INTER_AREA)
     np.testing.assert_array_equal(frame, original)
 
 
@@ -253,15 +253,15 @@ def test_folder_without_images(tmp_path, tiny_demo):
 
 def test_frames_of_different_sizes_in_one_folder(tmp_path):
     folder = tmp_path / "mixed"
-    shutil.copytree(shared_data("kermit"), folder)
-    cv2.imwrite(str(folder / "kermit005.jpg"), np.zeros((100, 100, 3), np.uint8))
-    with pytest.raises(CaptureError, match=r"kermit005.jpg: image is 100x100 but kermit000.jpg is 640x480"):
-        extract(tmp_path, folder, shared_data("kermit"))
+    shutil.copytree(repo_data(LUND), folder)
+    cv2.imwrite(str(folder / "16.jpg"), np.zeros((100, 100, 3), np.uint8))
+    with pytest.raises(CaptureError, match=r"16.jpg: image is 100x100 but 11.jpg is 800x600"):
+        extract(tmp_path, folder, repo_data(LUND))
 
 
 def test_sharp_and_blurry_of_different_resolution(tmp_path, tiny_demo):
-    with pytest.raises(CaptureError, match=r"sharp capture .*kermit is 640x480 but blurry capture .*blurry.mp4 is 96x72 \(different resolution\)"):
-        extract(tmp_path, shared_data("kermit"), tiny_demo / "blurry.mp4")
+    with pytest.raises(CaptureError, match=r"sharp capture .*lund/images is 800x600 but blurry capture .*blurry.mp4 is 96x72 \(different resolution\)"):
+        extract(tmp_path, repo_data(LUND), tiny_demo / "blurry.mp4")
     wide = tmp_path / "wide"
     wide.mkdir()
     cv2.imwrite(str(wide / "a.png"), np.zeros((72, 128, 3), np.uint8))

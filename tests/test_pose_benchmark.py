@@ -10,7 +10,7 @@ import yaml
 from conftest import ROOT
 from gsrealblur.analysis.pose_benchmark import VARIANTS, BenchmarkSettings, blur_length_px, frame_counts, grid_points, offset_pose, random_path, size_path, summary_markdown, summary_table
 from gsrealblur.io import POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA
-from gsrealblur.bpr.refine import Camera
+from gsrealblur.bpr.scene import Camera
 from gsrealblur.geometry import so3_exp
 
 CAMERA = Camera(320, 240, 277.0, 277.0, 160.0, 120.0)

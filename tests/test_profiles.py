@@ -63,9 +63,24 @@ def test_every_job_declares_threads_memory_runtime_and_gpu_under_the_slurm_profi
     assert GPU_RULES | {"extract", "reconstruct", "estimate_pose", "score", "filter", "pack", "dynamic_bank", "blur_stats"} <= seen
 
 
+def stand_in_paper_inputs(work) -> None:
+    """Empty stand-ins for the files and folders paper.yaml names (weights, benchmark datasets): they are rule
+    inputs, so a dry run without them is refused at start-up (tests/test_rule_inputs.py)."""
+    paper = yaml.safe_load((work / "config/paper.yaml").read_text())
+    for section, key in (("score", "weights"), ("dynamic_bank", "weights"), ("evaluate", "noref_weights"), ("evaluate", "lpips_weights")):
+        if paper[section].get(key):
+            (work / paper[section][key]).parent.mkdir(parents=True, exist_ok=True)
+            (work / paper[section][key]).touch()
+    for entry in paper["evaluate"]["benchmarks"] + paper["dynamic_bank"].get("extra", []) + paper["blur_stats"]["datasets"]:
+        for role in ("blurry", "sharp", "dataset"):
+            if role in entry and entry[role] != "results/dataset":
+                (work / entry[role]).mkdir(parents=True, exist_ok=True)
+
+
 def test_paper_config_under_two_cores_plans_no_job_with_more_than_two_threads(tmp_path):
     """paper.yaml asks 16 threads per stage; with --cores 2 every job gets at most 2 (its scripts use them)."""
     work = make_workdir(tmp_path)
+    stand_in_paper_inputs(work)
     out = run_snakemake(work, "-n", "--configfile", "config/paper.yaml").stdout
     threads = [int(n) for n in re.findall(r"^\s+threads: (\d+)", out, flags=re.M)]
     assert len(threads) > 10 and max(threads) == 2

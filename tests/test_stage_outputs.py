@@ -14,7 +14,9 @@ import torch
 
 from conftest import bundled_photo
 from gsrealblur.analysis.pose_accuracy import refinement_accuracy
-from gsrealblur.bpr.refine import BPRSettings, Camera, FrozenScene, refine_scene
+from gsrealblur.bpr.refine import refine_scene
+from gsrealblur.bpr.scene import Camera, FrozenScene
+from gsrealblur.bpr.settings import BPRSettings
 from gsrealblur.bpr.render import render_scene
 from gsrealblur.curate.score import ScoreSettings, score_scene
 from gsrealblur.geometry import rotmat_to_quat, so3_exp
@@ -188,7 +190,7 @@ def test_bpr_and_render_see_the_same_gaussians_with_a_large_one_near_the_camera(
     """A large Gaussian 0.6 units in front of the camera, its centre 40% of the width left of the image
     (outside the enlarged view of a centre-based culling) but its splat covering the left part of the
     image: BPR's culled scene keeps it, renders what the whole scene renders, and render_scene writes it."""
-    from gsrealblur.bpr.refine import FrameObjective
+    from gsrealblur.bpr.objective import FrameObjective
 
     ply = plane_ply(tmp_path / "plane.ply")
     from gsrealblur.splat.ply import load_ply

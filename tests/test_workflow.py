@@ -360,15 +360,15 @@ def test_bad_inputs_give_their_messages_and_leave_the_good_scene_alone(built, tm
     import cv2
     import pyarrow.parquet as pq
 
-    from conftest import shared_data
+    from conftest import LUND, repo_data
 
     work = copy_build(built, tmp_path)
     demo = work / "results/scenes/demo"
     before = {p: p.stat().st_mtime_ns for p in (work / "results").rglob("*") if p.is_file() and "logs" not in p.parts and "benchmarks" not in p.parts}
     video = ("results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4")
-    elsewhere = work / "captures/elsewhere"  # blurry frames of another place: nothing registers
+    elsewhere = work / "captures/elsewhere"  # blurry frames of another place (a street in Lund): nothing registers
     elsewhere.mkdir(parents=True)
-    for i, f in enumerate(sorted(shared_data("et").glob("*.jpg"))[:5]):
+    for i, f in enumerate(sorted(repo_data(LUND).glob("*.jpg"))[:5]):
         cv2.imwrite(str(elsewhere / f"{i:03d}.png"), cv2.resize(cv2.imread(str(f)), (192, 144), interpolation=cv2.INTER_AREA))
     write_sheet(work, [("demo", *video), ("elsewhere", video[0], "captures/elsewhere"), ("corrupt", *video)])
     run_snakemake(work, "results/scenes/corrupt/frames.parquet")

@@ -285,8 +285,6 @@ MANIFEST_SCHEMA = pa.schema(
         pa.field("delta_translation", pa.float64()),  # scene units
         pa.field("bpr_status", pa.string()),
         pa.field("bpr_flags", pa.string()),
-        pa.field("bpr_kernel_magnitude_px", pa.float64()),
-        pa.field("bpr_kernel_orientation_deg", pa.float64()),
         pa.field("quality", pa.float64()),
         pa.field("quality_scorer", pa.string()),
         pa.field("hole_share", pa.float64()),  # of the pair; patches: of the patch

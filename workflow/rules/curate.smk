@@ -28,6 +28,7 @@ rule score:
     params:
         scene="{scene}",
         settings=stage_settings("score"),
+        kernel=stage_settings("blur_kernel"),  # the blur measure, shared with blur_stats
     log:
         "results/logs/score/{scene}/{shard}.log",
     benchmark:

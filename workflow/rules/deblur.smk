@@ -11,6 +11,8 @@ rule dynamic_bank:
     """Detect dynamic objects (9 COCO classes) in the blurry frames of paired data; bank aligned patch pairs."""
     input:
         dataset="results/dataset",
+        weights=optional_file("dynamic_bank", "weights"),  # YOLOv8 .pt
+        extra=external_folders(config["dynamic_bank"].get("extra")),  # paired folders searched too
     output:
         bank=directory("results/deblur/bank"),
     params:
@@ -58,6 +60,9 @@ rule evaluate:
     input:
         model="results/deblur/nafnet.pt",
         dataset="results/dataset",
+        noref_weights=optional_file("evaluate", "noref_weights"),
+        lpips_weights=optional_file("evaluate", "lpips_weights"),
+        benchmarks=external_folders(config["evaluate"]["benchmarks"], roles=("dataset", "blurry", "sharp")),
     output:
         table="results/evaluate/metrics.parquet",
         summary="results/evaluate/summary.parquet",
@@ -82,12 +87,14 @@ rule blur_stats:
     """Blur-kernel magnitude and orientation of every pair of our dataset (and any configured paired folders)."""
     input:
         dataset="results/dataset",
+        datasets=external_folders(config["blur_stats"]["datasets"]),  # paired folders
     output:
         table="results/blur_stats/blur_stats.parquet",
         plot=report("results/blur_stats/blur_distribution.png", caption="../report/blur_stats.rst", category="Deblurring"),
         markdown="results/blur_stats/blur_stats.md",
     params:
         settings=stage_settings("blur_stats"),
+        kernel=stage_settings("blur_kernel"),  # the blur measure, shared with score
     log:
         "results/logs/blur_stats/blur_stats.log",
     benchmark:

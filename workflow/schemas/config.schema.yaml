@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: gs-realblur workflow configuration
 type: object
 additionalProperties: false
-required: [scenes, sharding, demo, extract, reconstruct, estimate_pose, train_3dgs, refine_bpr, render, score, filter, pack, review, dynamic_bank, train_deblur, evaluate, blur_stats, pose_benchmark]
+required: [scenes, sharding, demo, extract, reconstruct, estimate_pose, train_3dgs, refine_bpr, render, score, filter, pack, review, dynamic_bank, train_deblur, evaluate, blur_stats, blur_kernel, pose_benchmark]
 properties:
   scenes:
     type: string
@@ -179,8 +179,6 @@ properties:
       scorer: {enum: [auto, musiq, piqe]}
       weights: {type: [string, "null"]}
       hole_alpha: {type: number, minimum: 0, maximum: 1}
-      kernel_size: {type: integer, minimum: 3}
-      kernel_lambda: {type: number, minimum: 0}
       colour_model: {enum: [none, gain_offset, affine], description: "colour model render -> blurry frame fitted per pair, applied before lowfreq_psnr and the kernel"}
       colour_fit_downsample: {type: integer, minimum: 1, description: "full-resolution pixels per side averaged for the colour fit"}
       num_threads: {type: integer, minimum: 1, default: 2, description: "threads of the job (its threads:, capped by --cores); the script reads snakemake.threads, so changing it reruns nothing"}
@@ -302,6 +300,14 @@ properties:
       save_outputs: {type: boolean}
       num_threads: {type: integer, minimum: 1, description: "the job's threads (rule threads:)"}
       device: {enum: [auto, cpu, cuda]}
+  blur_kernel:
+    type: object
+    additionalProperties: false
+    description: the blur measure of a pair (rules score and blur_stats)
+    properties:
+      kernel_size: {type: integer, minimum: 3, description: "kernel window at the analysed resolution (odd)"}
+      kernel_lambda: {type: number, minimum: 0, description: "smoothness weight of the kernel estimate (intensities in [0, 255])"}
+      downscale: {type: integer, minimum: 1, description: "average both images over downscale x downscale blocks first"}
   blur_stats:
     type: object
     additionalProperties: false
@@ -316,9 +322,6 @@ properties:
             name: {type: string}
             blurry: {type: string}
             sharp: {type: string}
-      kernel_size: {type: integer, minimum: 3}
-      kernel_lambda: {type: number, minimum: 0}
-      downscale: {type: integer, minimum: 1}
       num_threads: {type: integer, minimum: 1, description: "the job's threads (rule threads:)"}
       device: {enum: [auto, cpu, cuda], description: where the blur kernels are estimated}
   pose_benchmark:

@@ -4,7 +4,8 @@ import shutil
 from pathlib import Path
 
 from gsrealblur.analysis.pose_benchmark import BenchmarkSettings, frame_counts, run_pose_benchmark, summary_markdown, summary_table
-from gsrealblur.bpr.refine import BPRSettings, scene_scale_from_poses
+from gsrealblur.bpr.refine import scene_scale_from_poses
+from gsrealblur.bpr.settings import BPRSettings
 from gsrealblur.io import CAMERAS_SCHEMA, POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA, POSE_BENCH_SUMMARY_SCHEMA, SHARP_POSES_SCHEMA, atomic_path, read_table, write_table
 from gsrealblur.logs import script_logging
 from gsrealblur.sfm.register import RegisterSettings

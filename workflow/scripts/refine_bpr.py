@@ -2,7 +2,8 @@
 import json
 from pathlib import Path
 
-from gsrealblur.bpr.refine import BPRSettings, refine_scene, scene_scale_from_poses
+from gsrealblur.bpr.refine import refine_scene, scene_scale_from_poses
+from gsrealblur.bpr.settings import BPRSettings
 from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_table
 from gsrealblur.logs import script_logging
 from gsrealblur.shards import Shard

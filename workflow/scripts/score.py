@@ -1,8 +1,7 @@
 """Rule score: quality score and reliability indicators of one scene's pairs."""
-from gsrealblur.io import POSES_REFINED_SCHEMA
-from gsrealblur.io import RENDERS_SCHEMA
+from gsrealblur.bpr.kernel import BlurMeasureSettings
 from gsrealblur.curate.score import ScoreSettings, score_scene
-from gsrealblur.io import SHARP_POSES_SCHEMA, read_table
+from gsrealblur.io import POSES_REFINED_SCHEMA, RENDERS_SCHEMA, SHARP_POSES_SCHEMA, read_table
 from gsrealblur.logs import script_logging
 
 with script_logging(snakemake.log[0], f"score scene '{snakemake.params.scene}' shard {snakemake.wildcards.shard}"):
@@ -14,4 +13,5 @@ with script_logging(snakemake.log[0], f"score scene '{snakemake.params.scene}' s
         ScoreSettings.from_config(snakemake.params.settings),
         snakemake.output.scores,
         num_threads=snakemake.threads,
+        kernel=BlurMeasureSettings.from_config(snakemake.params.kernel),
     )

@@ -35,7 +35,10 @@ import pyarrow as pa
 import pycolmap
 import torch
 
-from ..bpr.refine import BPRSettings, Camera, FrameObjective, FrozenScene, refine_frame
+from ..bpr.objective import FrameObjective
+from ..bpr.optimise import refine_frame
+from ..bpr.scene import Camera, FrozenScene
+from ..bpr.settings import BPRSettings
 from ..geometry import camera_center, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
 from ..geometry.lie import viewmat
 from ..io import POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA, linear_to_srgb, read_image, srgb_to_linear, write_image

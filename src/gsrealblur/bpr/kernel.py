@@ -17,8 +17,12 @@ relative to S gives a kernel whose centroid sits at +d from the kernel's centre.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
+
+from ..photometric import lowpass
 
 
 def _grey(img: torch.Tensor) -> torch.Tensor:
@@ -93,3 +97,33 @@ def kernel_stats(kernel: torch.Tensor) -> dict[str, float]:
     off = c - geometric_centre(k)
     return {"magnitude_px": float(4 * torch.sqrt(evals[1].clamp(min=0))), "minor_px": float(4 * torch.sqrt(evals[0].clamp(min=0))),
             "orientation_deg": angle, "centroid_dx": float(off[0]), "centroid_dy": float(off[1]), "centroid_offset_px": float(off.norm())}
+
+
+@dataclass(frozen=True)
+class BlurMeasureSettings:
+    """Config key ``blur_kernel``: the one blur measure of a pair (rules ``score`` and ``blur_stats``), so the
+    magnitudes in the manifest and the blur statistics of every dataset are the same quantity. BPR's
+    centroid term estimates its own kernel (``refine_bpr.kernel_*``), a step of the refinement only."""
+
+    kernel_size: int = 41  # window at the analysed resolution (odd)
+    kernel_lambda: float = 1e3  # for intensities in [0, 255]
+    downscale: int = 1  # both images averaged over downscale x downscale blocks first (4K data); magnitudes stay in full-resolution px
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "BlurMeasureSettings":
+        from ..config import settings_from_config
+
+        return settings_from_config(cls, cfg, "blur_kernel")
+
+
+def measure_blur(sharp: torch.Tensor, blurry: torch.Tensor, s: BlurMeasureSettings) -> dict[str, float]:
+    """Blur of a pair of (H, W, 3) images (sRGB in [0, 1], same size, any float dtype and device): the kernel
+    taking ``sharp`` to ``blurry`` (:func:`estimate_kernel`) and its :func:`kernel_stats`, in full-resolution
+    pixels whatever ``downscale``."""
+    if sharp.shape != blurry.shape:
+        raise ValueError(f"sharp {tuple(sharp.shape)} and blurry {tuple(blurry.shape)} differ in size")
+    f = max(1, int(s.downscale))
+    k = estimate_kernel(lowpass(sharp, f).permute(2, 0, 1), lowpass(blurry, f).permute(2, 0, 1), size=s.kernel_size, lam=s.kernel_lambda)
+    st = kernel_stats(k)
+    return {"magnitude_px": st["magnitude_px"] * f, "minor_px": st["minor_px"] * f, "orientation_deg": st["orientation_deg"],
+            "centroid_offset_px": st["centroid_offset_px"] * f}

@@ -16,7 +16,7 @@ from ..geometry import quat_to_rotmat
 from ..geometry.lie import viewmat
 from ..io import RENDERS_SCHEMA, atomic_dir, read_image, write_image, write_table
 from ..tensors import describe_device, pick_backend, pick_device, set_torch_threads
-from .refine import Camera, FrozenScene
+from .scene import Camera, FrozenScene
 
 log = logging.getLogger(__name__)
 

@@ -256,7 +256,6 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                     "scene": sc.scene, "frame": p["name"], "index": int(p["index"]), "split": p["split"], "kept": bool(p["kept"]),
                     "reasons": p["reasons"], "review": p["review"], "bpr_status": p["status"], "bpr_flags": p["flags"],
                     "delta_rotation_deg": p["delta_rotation_deg"], "delta_translation": p["delta_translation"],
-                    "bpr_kernel_magnitude_px": p["kernel_magnitude_px"], "bpr_kernel_orientation_deg": p["kernel_orientation_deg"],
                     "scene_holdout_psnr": float(sc.gate.get("mean_holdout_psnr", float("nan"))), "scene_gate_passed": bool(sc.gate.get("passed", False)),
                     **{c: p[c] for c in POSE_COLUMNS}, **{c + "_init": p[c + "_init"] for c in POSE_COLUMNS},
                     **{c: p.get(c) for c in ("quality", "quality_scorer", "hole_share", "camera_distance", "centroid_offset_px", "lowfreq_psnr",

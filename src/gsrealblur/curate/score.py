@@ -10,9 +10,9 @@ Indicators (all per pair):
 - ``colour_model`` / ``colour_coefficients``: the colour model render -> blurry frame (gsrealblur.photometric,
   fitted on the pair averaged over ``colour_fit_downsample`` pixels per side; 12 numbers ``[A | b]``): the
   exposure and white-balance difference between the two passes, applied before the two comparisons;
-- ``blur_magnitude_px`` / ``blur_minor_px`` / ``blur_orientation_deg``: the kernel estimated between the
-  full-resolution render and the blurry frame (gsrealblur.bpr.kernel), on ``device`` (auto = CUDA when
-  available; recorded per pair).
+- ``blur_magnitude_px`` / ``blur_minor_px`` / ``blur_orientation_deg``: the project's one blur measure
+  (``gsrealblur.bpr.kernel.measure_blur``, config key ``blur_kernel``, also ``blur_stats``') between the
+  colour-mapped render and the blurry frame, on ``device`` (auto = CUDA when available; recorded per pair).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..bpr.kernel import estimate_kernel, kernel_stats
+from ..bpr.kernel import BlurMeasureSettings, measure_blur
 from ..geometry import camera_center, quat_to_rotmat
 from ..geometry.align import mean_spacing
 from ..io import SCORES_SCHEMA, read_image, write_table
@@ -45,8 +45,6 @@ class ScoreSettings:
     scorer: str = "auto"  # auto | musiq | piqe | another pyiqa metric name
     weights: str | None = None  # local checkpoint for a learned scorer (never downloaded)
     hole_alpha: float = HOLE_ALPHA  # also the patches' hole threshold in filter
-    kernel_size: int = 31
-    kernel_lambda: float = 1e3
     colour_model: str = "gain_offset"  # none | gain_offset | affine (gsrealblur.photometric)
     colour_fit_downsample: int = 16  # full-resolution pixels per side averaged for the colour fit
     device: str = "auto"  # auto | cpu | cuda: where the kernel estimate runs
@@ -77,8 +75,9 @@ def lowfreq_psnr(render: np.ndarray, blurry: np.ndarray, factor: int = 4) -> flo
 
 
 def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_poses: pd.DataFrame, settings: ScoreSettings, out_path,
-                num_threads: int = 2) -> pd.DataFrame:
-    """Score every pair of ``renders``; ``num_threads``: torch's CPU threads (the job's granted threads)."""
+                num_threads: int = 2, kernel: BlurMeasureSettings = BlurMeasureSettings()) -> pd.DataFrame:
+    """Score every pair of ``renders``; ``num_threads``: torch's CPU threads (the job's granted threads);
+    ``kernel``: the blur measure (config ``blur_kernel``, shared with ``blur_stats``)."""
     set_torch_threads(num_threads)
     device = pick_device(settings.device, "score.device")
     where = describe_device(device)
@@ -103,8 +102,7 @@ def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_
         if settings.colour_model != "none":
             render_t = apply_colour(render_t, coeffs)
             render = render_t.cpu().numpy().astype(np.float32)
-        kernel = estimate_kernel(render_t.permute(2, 0, 1), blurry_t.permute(2, 0, 1), size=settings.kernel_size, lam=settings.kernel_lambda)
-        ks = kernel_stats(kernel)
+        ks = measure_blur(render_t, blurry_t, kernel)
         rows.append({
             "scene": scene, "index": int(pair.index), "name": pair.name, "quality": quality, "quality_scorer": scorer.name,
             "hole_share": float((alpha < settings.hole_alpha).mean()), "camera_distance": dist,

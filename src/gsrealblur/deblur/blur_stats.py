@@ -1,8 +1,9 @@
 """Rule ``blur_stats``: blur-kernel magnitude and orientation of every pair of a paired dataset (ours, or
 another given as blurry/sharp folders) -> a table and histograms like the paper's blur distribution.
 
-The kernel is the closed-form estimate of gsrealblur.bpr.kernel between the sharp image and the blurry
-one (optionally both area-downscaled first; magnitudes are reported in full-resolution pixels).
+The kernel is the project's one blur measure (``gsrealblur.bpr.kernel.measure_blur``, config key
+``blur_kernel``, the same as ``score``'s): the closed-form kernel between the sharp image and the blurry one,
+optionally both area-downscaled first; magnitudes are reported in full-resolution pixels.
 Magnitude = 2-sigma extent of the kernel's major axis, minor = the same along the minor axis,
 orientation = angle of the major axis in [0, 180) degrees (x right, y down).
 """
@@ -13,12 +14,11 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 import torch
 
-from ..bpr.kernel import estimate_kernel, kernel_stats
+from ..bpr.kernel import BlurMeasureSettings, measure_blur
 from ..io import BLUR_STATS_SCHEMA, read_image, write_table
 from ..tensors import describe_device, pick_device, set_torch_threads
 from .data import PairRecord
@@ -31,9 +31,6 @@ class BlurStatsSettings:
     """Config key ``blur_stats``."""
 
     datasets: list = field(default_factory=list)  # extra {name, blurry, sharp} folders besides our dataset
-    kernel_size: int = 41  # at the analysed resolution (odd)
-    kernel_lambda: float = 1e3
-    downscale: int = 1  # area-downscale both images by this factor first (4K data)
     device: str = "auto"  # auto | cpu | cuda: where the kernels are estimated
 
     @classmethod
@@ -43,23 +40,17 @@ class BlurStatsSettings:
         return settings_from_config(cls, cfg, "blur_stats")
 
 
-def pair_kernel_stats(pair: PairRecord, s: BlurStatsSettings, device: torch.device | str = "cpu") -> dict:
-    """Kernel statistics of one pair, the kernel estimated (in float64) on ``device``."""
+def pair_kernel_stats(pair: PairRecord, kernel: BlurMeasureSettings, device: torch.device | str = "cpu") -> dict:
+    """Blur of one pair (``measure_blur``, in float64 on ``device``)."""
     sharp, blurry = read_image(pair.sharp), read_image(pair.blurry)
     if sharp.shape != blurry.shape:
         raise ValueError(f"{pair.blurry} and {pair.sharp} differ in size")
-    if s.downscale > 1:
-        size = (sharp.shape[1] // s.downscale, sharp.shape[0] // s.downscale)
-        sharp, blurry = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (sharp, blurry))
-    t = lambda x: torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).to(device).double()  # noqa: E731
-    st = kernel_stats(estimate_kernel(t(sharp), t(blurry), size=s.kernel_size, lam=s.kernel_lambda))
-    f = float(s.downscale)
-    return {"magnitude_px": st["magnitude_px"] * f, "minor_px": st["minor_px"] * f, "orientation_deg": st["orientation_deg"],
-            "centroid_offset_px": st["centroid_offset_px"] * f}
+    t = lambda x: torch.from_numpy(x).to(device).double()  # noqa: E731
+    return measure_blur(t(sharp), t(blurry), kernel)
 
 
 def blur_stats(datasets: dict[str, list[PairRecord]], s: BlurStatsSettings, out_table: str | Path, out_plot: str | Path, out_markdown: str | Path,
-               *, num_threads: int = 1) -> pd.DataFrame:
+               *, kernel: BlurMeasureSettings = BlurMeasureSettings(), num_threads: int = 1) -> pd.DataFrame:
     """Rule ``blur_stats``; ``num_threads``: torch's CPU threads (the job's). Table and summary record the device."""
     set_torch_threads(num_threads)
     device = pick_device(s.device, "blur_stats.device")
@@ -68,7 +59,7 @@ def blur_stats(datasets: dict[str, list[PairRecord]], s: BlurStatsSettings, out_
     rows = []
     for name, pairs in datasets.items():
         for i, p in enumerate(pairs):
-            rows.append({"dataset": name, "image": p.name, **pair_kernel_stats(p, s, device), "device": where})
+            rows.append({"dataset": name, "image": p.name, **pair_kernel_stats(p, kernel, device), "device": where})
             if (i + 1) % 25 == 0 or i + 1 == len(pairs):
                 log.info("blur stats %s: %d/%d pairs", name, i + 1, len(pairs))
     table = write_table(pd.DataFrame(rows, columns=BLUR_STATS_SCHEMA.names), out_table, BLUR_STATS_SCHEMA)

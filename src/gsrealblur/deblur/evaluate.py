@@ -27,7 +27,7 @@ from ..io import EVAL_METRICS_SCHEMA, EVAL_SUMMARY_SCHEMA, read_image, write_ima
 from ..metrics import full_reference, import_pyiqa, make_scorer
 from ..tensors import describe_device, pick_device, set_torch_threads
 from .data import PairRecord, folder_pairs, manifest_pairs
-from .train import deblur_image, load_model
+from .inference import deblur_image, load_model
 
 log = logging.getLogger(__name__)
 

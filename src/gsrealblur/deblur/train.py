@@ -32,7 +32,8 @@ from ..io import DEBLUR_TRAIN_LOG_SCHEMA, atomic_path, read_image, write_table
 from ..metrics import full_reference
 from ..tensors import describe_device, pick_device, set_torch_threads
 from .cutmix import PatchBank, paste, plain_cutmix_box
-from .data import PairCache, PairRecord, augment, to_tensor
+from .data import PairCache, PairRecord, augment
+from .inference import deblur_image, save_model
 from .nafnet import NAFNet, NAFNetConfig, count_parameters
 
 log = logging.getLogger(__name__)
@@ -262,30 +263,6 @@ class DeblurTrainer:
                 self.save_checkpoint(checkpoint)
 
 
-def deblur_image(model: torch.nn.Module, image: np.ndarray, device: torch.device, tile: int = 512, overlap: int = 32) -> np.ndarray:
-    """Deblur a full (H, W, 3) image; images larger than ``tile`` run in overlapping tiles blended with
-    a linear ramp (no seams), so memory stays bounded at any resolution."""
-    x = to_tensor(image)[None].to(device)
-    h, w = image.shape[:2]
-    if h <= tile and w <= tile:
-        return model(x)[0].clamp(0, 1).permute(1, 2, 0).cpu().numpy()
-    out = torch.zeros(3, h, w, device=device)
-    weight = torch.zeros(1, h, w, device=device)
-    step = tile - overlap
-    ys = sorted({*range(0, max(h - tile, 0) + 1, step), max(h - tile, 0)})
-    xs = sorted({*range(0, max(w - tile, 0) + 1, step), max(w - tile, 0)})
-    from .cutmix import soft_mask
-
-    for y in ys:
-        for x0 in xs:
-            th, tw = min(tile, h), min(tile, w)
-            pred = model(x[..., y : y + th, x0 : x0 + tw])[0]
-            m = soft_mask(th, tw, overlap).to(device)[None]
-            out[:, y : y + th, x0 : x0 + tw] += pred * m
-            weight[:, y : y + th, x0 : x0 + tw] += m
-    return (out / weight.clamp(min=1e-8)).clamp(0, 1).permute(1, 2, 0).cpu().numpy()
-
-
 def _plot(log_table: pd.DataFrame, path: Path) -> None:
     import matplotlib
 
@@ -351,15 +328,6 @@ def run_training(train_pairs: list[PairRecord], val_pairs: list[PairRecord], ban
     if rank == 0:
         table = write_table(pd.DataFrame(trainer.log_rows, columns=DEBLUR_TRAIN_LOG_SCHEMA.names), log_path, DEBLUR_TRAIN_LOG_SCHEMA)
         _plot(table, Path(plot_path))
-        with atomic_path(model_path) as tmp:
-            torch.save({"model": trainer.model.state_dict(), "config": json.dumps(asdict(settings.model)), "info": json.dumps(info)}, tmp)
+        save_model(model_path, trainer.model, settings.model, info)
         checkpoint.unlink(missing_ok=True)
     return info
-
-
-def load_model(path: str | Path, device: torch.device | str = "cpu") -> NAFNet:
-    state = torch.load(path, weights_only=True, map_location=device)
-    model = NAFNet(NAFNetConfig(**json.loads(state["config"]))).to(device)
-    model.load_state_dict(state["model"])
-    model.eval()
-    return model

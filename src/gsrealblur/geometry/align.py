@@ -50,6 +50,13 @@ def rotation_error_deg(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
+def scene_scale(centres: np.ndarray) -> float:
+    """The scene scale of 3DGS training and BPR's translation step: 1.1 x the largest distance of the
+    training cameras' centres (N, 3) from their mean (gsplat's ``simple_trainer`` convention)."""
+    centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    return float(np.linalg.norm(centres - centres.mean(0), axis=1).max() * 1.1)
+
+
 def mean_spacing(centres: np.ndarray) -> float:
     """Mean distance between consecutive camera centres (N, 3)."""
     centres = np.asarray(centres)
