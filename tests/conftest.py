@@ -86,7 +86,7 @@ def disallowed_skips() -> list[tuple[str, str]]:
 
 
 def pytest_sessionfinish(session, exitstatus):
-    if os.environ.get(STRICT_SKIPS_ENV) == "1" and disallowed_skips() and session.exitstatus == pytest.ExitCode.OK:
+    if os.environ.get(STRICT_SKIPS_ENV) == "1" and disallowed_skips() and session.exitstatus in (pytest.ExitCode.OK, pytest.ExitCode.NO_TESTS_COLLECTED):
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 

@@ -126,7 +126,7 @@ def test_real_photographs(lund):
     summary = lund["summary"]
     assert summary["frames"] == 19 and summary["registered"] >= 18  # measured 19/19 (GLOMAP, 1-4 threads)
     assert summary["mapper"] == "global" and summary["matching"] == "sequential"
-    assert summary["mean_reprojection_error_px"] < 1.0  # measured 0.51-0.60 px
+    assert summary["mean_reprojection_error_px"] < 1.0  # measured 0.51-0.56 px
     poses = read_table(lund["root"] / "sharp_poses.parquet", SHARP_POSES_SCHEMA).set_index("index").dropna()
     rotations = [quat_to_rotmat(q) for q in poses[["qw", "qx", "qy", "qz"]].to_numpy()]
     headings = pd.Series([r[2] for r in rotations], index=poses.index)  # viewing directions in the world
@@ -138,7 +138,7 @@ def test_real_photographs(lund):
     angle = lambda d: np.degrees(np.arccos(np.clip(np.dot(straight_dir, d), -1, 1)))
     cone = max(angle(headings[i]) for i in straight)
     turned = np.median([angle(headings[i]) for i in headings.index if i >= LUND_STRAIGHT])
-    # measured: cone 4.6-4.9 deg, turned 17-18.5 deg, off-line spread 0.004, walk vs view 3.1-3.4 deg. A broken model
+    # measured: cone 4.9-5.0 deg, turned 18.4-18.6 deg, off-line spread 0.004, walk vs view 3.3-3.4 deg. A broken model
     # fails here: at 640x480 GLOMAP sometimes folds frames 22+ by ~100 deg (cone ~80 deg) at 0.55 px reprojection.
     assert cone < 10, f"frames 11-24 should look the same way, spread {cone:.1f} deg"
     assert turned > max(12.0, 1.5 * cone), f"frames 25+ turned only {turned:.1f} deg (straight spread {cone:.1f})"

@@ -104,6 +104,48 @@ def test_demo_build_outputs(built):
     assert planned_jobs(built) == {}  # finished: nothing left to do
 
 
+def test_bpr_accuracy_numbers_agree_with_the_tables_they_come_from(built):
+    """bpr_accuracy.json, recomputed from the built tables: frame counts, and the initial errors it reports
+    are pose_accuracy's for the same frames (ground truth at the mid-exposure pose)."""
+    import json
+
+    from gsrealblur.analysis.pose_accuracy import pose_accuracy
+
+    scene = built / "results/scenes/demo"
+    acc = json.loads((scene / "bpr_accuracy.json").read_text())
+    refined = pd.read_parquet(scene / "poses_refined.parquet")
+    assert acc["frames"] == int((refined.status == "refined").sum()) and acc["flagged"] == int((refined.status == "flagged").sum())
+    initial = pd.read_parquet(scene / "poses_initial.parquet")
+    frames, gt = pd.read_parquet(scene / "frames.parquet"), pd.read_parquet(built / "results/demo/demo/ground_truth.parquet")
+    mine, _ = pose_accuracy(gt, frames, pd.read_parquet(scene / "sharp_poses.parquet"), initial[initial["index"].isin(refined.loc[refined.status == "refined", "index"])])
+    for key in ("rotation_deg_median", "translation_spacing_median"):
+        assert acc["midpoint"]["initial"][key] == pytest.approx(mine["blurry_initial"][key], rel=1e-9)
+        assert np.isfinite(acc["midpoint"]["refined"][key]) and np.isfinite(acc["mean"]["refined"][key])
+    assert f"{acc['midpoint']['initial']['rotation_deg_median']:.3f}" in (scene / "bpr_accuracy.md").read_text()
+
+
+def test_filter_gates_decide_on_the_computed_scores(built, tmp_path):
+    """The build's own scores through the filter rule with two indicator gates on, set at the medians of
+    the computed values: exactly the pairs past a threshold carry its reason, and some pairs do."""
+    work = tmp_path / "copy"
+    shutil.copytree(built, work, symlinks=True)
+    scores = pd.read_parquet(work / "results/scenes/demo/scores.parquet")
+    assert len(scores) >= 4
+    distance, lowfreq = float(scores.camera_distance.median()), float(scores.lowfreq_psnr.median())
+    edit_config(work, "filter.max_camera_distance", distance)
+    edit_config(work, "filter.min_lowfreq_psnr", lowfreq)
+    run_snakemake(work, "results/scenes/demo/pairs.parquet")
+    pairs = pd.read_parquet(work / "results/scenes/demo/pairs.parquet").set_index("index")
+    s = scores.set_index("index")
+    reasons = pairs.loc[s.index, "reasons"].str.split()
+    far = s.camera_distance > distance
+    off = s.lowfreq_psnr < lowfreq
+    assert far.any() and (~far).any() and off.any() and (~off).any()
+    assert (reasons.map(lambda r: "extrapolated" in r) == far).all()
+    assert (reasons.map(lambda r: "lowfreq_mismatch" in r) == off).all()
+    assert not pairs.loc[s.index[far | off], "kept"].any()
+
+
 @pytest.mark.parametrize("key, value, expected", PARAM_CHANGES)
 def test_changing_one_setting_reruns_exactly_that_stage_and_downstream(built, key, value, expected):
     import yaml
