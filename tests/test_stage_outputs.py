@@ -99,16 +99,17 @@ def test_render_scene_writes_a_direct_render_of_every_unskipped_frame(half_plane
 
 
 def test_score_indicators_on_a_scene_with_a_known_hole_and_known_camera_distances(half_plane, tmp_path):
-    # sharp cameras 1 unit apart on the x axis from x = 1.5; the first (x = 1.5) is held out, so the nearest
-    # training camera to the first frame (centre 0) is 2.5 spacings away (1.5 if the held-out one counted)
-    sharp = pd.DataFrame([pose_row(k, np.eye(3), [-x, 0.0, 0.0], scene="half", held_out=k == 0, registered=True) for k, x in enumerate([1.5, 2.5, 3.5, 4.5, 5.5])])
+    # sharp cameras 2 units apart on the x axis from x = 3; the first (x = 3) is held out, so the nearest
+    # training camera to the first frame (centre 0, x = 5) is 2.5 spacings away (1.5 if the held-out one counted,
+    # 5 if the distance were not divided by the spacing)
+    sharp = pd.DataFrame([pose_row(k, np.eye(3), [-x, 0.0, 0.0], scene="half", held_out=k == 0, registered=True) for k, x in enumerate([3.0, 5.0, 7.0, 9.0, 11.0])])
     s = ScoreSettings(scorer="piqe", device="cpu")
     table = score_scene("half", half_plane["renders"], half_plane["refined"], sharp, s, tmp_path / "scores.parquet", num_threads=1).set_index("index")
     first = table.loc[0]
     assert first.camera_distance == pytest.approx(2.5, abs=1e-6)
     # frame 1: centre -R^T t with R a 3-degree turn about y and t = (0.05, 0, 0)
     rot, t = half_plane["poses"][1]
-    assert table.loc[1].camera_distance == pytest.approx(np.linalg.norm(-rot.T @ t - np.array([2.5, 0, 0])), abs=1e-6)  # (spacing 1)
+    assert table.loc[1].camera_distance == pytest.approx(np.linalg.norm(-rot.T @ t - np.array([5.0, 0, 0])) / 2.0, abs=1e-6)  # spacing 2
     assert first.hole_share == pytest.approx(0.5, abs=0.05)  # the right half of the view holds no Gaussian
     alpha = read_image(half_plane["renders"].alpha_path.iloc[0])[..., 0]
     assert first.hole_share == pytest.approx(float((alpha < s.hole_alpha).mean()), abs=1e-9)
@@ -116,7 +117,10 @@ def test_score_indicators_on_a_scene_with_a_known_hole_and_known_camera_distance
     # the first frame's blurry image is a 2-degree blur about its own pose: low frequencies agree; the second
     # frame's pose is 3 degrees away from that image's, so they do not
     assert first.lowfreq_psnr > 30 and table.loc[1].lowfreq_psnr < first.lowfreq_psnr - 8, table.lowfreq_psnr.tolist()
-    assert first.blur_magnitude_px > 1.0 and min(first.blur_orientation_deg, 180 - first.blur_orientation_deg) < 20  # horizontal blur
+    # a 2-degree turn about y at f = 80 px: a horizontal path of 80 tan(2 deg) = 2.8 px; measured 4.2 px (2 sigma of
+    # the estimated kernel, which the smoothness prior widens), minor 0.9 px, orientation 0.2 deg
+    assert 2.8 < first.blur_magnitude_px < 5.5 and first.blur_minor_px < first.blur_magnitude_px / 3
+    assert min(first.blur_orientation_deg, 180 - first.blur_orientation_deg) < 10
     assert (table.quality_scorer == "piqe").all() and (table.device == "cpu").all()
 
 

@@ -27,6 +27,7 @@ PARAM_CHANGES = [
     ("filter.max_hole_share", 0.5, {"filter"} | AFTER_PACK),
     ("filter.patches.size", 48, {"filter"} | AFTER_PACK),
     ("score.hole_alpha", 0.3, AFTER_SCORE),
+    ("blur_kernel.kernel_size", 31, AFTER_SCORE),  # the blur measure: score and blur_stats (downstream of score anyway)
     ("pose_benchmark.views", 2, {"pose_benchmark", "all"}),
     ("refine_bpr.alpha", 0.2, AFTER_BPR),
     ("train_3dgs.max_steps", 31, AFTER_3DGS),
@@ -104,24 +105,31 @@ def test_demo_build_outputs(built):
     assert planned_jobs(built) == {}  # finished: nothing left to do
 
 
-def test_bpr_accuracy_numbers_agree_with_the_tables_they_come_from(built):
-    """bpr_accuracy.json, recomputed from the built tables: frame counts, and the initial errors it reports
-    are pose_accuracy's for the same frames (ground truth at the mid-exposure pose)."""
+def test_bpr_tables_agree_with_the_poses_they_record(built):
+    """The refined table's numbers recomputed from its own poses (quaternions and translations before and
+    after), and bpr_accuracy's counts and Markdown from its JSON."""
     import json
 
-    from gsrealblur.analysis.pose_accuracy import pose_accuracy
+    from gsrealblur.geometry import quat_to_rotmat, rotation_error_deg
 
     scene = built / "results/scenes/demo"
-    acc = json.loads((scene / "bpr_accuracy.json").read_text())
     refined = pd.read_parquet(scene / "poses_refined.parquet")
-    assert acc["frames"] == int((refined.status == "refined").sum()) and acc["flagged"] == int((refined.status == "flagged").sum())
-    initial = pd.read_parquet(scene / "poses_initial.parquet")
-    frames, gt = pd.read_parquet(scene / "frames.parquet"), pd.read_parquet(built / "results/demo/demo/ground_truth.parquet")
-    mine, _ = pose_accuracy(gt, frames, pd.read_parquet(scene / "sharp_poses.parquet"), initial[initial["index"].isin(refined.loc[refined.status == "refined", "index"])])
-    for key in ("rotation_deg_median", "translation_spacing_median"):
-        assert acc["midpoint"]["initial"][key] == pytest.approx(mine["blurry_initial"][key], rel=1e-9)
-        assert np.isfinite(acc["midpoint"]["refined"][key]) and np.isfinite(acc["mean"]["refined"][key])
-    assert f"{acc['midpoint']['initial']['rotation_deg_median']:.3f}" in (scene / "bpr_accuracy.md").read_text()
+    done = refined[refined.status == "refined"]
+    assert len(done) >= 4
+    for r in done.itertuples():
+        before = quat_to_rotmat([r.qw_init, r.qx_init, r.qy_init, r.qz_init])
+        after = quat_to_rotmat([r.qw, r.qx, r.qy, r.qz])
+        assert r.delta_rotation_deg == pytest.approx(rotation_error_deg(after, before), abs=1e-6)
+        assert r.delta_translation == pytest.approx(np.linalg.norm([r.tx - r.tx_init, r.ty - r.ty_init, r.tz - r.tz_init]), abs=1e-9)
+        assert r.loss_final <= r.loss_initial * (1 + 1e-9) and r.iterations == 3  # the best pose seen is kept; FAST_WORKFLOW has 3 iterations
+    assert done.delta_rotation_deg.max() > 0  # BPR moved the poses
+    acc = json.loads((scene / "bpr_accuracy.json").read_text())
+    assert acc["frames"] == len(done) and acc["flagged"] == int((refined.status == "flagged").sum())
+    text = (scene / "bpr_accuracy.md").read_text()
+    for ref in ("midpoint", "mean"):
+        for when in ("initial", "refined"):
+            value = acc[ref][when]["rotation_deg_median"]
+            assert np.isfinite(value) and f"{value:.3f}" in text, (ref, when)
 
 
 def test_filter_gates_decide_on_the_computed_scores(built, tmp_path):

@@ -305,7 +305,7 @@ properties:
     additionalProperties: false
     description: the blur measure of a pair (rules score and blur_stats)
     properties:
-      kernel_size: {type: integer, minimum: 3, description: "kernel window at the analysed resolution (odd)"}
+      kernel_size: {type: integer, minimum: 3, not: {multipleOf: 2}, description: "kernel window at the analysed resolution (odd)"}
       kernel_lambda: {type: number, minimum: 0, description: "smoothness weight of the kernel estimate (intensities in [0, 255])"}
       downscale: {type: integer, minimum: 1, description: "average both images over downscale x downscale blocks first"}
   blur_stats:

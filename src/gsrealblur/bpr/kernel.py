@@ -109,6 +109,12 @@ class BlurMeasureSettings:
     kernel_lambda: float = 1e3  # for intensities in [0, 255]
     downscale: int = 1  # both images averaged over downscale x downscale blocks first (4K data); magnitudes stay in full-resolution px
 
+    def __post_init__(self):
+        if self.kernel_size < 3 or self.kernel_size % 2 == 0:
+            raise ValueError(f"blur_kernel.kernel_size must be odd and at least 3, not {self.kernel_size}")
+        if self.downscale < 1:
+            raise ValueError(f"blur_kernel.downscale must be at least 1, not {self.downscale}")
+
     @classmethod
     def from_config(cls, cfg: dict) -> "BlurMeasureSettings":
         from ..config import settings_from_config

@@ -52,9 +52,8 @@ def render_scene(scene: str, refined: pd.DataFrame, poses_initial: pd.DataFrame,
                 frozen = FrozenScene(ply, Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)), backend, torch_device)
             rot = torch.from_numpy(quat_to_rotmat([fr.qw, fr.qx, fr.qy, fr.qz])).float()
             t = torch.tensor([fr.tx, fr.ty, fr.tz], dtype=torch.float32)
-            with torch.no_grad():  # the Gaussians BPR rendered (FrozenScene.visible_from): the same image as all of them
-                vm = viewmat(rot, t)
-                render, alpha = frozen.visible_from(vm, margin=0.0).render(vm)
+            with torch.no_grad():  # every Gaussian; BPR's culled scene (FrozenScene.visible_from) renders the same image
+                render, alpha = frozen.render(viewmat(rot, t))
             render, alpha = render.cpu().numpy(), alpha.cpu().numpy()
             blurry = read_image(paths[fr["index"]])
             name = fr["name"]

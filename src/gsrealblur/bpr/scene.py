@@ -1,5 +1,6 @@
 """The frozen 3DGS scene BPR and the render stage draw: trained Gaussians (no gradients) on a device, the
-PINHOLE camera they were trained with, and the culling both stages use (``FrozenScene.visible_from``).
+PINHOLE camera they were trained with, and the culling BPR renders through (``FrozenScene.visible_from``, exact at
+the pose it is made for).
 Poses are world-to-camera 4x4 view matrices (``geometry.lie.viewmat``); renders are sRGB (H, W, 3) in [0, 1]."""
 
 from __future__ import annotations
@@ -47,8 +48,8 @@ class FrozenScene:
         """A view of this scene restricted to the Gaussians whose splat reaches into the image of pose
         ``viewmat`` enlarged by ``margin`` x its size on each side (``splat.rasterize.visible_mask``: the
         renderer's own footprint, so a large Gaussian near the camera whose centre lies outside the view is
-        kept). At ``viewmat`` it renders exactly what the whole scene renders; the margin keeps that true
-        for the small moves of a refinement. BPR and the render stage both render through it."""
+        kept). At ``viewmat`` it renders exactly what the whole scene renders (the render stage draws the
+        whole scene); the margin keeps that true for the small moves of a refinement."""
         cam, p = self.camera, self.params
         keep = visible_mask(p["means"], p["quats"], p["scales"], p["opacities"], viewmat.to(self.device), cam.K(1.0, self.device),
                             cam.width, cam.height, margin)

@@ -14,7 +14,7 @@ inputs and settings give byte-identical outputs.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterator
 
@@ -59,12 +59,13 @@ class ExtractSettings:
 
     @classmethod
     def from_config(cls, cfg: dict) -> "ExtractSettings":
-        return cls(
-            sharp=RoleSettings(**cfg.get("sharp", {})),
-            blurry=RoleSettings(**cfg.get("blurry", {})),
-            downscale=float(cfg.get("downscale", 1.0)),
-            held_out_every=int(cfg.get("held_out_every", 8)),
-        )
+        """From config section ``extract``; a key left out takes the field's default (one source: the dataclass)."""
+        from ..config import settings_from_config
+
+        roles = {k: RoleSettings(**cfg[k]) for k in ("sharp", "blurry") if k in cfg}
+        rest = {k: v for k, v in cfg.items() if k not in roles}
+        s = settings_from_config(cls, rest, "extract", **roles)
+        return replace(s, downscale=float(s.downscale), held_out_every=int(s.held_out_every))
 
 
 # --------------------------------------------------------------------------------------------------

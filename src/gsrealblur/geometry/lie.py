@@ -38,3 +38,8 @@ def viewmat(rot: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 def camera_center_torch(rot: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """Camera centre in world coordinates, ``-R^T t`` (``geometry.camera_center`` in torch)."""
     return -rot.T @ t
+
+
+def scene_scale_torch(centres: torch.Tensor) -> float:
+    """``geometry.align.scene_scale`` of (N, 3) camera centres in torch (in their dtype: 3DGS computes it in float32)."""
+    return float((centres - centres.mean(0)).norm(dim=1).max()) * 1.1

@@ -31,8 +31,7 @@ import pycolmap
 import torch
 
 from ..config import settings_from_config
-from ..geometry.align import scene_scale
-from ..geometry.lie import camera_center_torch
+from ..geometry.lie import camera_center_torch, scene_scale_torch
 from ..io import HOLDOUT_SCHEMA, SPLAT_TRAIN_LOG_SCHEMA, atomic_path, read_image_uint8, uint8_to_float, write_image, write_table
 from ..sfm.model import cam_from_world
 from ..tensors import describe_device, pick_backend, pick_device, set_torch_threads
@@ -157,7 +156,7 @@ def load_scene(sfm_dir: str | Path, sharp_poses: pd.DataFrame, scene: str) -> Sc
         raise TrainingError(f"scene '{scene}': the SfM model has no 3D points to initialise from")
     pts = np.array([p.xyz for p in rec.points3D.values()])
     cols = np.array([p.color for p in rec.points3D.values()], dtype=np.float32) / 255.0
-    scale = scene_scale(torch.stack([camera_center_torch(v.viewmat[:3, :3], v.viewmat[:3, 3]) for v in train]).double().numpy())
+    scale = scene_scale_torch(torch.stack([camera_center_torch(v.viewmat[:3, :3], v.viewmat[:3, 3]) for v in train]))
     h, w = train[0].image.shape[:2]
     return SceneData(train, holdout, pts, cols, w, h, max(scale, 1e-6))
 
