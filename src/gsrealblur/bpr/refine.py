@@ -105,7 +105,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
         q = rotmat_to_quat(rot)
         flags = res["flags"]
         row.update(status="flagged" if flags else "refined", flags=" ".join(flags), qw=q[0], qx=q[1], qy=q[2], qz=q[3], tx=t[0], ty=t[1], tz=t[2],
-                   delta_rotation_deg=rotation_error_deg(rot, quat_to_rotmat(q0)), delta_translation=float(np.linalg.norm(t - t0)),
+                   delta_rotation_deg=rotation_error_deg(quat_to_rotmat(q), quat_to_rotmat(q0)), delta_translation=float(np.linalg.norm(t - t0)),
                    loss_initial=res["loss_initial"], loss_final=res["loss_final"], centroid_offset_initial_px=res["centroid_initial"],
                    centroid_offset_final_px=res["centroid_final"], coverage=res["coverage"], iterations=res["iterations"],
                    seconds=time.perf_counter() - t_frame, kernel_magnitude_px=stats.get("magnitude_px", float("nan")),
