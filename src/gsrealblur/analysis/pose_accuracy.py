@@ -12,13 +12,13 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..geometry import align_trajectory, camera_center, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, umeyama
+from ..geometry import align_trajectory, camera_centers, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, umeyama
 from ..io import POSE_ERRORS_SCHEMA
 
 
 def _poses(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     rots = quat_to_rotmat(table[["qw", "qx", "qy", "qz"]].to_numpy())
-    centres = np.stack([camera_center(r, t) for r, t in zip(rots, table[["tx", "ty", "tz"]].to_numpy())])
+    centres = camera_centers(rots, table[["tx", "ty", "tz"]].to_numpy())
     return rots, centres
 
 
@@ -105,7 +105,7 @@ def with_mean_exposure_poses(gt: pd.DataFrame) -> pd.DataFrame:
     for i, row in out[out.role == "blurry"].iterrows():
         traj = np.array([list(p) for p in row.trajectory])
         rots = quat_to_rotmat(traj[:, :4])
-        centres = np.stack([camera_center(r, t) for r, t in zip(rots, traj[:, 4:])])
+        centres = camera_centers(rots, traj[:, 4:])
         rot = mean_rotation(rots)
         t = -rot @ centres.mean(0)
         q = rotmat_to_quat(rot)

@@ -39,7 +39,7 @@ from ..bpr.objective import FrameObjective
 from ..bpr.optimise import refine_frame
 from ..bpr.scene import Camera, FrozenScene
 from ..bpr.settings import BPRSettings
-from ..geometry import camera_center, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
+from ..geometry import camera_center, camera_centers, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
 from ..geometry.lie import viewmat
 from ..io import POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA, linear_to_srgb, read_image, srgb_to_linear, write_image
 from ..sfm.register import ObservationBank, RegisterSettings, register_frames
@@ -186,7 +186,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
     ok = sharp_poses[sharp_poses.registered].sort_values("index")
     rots = quat_to_rotmat(ok[["qw", "qx", "qy", "qz"]].to_numpy())
     ts = ok[["tx", "ty", "tz"]].to_numpy()
-    spacing = mean_spacing(np.stack([camera_center(r, t) for r, t in zip(rots, ts)]))
+    spacing = mean_spacing(camera_centers(rots, ts))
     held = ok[ok.held_out]
     if held.empty:
         held = ok.iloc[:: max(1, len(ok) // settings.views)]

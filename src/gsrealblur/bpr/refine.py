@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..geometry import camera_center, quat_to_rotmat, rotation_error_deg, rotmat_to_quat
+from ..geometry import camera_centers, quat_to_rotmat, rotation_error_deg, rotmat_to_quat
 from ..geometry.align import scene_scale as scale_of_centres
 from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, read_image_uint8, uint8_to_float, write_table
 from ..photometric import gains
@@ -132,4 +132,4 @@ def scene_scale_from_poses(sharp_poses: pd.DataFrame) -> float:
     sharp frames that are not held out, as ``splat.trainer`` computes it."""
     ok = sharp_poses[sharp_poses.registered & ~sharp_poses.held_out]
     rots = quat_to_rotmat(ok[["qw", "qx", "qy", "qz"]].to_numpy())
-    return scale_of_centres(np.stack([camera_center(r, t) for r, t in zip(rots, ok[["tx", "ty", "tz"]].to_numpy())]))
+    return scale_of_centres(camera_centers(rots, ok[["tx", "ty", "tz"]].to_numpy()))

@@ -6,6 +6,7 @@ Convention (COLMAP's): a pose is world-to-camera, ``x_cam = R @ x_world + t``; q
 
 from .pose import (
     camera_center,
+    camera_centers,
     look_at,
     project,
     quat_to_rotmat,
@@ -16,6 +17,7 @@ from .pose import (
 
 __all__ = [
     "camera_center",
+    "camera_centers",
     "look_at",
     "project",
     "quat_to_rotmat",

@@ -99,6 +99,11 @@ def camera_center(rot: np.ndarray, t: np.ndarray) -> np.ndarray:
     return -np.asarray(rot).T @ np.asarray(t)
 
 
+def camera_centers(rots, translations) -> np.ndarray:
+    """(N, 3) camera centres of N world-to-camera poses (rotations (N, 3, 3), translations (N, 3)): :func:`camera_center` of each."""
+    return np.stack([camera_center(r, t) for r, t in zip(rots, translations)]).reshape(-1, 3)
+
+
 def project(points_world: np.ndarray, rot: np.ndarray, t: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> tuple[np.ndarray, np.ndarray]:
     """Pinhole projection of (N, 3) world points; returns pixel coordinates (N, 2) and depths (N,).
 
