@@ -8,7 +8,8 @@ import torch
 
 from gsrealblur.bpr.kernel import BlurMeasureSettings
 from gsrealblur.deblur.blur_stats import BlurStatsSettings, pair_kernel_stats
-from gsrealblur.deblur.cutmix import DYNAMIC_CLASSES, HogPeopleDetector, build_bank, paste, soft_mask
+from gsrealblur.deblur.cutmix import build_bank, paste, soft_mask
+from gsrealblur.deblur.detect import DYNAMIC_CLASSES, HogPeopleDetector
 from gsrealblur.deblur.data import PairRecord, augment, folder_pairs
 from gsrealblur.metrics import full_reference
 from gsrealblur.deblur.nafnet import NAFNet, NAFNetConfig, count_parameters
@@ -195,7 +196,7 @@ def test_bank_keeps_only_dynamic_classes_and_records_the_detector(tmp_path):
         name = "fake"
 
         def __call__(self, image):
-            from gsrealblur.deblur.cutmix import Detection
+            from gsrealblur.deblur.detect import Detection
 
             return [Detection(0, 0.9, (10, 20, 40, 60)), Detection(62, 0.9, (0, 0, 50, 50)), Detection(16, 0.8, (150, 150, 30, 30))]
 

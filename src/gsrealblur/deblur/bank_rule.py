@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .cutmix import build_bank, make_detector
+from .cutmix import build_bank
+from .detect import make_detector
 from .data import folder_pairs, manifest_pairs
 
 
