@@ -6,7 +6,15 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed.stamp
 CORES  ?= 2
 
-.PHONY: demo test install dry-run rulegraph clean
+# The optional extras (pyiqa, lpips, ultralytics, gsplat) need torchvision, which does not install beside the
+# CPU torch wheel: `make test-extras` tests them in a second environment (requirements-extras.txt).
+XVENV   ?= .venv-extras
+XBIN    := $(XVENV)/bin
+XSTAMP  := $(XVENV)/.installed.stamp
+# pip names every missing path of this machine's configured local indexes in one harmless line each.
+PIP_NOISE := ^WARNING: Location 'file://[^']*' is ignored
+
+.PHONY: demo test test-extras install install-extras dry-run rulegraph clean
 
 $(BIN)/python:
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found; install Python 3.11 or run 'make PYTHON=/path/to/python3.11 ...'" >&2; exit 1; }
@@ -24,7 +32,32 @@ demo: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -rs
+	$(BIN)/python -m pytest -q -rs -m "not extras"
+
+$(XBIN)/python $(XSTAMP): SHELL := /bin/bash
+$(XBIN)/python:
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found; install Python 3.11 or run 'make PYTHON=/path/to/python3.11 ...'" >&2; exit 1; }
+	$(PYTHON) -m venv $(XVENV)
+	set -o pipefail; $(XBIN)/python -m pip install -q --upgrade pip 2>&1 | { grep -v "$(PIP_NOISE)" || test $$? = 1; }
+
+# The project's runtime and test dependencies come from pyproject.toml (all but its torch pin), the extras and
+# their torch from requirements-extras.txt; the project itself last, without dependencies (it pins the CPU torch).
+# Each pip runs under pipefail with its noise filtered out (grep -v exits 1 when it filtered every line).
+$(XSTAMP): pyproject.toml requirements-extras.txt | $(XBIN)/python
+	$(XBIN)/python -c 'import re, tomllib; p = tomllib.load(open("pyproject.toml", "rb"))["project"]; \
+	    print("\n".join(d for d in p["dependencies"] + p["optional-dependencies"]["test"] if re.match(r"[A-Za-z0-9_.-]+", d)[0].lower() != "torch"))' \
+	    > $(XVENV)/project-requirements.txt
+	set -o pipefail; $(XBIN)/python -m pip install -q -r $(XVENV)/project-requirements.txt -r requirements-extras.txt 2>&1 \
+	    | { grep -v "$(PIP_NOISE)" || test $$? = 1; }
+	set -o pipefail; $(XBIN)/python -m pip install -q --no-deps -e . 2>&1 | { grep -v "$(PIP_NOISE)" || test $$? = 1; }
+	$(XBIN)/gsrealblur build-native
+	@touch $(XSTAMP)
+
+install-extras: $(XSTAMP)
+
+# Every test marked `extras` (tests/test_extras.py), in .venv-extras: .ci/run runs it after `make test`.
+test-extras: $(XSTAMP)
+	$(XBIN)/python -m pytest -q -rs -m extras
 
 dry-run: $(STAMP)
 	$(BIN)/snakemake -n

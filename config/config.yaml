@@ -211,12 +211,18 @@ pack:
 review:
   port: 8765
 
-# CutMix-Dynamic patch bank (rule dynamic_bank): dynamic objects in the train split's blurry frames.
+# CutMix-Dynamic patch bank (rule dynamic_bank): aligned patches of moving objects (9 COCO classes) from paired
+# datasets whose sharp frames contain them too (GoPro/REDS/HIDE-style; README "CutMix-Dynamic"). No source: an empty bank.
 dynamic_bank:
-  weights: null                 # local YOLOv8 .pt (ultralytics, never downloaded); null: OpenCV HOG people detector
+  weights: null                 # local YOLOv8 state-dict file (never downloaded; README "Checkpoints"); null: OpenCV HOG people detector
+  architecture: yolov8n.yaml    # the network the weights belong to: ultralytics' bundled yolov8{n,s,m,l,x}.yaml or a local yaml
   min_score: 0.5
   min_size: 16                  # px; smaller boxes are not banked
-  extra: []                     # more paired folders to search: [{blurry: DIR, sharp: DIR}]
+  extra: []                     # paired datasets: [{name: N, blurry: DIR, sharp: DIR}] (same relative file names) or
+                                # [{name: N, layout: gopro, root: DIR}] (DIR/<sequence>/blur/ and sharp/)
+  own_dataset: false            # also mine our own train split (sharp side = a static render): a detection is kept
+  own_min_iou: 0.5              # only if the render shows the same class at the same place (box IoU) and
+  own_min_lowfreq_psnr: 25.0    # the patch pair agrees at low frequency (dB, x4-downsampled)
 
 # NAFNet (rule train_deblur). The demo trains a tiny one for a few hundred iterations; paper.yaml: width 32, 200k.
 train_deblur:

@@ -143,7 +143,7 @@ pose_benchmark:
 
 score:
   scorer: musiq
-  weights: models/musiq_koniq_ckpt-e95806b9.pth   # pyiqa's KonIQ MUSIQ checkpoint, downloaded once by hand
+  weights: models/musiq_koniq.pth   # pyiqa's KonIQ MUSIQ as a plain state dict (README "Checkpoints")
   hole_alpha: 0.5
   colour_model: gain_offset     # render -> blurry colour model before lowfreq_psnr and the kernel (recorded per pair)
   colour_fit_downsample: 16     # full-resolution pixels per side averaged for the colour fit
@@ -177,10 +177,14 @@ review:
   port: 8765
 
 dynamic_bank:
-  weights: models/yolov8x.pt     # ultralytics YOLOv8, staged locally
+  weights: models/yolov8x.state_dict.pt   # ultralytics YOLOv8-x as a plain state dict (README "Checkpoints": convert yolov8x.pt once)
+  architecture: yolov8x.yaml
   min_score: 0.5
   min_size: 32
-  extra: []
+  extra:                         # paired datasets whose sharp frames show the moving objects (the paper's bank source)
+    - {name: GoPro, layout: gopro, root: data/GOPRO_Large/train}
+    - {name: REDS, blurry: data/REDS/train/train_blur, sharp: data/REDS/train/train_sharp}
+  own_dataset: false
 
 train_deblur:
   model:
@@ -220,7 +224,7 @@ evaluate:
   tile: 1024
   overlap: 64
   noref_scorer: musiq
-  noref_weights: models/musiq_koniq_ckpt-e95806b9.pth
+  noref_weights: models/musiq_koniq.pth
   lpips_weights: null
   save_outputs: true
   num_threads: 16

@@ -58,6 +58,9 @@ ALLOWED_SKIPS = (
     re.compile(r"\bCUDA\b|\bGPU\b"),  # no CUDA device: test_cuda.py, gsplat parity in test_rasterize.py
     re.compile(r"\bgsplat\b"),  # the [cuda] extra (gsplat) not installed
 )
+# `make test-extras` (-m extras, in .venv-extras) has gsplat and every other extra installed: there only a missing
+# CUDA device may skip.
+EXTRAS_ALLOWED_SKIPS = ALLOWED_SKIPS[:1]
 STRICT_SKIPS_ENV = "GSREALBLUR_STRICT_SKIPS"
 _skips: list[tuple[str, str]] = []
 
@@ -81,24 +84,26 @@ def pytest_collectreport(report):  # a module-level skip / importorskip
     _record_skip(report)
 
 
-def disallowed_skips() -> list[tuple[str, str]]:
-    return [(node, reason) for node, reason in _skips if not any(p.search(reason) for p in ALLOWED_SKIPS)]
+def disallowed_skips(config=None) -> list[tuple[str, str]]:
+    extras_run = config is not None and (config.getoption("markexpr", "") or "").strip() == "extras"
+    allowed = EXTRAS_ALLOWED_SKIPS if extras_run else ALLOWED_SKIPS
+    return [(node, reason) for node, reason in _skips if not any(p.search(reason) for p in allowed)]
 
 
 def pytest_sessionfinish(session, exitstatus):
-    if os.environ.get(STRICT_SKIPS_ENV) == "1" and disallowed_skips() and session.exitstatus in (pytest.ExitCode.OK, pytest.ExitCode.NO_TESTS_COLLECTED):
+    if os.environ.get(STRICT_SKIPS_ENV) == "1" and disallowed_skips(session.config) and session.exitstatus in (pytest.ExitCode.OK, pytest.ExitCode.NO_TESTS_COLLECTED):
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    bad = disallowed_skips()
+    bad = disallowed_skips(config)
     if os.environ.get(STRICT_SKIPS_ENV) != "1" or not bad:
         return
     terminalreporter.section("skips outside the allow-list", sep="=", red=True, bold=True)
     for node, reason in bad:
         terminalreporter.line(f"{node}: {reason}", red=True)
-    terminalreporter.line(f"{len(bad)} skip(s) not allowed with {STRICT_SKIPS_ENV}=1 (allowed: missing GPU/CUDA or gsplat; "
-                          "tests/conftest.py ALLOWED_SKIPS): the run fails", red=True, bold=True)
+    terminalreporter.line(f"{len(bad)} skip(s) not allowed with {STRICT_SKIPS_ENV}=1 (allowed: missing GPU/CUDA, and gsplat "
+                          "outside -m extras; tests/conftest.py ALLOWED_SKIPS): the run fails", red=True, bold=True)
 
 
 def bundled_photo(name: str = "chelsea", size: tuple[int, int] = (640, 480)) -> np.ndarray:

@@ -8,7 +8,8 @@ import torch
 
 from gsrealblur.bpr.kernel import BlurMeasureSettings
 from gsrealblur.deblur.blur_stats import BlurStatsSettings, pair_kernel_stats
-from gsrealblur.deblur.cutmix import build_bank, paste, soft_mask
+from gsrealblur.deblur.bank import BankSource, build_bank
+from gsrealblur.deblur.cutmix import paste, soft_mask
 from gsrealblur.deblur.detect import DYNAMIC_CLASSES, HogPeopleDetector
 from gsrealblur.deblur.data import PairRecord, augment, folder_pairs
 from gsrealblur.metrics import full_reference
@@ -200,8 +201,10 @@ def test_bank_keeps_only_dynamic_classes_and_records_the_detector(tmp_path):
 
             return [Detection(0, 0.9, (10, 20, 40, 60)), Detection(62, 0.9, (0, 0, 50, 50)), Detection(16, 0.8, (150, 150, 30, 30))]
 
-    table = build_bank(pairs, FakeDetector(), tmp_path / "bank")
+    table = build_bank([BankSource("fakeset", pairs)], FakeDetector(), tmp_path / "bank")
     assert table.class_name.tolist() == ["person", "person"] and (table.detector == "fake").all()  # chair (62) dropped, clipped dog too small
+    assert (table.dataset == "fakeset").all() and table.source.tolist() == [p.name for p in pairs] and not table.verified.any()
+    assert table[["x", "y", "width", "height"]].values.tolist() == [[10, 20, 40, 60]] * 2
     b = cv2.imread(str(tmp_path / "bank" / table.blurry_path[0]))
     assert b.shape == (60, 40, 3)
     # the ids are COCO's (the 80-class order YOLOv8 predicts in), checked name by name against that list

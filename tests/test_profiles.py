@@ -72,7 +72,7 @@ def stand_in_paper_inputs(work) -> None:
             (work / paper[section][key]).parent.mkdir(parents=True, exist_ok=True)
             (work / paper[section][key]).touch()
     for entry in paper["evaluate"]["benchmarks"] + paper["dynamic_bank"].get("extra", []) + paper["blur_stats"]["datasets"]:
-        for role in ("blurry", "sharp", "dataset"):
+        for role in ("blurry", "sharp", "dataset", "root"):
             if role in entry and entry[role] != "results/dataset":
                 (work / entry[role]).mkdir(parents=True, exist_ok=True)
 

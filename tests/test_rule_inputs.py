@@ -13,8 +13,9 @@ from conftest import ROOT, make_workdir, planned_jobs, run_snakemake
 # Each rule's configured files and folders (relative to the workdir), set one rule at a time.
 FILES = {
     "score": {"score.weights": "models/musiq_koniq.pth"},
-    "dynamic_bank": {"dynamic_bank.weights": "models/yolov8n.pt",
-                     "dynamic_bank.extra": [{"blurry": "ext/bank/blurry", "sharp": "ext/bank/sharp"}]},
+    "dynamic_bank": {"dynamic_bank.weights": "models/yolov8n.state_dict.pt", "dynamic_bank.architecture": "models/yolov8n-custom.yaml",
+                     "dynamic_bank.extra": [{"blurry": "ext/bank/blurry", "sharp": "ext/bank/sharp"},
+                                            {"name": "gopro", "layout": "gopro", "root": "ext/GOPRO_Large/train"}]},
     "evaluate": {"evaluate.noref_weights": "models/musiq_noref.pth", "evaluate.lpips_weights": "models/lpips.pth",
                  "evaluate.benchmarks": [{"name": "demo-test", "dataset": "results/dataset", "protocol": "realblur"},
                                          {"name": "realblur-j", "blurry": "ext/rbj/blurry", "sharp": "ext/rbj/sharp"},
@@ -30,8 +31,8 @@ def paths(settings: dict) -> list[str]:
     out = []
     for value in settings.values():
         for entry in value if isinstance(value, list) else [value]:
-            out += [v for k, v in entry.items() if k != "name" and k != "protocol"] if isinstance(entry, dict) else [entry]
-    return [p for p in out if p != "results/dataset"]
+            out += [v for k, v in entry.items() if k not in ("name", "protocol", "layout")] if isinstance(entry, dict) else [entry]
+    return [p for p in out if isinstance(p, str) and p != "results/dataset"]
 
 
 def create(work, settings: dict) -> None:
@@ -45,10 +46,10 @@ def create(work, settings: dict) -> None:
 
 
 def job_inputs(out: str, rule: str) -> list[str]:
-    """The input files `snakemake -n` lists for the (first) job of ``rule``."""
+    """The input files `snakemake -n` lists for the (first) job of ``rule`` (none: [])."""
+    assert re.search(rf"^rule {rule}:$", out, re.M), f"no job of rule {rule} in the dry run"
     match = re.search(rf"^rule {rule}:\n    input: (.*)$", out, re.M)
-    assert match, f"no job of rule {rule} in the dry run"
-    return match.group(1).split(", ")
+    return match.group(1).split(", ") if match else []
 
 
 @pytest.mark.parametrize("rule", FILES)
@@ -78,6 +79,11 @@ def test_present_files_are_the_jobs_inputs_and_unset_ones_add_none(tmp_path):
     assert "results/dataset" in job_inputs(out, "evaluate")
 
 
+def test_own_dataset_mining_makes_the_bank_read_our_dataset(tmp_path):
+    work = make_workdir(tmp_path, {"dynamic_bank.own_dataset": True})
+    assert job_inputs(run_snakemake(work, "-n").stdout, "dynamic_bank") == ["results/dataset"]
+
+
 def test_a_newer_weights_file_or_folder_reruns_its_rule_and_what_follows_only(tmp_path):
     """Outputs are created by hand (a dry run's list, all with one mtime) instead of a build."""
     config = {**FILES["score"], **FILES["blur_stats"]}
@@ -86,7 +92,7 @@ def test_a_newer_weights_file_or_folder_reruns_its_rule_and_what_follows_only(tm
     out = run_snakemake(work, "-n").stdout
     # with the default config the other rules list no extra input
     assert job_inputs(out, "evaluate") == ["results/deblur/nafnet.pt", "results/dataset"]
-    assert job_inputs(out, "dynamic_bank") == ["results/dataset"]
+    assert job_inputs(out, "dynamic_bank") == []  # no paired dataset configured; our own split only with own_dataset
     outputs = {p for line in re.findall(r"^    output: (.*)$", out, re.M) for p in line.split(", ")}
     for p in sorted(outputs):
         target = work / p
@@ -109,8 +115,8 @@ def test_a_newer_weights_file_or_folder_reruns_its_rule_and_what_follows_only(tm
     os.utime(work / "models/musiq_koniq.pth")  # now: newer than the scores
     jobs = planned_jobs(work)
     assert not UPSTREAM_OF_SCORE & set(jobs), jobs
-    assert jobs == {"score": 1, "merge_shards": 1, "filter": 1, "pack": 1, "dynamic_bank": 1, "train_deblur": 1, "evaluate": 1,
-                    "blur_stats": 1, "all": 1}  # merge_shards: the scores table only
+    assert jobs == {"score": 1, "merge_shards": 1, "filter": 1, "pack": 1, "train_deblur": 1, "evaluate": 1,
+                    "blur_stats": 1, "all": 1}  # merge_shards: the scores table only; the bank does not read our dataset
 
     os.utime(work / "models/musiq_koniq.pth", (built - 100, built - 100))
     os.utime(work / "ext/gopro/sharp")  # a file added to a paired folder

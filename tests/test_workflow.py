@@ -13,7 +13,7 @@ pytestmark = pytest.mark.slow
 
 # (config key, new value, the rules that must rerun: that stage and everything downstream of it).
 # Each stage's rules and everything downstream of it (pose_benchmark also takes the BPR and registration settings).
-AFTER_PACK = {"pack", "dynamic_bank", "train_deblur", "evaluate", "blur_stats", "all"}
+AFTER_PACK = {"pack", "train_deblur", "evaluate", "blur_stats", "all"}  # the bank reads our dataset only with dynamic_bank.own_dataset
 AFTER_SCORE = {"score", "merge_shards", "filter"} | AFTER_PACK
 AFTER_BPR = {"refine_bpr", "render", "bpr_accuracy", "pose_benchmark"} | AFTER_SCORE
 AFTER_3DGS = {"train_3dgs"} | AFTER_BPR

@@ -272,6 +272,7 @@ MANIFEST_SCHEMA = pa.schema(
         pa.field("review", pa.string()),  # accept | reject | ''
         pa.field("blurry_path", pa.string()),  # relative to the dataset folder; null when not written (rejected)
         pa.field("sharp_path", pa.string()),
+        pa.field("mask_path", pa.string()),  # the sharp image's coverage: 8-bit PNG, 255 = covered (alpha >= score.hole_alpha), 0 = hole
         pa.field("image_width", pa.int32()),
         pa.field("image_height", pa.int32()),
         pa.field("patch", pa.int32()),  # patch number within the frame; null for pairs
@@ -337,11 +338,16 @@ MANIFEST_SCHEMA = pa.schema(
 BANK_SCHEMA = pa.schema(
     [
         pa.field("patch", pa.int32()),
-        pa.field("class_id", pa.int32()),
+        pa.field("dataset", pa.string()),  # the source dataset: a dynamic_bank.extra entry's name, or "own" (our train split)
+        pa.field("source", pa.string()),  # the file (pair) within it
+        pa.field("class_id", pa.int32()),  # COCO id (one of the nine dynamic classes)
         pa.field("class_name", pa.string()),
-        pa.field("score", pa.float64()),
+        pa.field("score", pa.float64()),  # the detector's score in the blurry frame
         pa.field("detector", pa.string()),  # yolov8:<weights file> | opencv-hog-people
-        pa.field("source", pa.string()),  # the pair the patch comes from
+        pa.field("verified", pa.bool_()),  # own dataset: the detection was confirmed in the render
+        pa.field("sharp_score", pa.float64()),  # verified: the matching detection's score in the sharp image (else NaN)
+        pa.field("match_iou", pa.float64()),  # verified: IoU of the two boxes (else NaN)
+        pa.field("lowfreq_psnr", pa.float64()),  # dB, x4-downsampled blurry vs sharp patch
         pa.field("x", pa.int32()),
         pa.field("y", pa.int32()),
         pa.field("width", pa.int32()),
@@ -355,11 +361,16 @@ BANK_SCHEMA = pa.schema(
 DEBLUR_TRAIN_LOG_SCHEMA = pa.schema(
     [
         pa.field("iteration", pa.int64()),
+        pa.field("epoch", pa.float64()),  # iteration x batch_size / training pairs
         pa.field("elapsed_s", pa.float64()),
         pa.field("loss", pa.float64()),
         pa.field("lr", pa.float64()),
         pa.field("val_psnr", pa.float64()),
         pa.field("val_ssim", pa.float64()),
+        # since the previous row: samples drawn (whole global batches), CutMix pastes among them, crops trained with a coverage mask
+        pa.field("samples", pa.int64()),
+        pa.field("pasted", pa.int64()),
+        pa.field("masked_crops", pa.int64()),
     ]
 )
 
@@ -375,6 +386,7 @@ EVAL_METRICS_SCHEMA = pa.schema(
         pa.field("lpips", pa.float64()),
         pa.field("noref", pa.float64()),
         pa.field("noref_scorer", pa.string()),
+        pa.field("coverage", pa.float64()),  # share of pixels the full-reference metrics cover (the render's coverage mask; 1 without one)
         pa.field("seconds", pa.float64()),  # deblurring time of the image (nafnet rows)
         pa.field("megapixels", pa.float64()),
     ]

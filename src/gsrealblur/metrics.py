@@ -12,7 +12,13 @@ from the border. Protocol ``plain``: PSNR and Gaussian-weighted SSIM over the wh
 
 No reference, of the rendered sharp images: MUSIQ (pyiqa, local KonIQ weights; the paper's 0-100 scale,
 higher is better) or the weights-free PIQE (0-100, lower is better). Every score carries the name of the
-scorer that produced it.
+scorer that produced it. LPIPS (the ``lpips`` package, AlexNet) for the evaluation, from local weights.
+
+Learned weights are only ever read from a local *state-dict* file with ``torch.load(weights_only=True)``
+(:func:`load_state_dict_file`): the network is built by its library without pretrained weights (which
+would be downloaded) and the file's tensors are loaded into it. A full pickle (an ultralytics ``.pt``, a
+whole saved model) is refused with a message naming the file and the one-time conversion (README,
+"Checkpoints (optional extras)").
 """
 
 from __future__ import annotations
@@ -54,19 +60,23 @@ def ssim(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None
     return float(per_channel.mean())
 
 
-def align_realblur(output: np.ndarray, reference: np.ndarray, iterations: int = 100, gauss_filter: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def align_realblur(output: np.ndarray, reference: np.ndarray, iterations: int = 100, gauss_filter: int = 5,
+                   coverage: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Intensity-scale ``output`` to ``reference``, then ECC-homography-align it.
 
     Returns (aligned output, reference, validity mask (H, W, 1), homography). If ECC fails to converge the
-    identity is used (the mask is then the whole image)."""
+    identity is used (the mask is then the whole image). ``coverage`` (bool (H, W)): the pixels of
+    ``reference`` that hold a target; the scale and the ECC fit use only those."""
     z = output.astype(np.float32)
     x = reference.astype(np.float32)
-    zs = z * float(np.sum(x * z) / max(np.sum(z * z), 1e-12))
+    c = np.ones(x.shape[:2], np.float32) if coverage is None else coverage.astype(np.float32)
+    zs = z * float(np.sum(x * z * c[..., None]) / max(np.sum(z * z * c[..., None]), 1e-12))
     warp = np.eye(3, dtype=np.float32)
     grey = lambda im: cv2.cvtColor(im, cv2.COLOR_RGB2GRAY)  # noqa: E731
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iterations, 0)
     try:
-        _, warp = cv2.findTransformECC(grey(x), grey(np.clip(zs, 0, 1)), warp, cv2.MOTION_HOMOGRAPHY, criteria, None, gauss_filter)
+        ecc_mask = None if coverage is None else coverage.astype(np.uint8)
+        _, warp = cv2.findTransformECC(grey(x), grey(np.clip(zs, 0, 1)), warp, cv2.MOTION_HOMOGRAPHY, criteria, ecc_mask, gauss_filter)
     except cv2.error:
         warp = np.eye(3, dtype=np.float32)
     h, w = x.shape[:2]
@@ -77,15 +87,28 @@ def align_realblur(output: np.ndarray, reference: np.ndarray, iterations: int = 
     return np.clip(zr, 0, 1) * mask, x * mask, mask, warp
 
 
-def full_reference(output: np.ndarray, reference: np.ndarray, protocol: str = "realblur") -> dict[str, float]:
-    """PSNR and SSIM of ``output`` against ``reference`` under ``protocol`` (realblur | plain)."""
+def full_reference(output: np.ndarray, reference: np.ndarray, protocol: str = "realblur", coverage: np.ndarray | None = None) -> dict[str, float]:
+    """PSNR and SSIM of ``output`` against ``reference`` under ``protocol`` (realblur | plain).
+
+    ``coverage``: bool (H, W), where ``reference`` holds a target (a render's covered pixels); both metrics are
+    then averaged over those pixels only (SSIM over the pixels whose whole 11 x 11 window is covered), and the
+    realblur alignment fits the homography on them."""
     if output.shape != reference.shape:
         raise ValueError(f"output {output.shape} and reference {reference.shape} differ in size")
+    if coverage is not None and coverage.shape != reference.shape[:2]:
+        raise ValueError(f"coverage {coverage.shape} and reference {reference.shape[:2]} differ in size")
+    cover = ssim_cover = None
+    if coverage is not None:
+        cover = coverage.astype(np.float32)[..., None]
+        window = np.ones((2 * SSIM_RADIUS + 1,) * 2, bool)
+        ssim_cover = ndimage.binary_erosion(coverage, structure=window, border_value=1).astype(np.float32)[..., None]
     if protocol == "plain":
-        return {"psnr": psnr(reference, output), "ssim": ssim(reference, output)}
+        return {"psnr": psnr(reference, output, cover), "ssim": ssim(reference, output, ssim_cover)}
     if protocol != "realblur":
         raise ValueError(f"protocol must be realblur or plain, not {protocol!r}")
-    zr, xr, mask, _ = align_realblur(output, reference)
+    zr, xr, mask, _ = align_realblur(output, reference, coverage=coverage)
+    if cover is not None:
+        return {"psnr": psnr(xr, zr, mask * cover), "ssim": ssim(xr, zr, mask * ssim_cover)}
     return {"psnr": psnr(xr, zr, mask), "ssim": ssim(xr, zr, mask)}
 
 
@@ -173,10 +196,61 @@ def import_pyiqa(purpose: str):
     return pyiqa
 
 
-class PyiqaScorer(Scorer):
-    """A pyiqa metric (musiq, maniqa, clipiqa, ...) with its weights loaded from a local file only."""
+MUSIQ_CONVERT = ("on a machine with internet: python -c \"import pyiqa, torch; "
+                 "torch.save(pyiqa.create_metric('musiq', device='cpu').net.state_dict(), 'models/musiq_koniq.pth')\"")
+LPIPS_CONVERT = ("on a machine with internet: python -c \"import lpips, torch; "
+                 "torch.save(lpips.LPIPS(net='alex', verbose=False).state_dict(), 'models/lpips_alex.pth')\"")
+STATE_DICT_WRAPPERS = ("params", "state_dict")  # BasicSR/pyiqa and Lightning-style files keep the tensors under one key
 
-    def __init__(self, metric: str, weights: str | Path, device: str = "cpu"):
+
+def load_state_dict_file(path: str | Path, key: str, convert: str) -> dict:
+    """The tensors of the local weights file ``path`` (config key ``key``), read with
+    ``torch.load(weights_only=True)``: a state dict (name -> tensor), possibly under ``params`` or
+    ``state_dict``; a DataParallel ``module.`` prefix is dropped.
+
+    Anything that needs full unpickling is refused (unpickling runs whatever code the file names): the
+    ValueError names the file and the key and says how to make the plain file once (``convert``)."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{key}: weights file {path} not found (weights are never downloaded): make it once, {convert}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises UnpicklingError, RuntimeError, EOFError, ... for a file it refuses
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ValueError(f"{key}: {path} is not a plain state-dict file and is not unpickled: torch.load(weights_only=True) "
+                         f"refuses it ({reason}). A full pickle (an ultralytics .pt, a whole saved model) runs code when loaded; "
+                         f"convert it once where you trust it, {convert} (README, 'Checkpoints (optional extras)')") from exc
+    for wrapper in STATE_DICT_WRAPPERS:
+        if isinstance(state, dict) and isinstance(state.get(wrapper), dict):
+            state = state[wrapper]
+    if not isinstance(state, dict) or not state or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ValueError(f"{key}: {path} holds no state dict (a mapping of parameter names to tensors); make it once, {convert}")
+    return {k.removeprefix("module."): v for k, v in state.items()}
+
+
+def load_weights_into(module, path: str | Path, key: str, convert: str, architecture: str) -> None:
+    """Load the state-dict file ``path`` into ``module`` (every parameter and buffer, strictly), or a
+    ValueError naming the file, the key, what does not fit ``architecture`` and how to make the right file."""
+    state = load_state_dict_file(path, key, convert)
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        detail = " ".join(str(exc).split())
+        raise ValueError(f"{key}: {path} does not fit {architecture} ({detail[:400]}{'...' if len(detail) > 400 else ''}); "
+                         f"make the file from that model once, {convert}") from exc
+
+
+class PyiqaScorer(Scorer):
+    """A pyiqa no-reference metric (``musiq``: the KonIQ MUSIQ, 0-100, higher is better) with its weights
+    from a local state-dict file only.
+
+    The network is built with ``pretrained=False`` (pyiqa would otherwise download its checkpoint, and its
+    own loader fully unpickles it); the file is loaded into it by
+    :func:`load_weights_into`. ``key`` names the config key in messages."""
+
+    def __init__(self, metric: str, weights: str | Path, device: str = "cpu", key: str = "score.weights"):
         weights = Path(weights)
         if not weights.is_file():
             raise FileNotFoundError(f"{metric} weights {weights} not found: download the checkpoint once and point the config at it, or set the scorer to piqe")
@@ -184,7 +258,10 @@ class PyiqaScorer(Scorer):
         import torch
 
         self._torch = torch
-        self.model = pyiqa.create_metric(metric, device=device, as_loss=False, pretrained_model_path=str(weights))
+        self.model = pyiqa.create_metric(metric, device=device, as_loss=False, pretrained=False)
+        load_weights_into(self.model.net, weights, key, MUSIQ_CONVERT if metric == "musiq" else f"from pyiqa's {metric} checkpoint",
+                          f"pyiqa's {metric} network")
+        self.model.net.eval()
         super().__init__(metric, higher_is_better=bool(not self.model.lower_better))
 
     def score(self, image: np.ndarray) -> float:
@@ -193,12 +270,54 @@ class PyiqaScorer(Scorer):
             return float(self.model(x).reshape(-1)[0])
 
 
-def make_scorer(kind: str, weights: str | None) -> Scorer:
-    """``kind``: musiq (needs ``weights``), piqe, or auto (musiq when weights are configured, else piqe)."""
+class Lpips:
+    """LPIPS (Zhang et al. 2018, v0.1, AlexNet trunk) through the ``lpips`` package, from one local
+    state-dict file holding the trunk *and* the linear layers (config ``evaluate.lpips_weights``).
+
+    The network is built with a random trunk and random linear layers (``pnet_rand=True``,
+    ``pretrained=False``): nothing is downloaded (torchvision would fetch ImageNet AlexNet weights) and
+    nothing is unpickled; then every tensor comes from the file. A file with only the linear layers (the
+    one inside the lpips wheel, pyiqa's ``LPIPS_v0.1_alex``) is refused: it needs the ImageNet trunk too
+    (:data:`LPIPS_CONVERT` makes the full file once). Images are float (H, W, 3) in [0, 1]."""
+
+    KEY = "evaluate.lpips_weights"
+
+    def __init__(self, weights: str | Path, device="cpu"):
+        if not Path(weights).is_file():
+            raise FileNotFoundError(f"LPIPS weights {weights} not found ({self.KEY}): make the file once, {LPIPS_CONVERT}")
+        try:
+            import lpips
+        except ImportError as exc:
+            raise ImportError(f"LPIPS ({self.KEY}) needs the lpips package: pip install -e '.[iqa]'") from exc
+        import warnings
+
+        import torch
+
+        self._torch = torch
+        with warnings.catch_warnings():  # lpips passes torchvision's deprecated pretrained=False; it means weights=None
+            warnings.filterwarnings("ignore", category=UserWarning, module=r"torchvision\.")
+            net = lpips.LPIPS(net="alex", version="0.1", pretrained=False, pnet_rand=True, verbose=False)
+        load_weights_into(net, weights, self.KEY, LPIPS_CONVERT, "lpips' AlexNet LPIPS v0.1 (trunk and linear layers)")
+        self.net = net.eval().to(device)
+        self.device = device
+
+    def __call__(self, a: np.ndarray, b: np.ndarray) -> float:
+        """LPIPS distance of two images (0 for identical ones)."""
+        torch = self._torch
+        t = lambda x: torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1), dtype=np.float32))[None].to(self.device)  # noqa: E731
+        with torch.no_grad():
+            return float(self.net(t(a), t(b), normalize=True).reshape(-1)[0])
+
+
+def make_scorer(kind: str, weights: str | None, key: str = "score.weights") -> Scorer:
+    """``kind``: musiq (needs ``weights``, a local state-dict file), piqe, or auto (musiq when weights are
+    configured, else piqe). ``key``: the config key of ``weights``, for messages."""
     if kind == "auto":
         kind = "musiq" if weights else "piqe"
     if kind == "piqe":
         return PiqeScorer()
     if not weights:
-        raise ValueError(f"score.scorer is {kind!r} but score.weights is not set: give the local checkpoint path or use piqe")
-    return PyiqaScorer(kind, weights)
+        section = key.split(".")[0]
+        kind_key = "evaluate.noref_scorer" if section == "evaluate" else f"{section}.scorer"
+        raise ValueError(f"{kind_key} is {kind!r} but {key} is not set: give the local checkpoint path or use piqe")
+    return PyiqaScorer(kind, weights, key=key)

@@ -72,6 +72,13 @@ def optional_file(section, key):
     return [str(value)] if value else []
 
 
+def local_yaml(section, key):
+    """Input: the file at config ``section.key`` when it names a local file (a path, or a file that exists here),
+    else none: a bare name such as ``yolov8n.yaml`` is a model yaml bundled with its library."""
+    value = str(config[section].get(key) or "")
+    return [value] if value and (os.sep in value or os.path.isfile(value)) else []
+
+
 def external_folders(entries, roles=("blurry", "sharp")):
     """Input: the folders ``roles`` of config entries ({name, blurry, sharp} ...), so a missing one fails
     the dry run and a changed one reruns the rule. Folders the workflow builds stay out (they are outputs of

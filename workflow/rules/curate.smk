@@ -92,6 +92,7 @@ rule pack:
         scenes=SCENES,
         sheet=sheet_lineage(),
         settings=stable(config["pack"]),
+        hole_alpha=config["score"].get("hole_alpha", HOLE_ALPHA),  # score's threshold: the packed coverage masks
     log:
         "results/logs/pack/pack.log",
     benchmark:

@@ -8,11 +8,13 @@ def deblur_gpus():
 
 
 rule dynamic_bank:
-    """Detect dynamic objects (9 COCO classes) in the blurry frames of paired data; bank aligned patch pairs."""
+    """Detect dynamic objects (9 COCO classes) in the blurry frames of paired datasets (dynamic_bank.extra, and our
+    train split with dynamic_bank.own_dataset, verified against the render); bank aligned patch pairs."""
     input:
-        dataset="results/dataset",
-        weights=optional_file("dynamic_bank", "weights"),  # YOLOv8 .pt
-        extra=external_folders(config["dynamic_bank"].get("extra")),  # paired folders searched too
+        dataset="results/dataset" if config["dynamic_bank"].get("own_dataset") else [],
+        weights=optional_file("dynamic_bank", "weights"),  # YOLOv8 weights (a plain state dict)
+        architecture=local_yaml("dynamic_bank", "architecture"),  # a local model yaml (a bundled name is none)
+        extra=external_folders(config["dynamic_bank"].get("extra"), roles=("blurry", "sharp", "root")),  # the paired datasets
     output:
         bank=directory("results/deblur/bank"),
     params:

@@ -223,11 +223,21 @@ properties:
     additionalProperties: false
     properties:
       weights: {type: [string, "null"]}
+      architecture:
+        type: string
+        pattern: "^(?!.*://).*\\.ya?ml$"
+        default: yolov8n.yaml
+        description: >-
+          the YOLOv8 network dynamic_bank.weights (a state-dict file) belongs to: a model yaml bundled with ultralytics
+          (yolov8n.yaml, yolov8s.yaml, ...) or a local yaml file; never a URL
       min_score: {type: number, minimum: 0}
       min_size: {type: integer, minimum: 1}
       extra:
         type: array
-        items: {$ref: "#/$defs/pair_folders"}
+        items: {$ref: "#/$defs/bank_source"}
+      own_dataset: {type: boolean}
+      own_min_iou: {type: number, minimum: 0, maximum: 1}
+      own_min_lowfreq_psnr: {type: number}
   train_deblur:
     type: object
     additionalProperties: false
@@ -352,13 +362,22 @@ properties:
       seed: {type: integer, minimum: 0}
       device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
 $defs:
-  pair_folders:
+  bank_source:
+    description: >-
+      a paired dataset for the CutMix-Dynamic bank: layout folders (blurry and sharp folders with the same relative
+      file names) or gopro (root/<sequence>/<blur_folder>/ and root/<sequence>/sharp/)
     type: object
     additionalProperties: false
-    required: [blurry, sharp]
     properties:
+      name: {type: string}
+      layout: {enum: [folders, gopro]}
       blurry: {type: string}
       sharp: {type: string}
+      root: {type: string}
+      blur_folder: {type: string}
+    if: {properties: {layout: {const: gopro}}, required: [layout]}
+    then: {required: [root]}
+    else: {required: [blurry, sharp]}
   role:
     type: object
     additionalProperties: false

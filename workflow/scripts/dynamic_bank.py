@@ -3,4 +3,5 @@ from gsrealblur.deblur.bank_rule import run_dynamic_bank
 from gsrealblur.logs import script_logging
 
 with script_logging(snakemake.log[0], "dynamic_bank"):
-    run_dynamic_bank(snakemake.input.dataset, snakemake.params.settings, snakemake.output.bank)
+    dataset = snakemake.input.get("dataset")  # only with dynamic_bank.own_dataset
+    run_dynamic_bank(dataset or None, snakemake.params.settings, snakemake.output.bank)

@@ -6,8 +6,10 @@ report figures.
 Layout (paths in the manifest are relative to the dataset folder)::
 
     dataset/manifest.parquet  dataset/README.md  dataset/summary.json  dataset/figures/*.png
-    dataset/{train,val,test}/{blurry,sharp}/<scene>/<frame>.png
-    dataset/{train,val,test}/patches/{blurry,sharp}/<scene>/<frame stem>_p<k>.png
+    dataset/{train,val,test}/{blurry,sharp,mask}/<scene>/<frame>.png
+    dataset/{train,val,test}/patches/{blurry,sharp,mask}/<scene>/<frame stem>_p<k>.png
+
+``mask`` is the sharp render's coverage (8-bit, 255 where its alpha reaches ``score.hole_alpha``, 0 in a hole).
     dataset/scenes/<scene>/{frames.parquet,cameras.parquet,scene.json}
 
 Splits (:func:`scene_splits`, :func:`frame_splits`): a sheet of two or more scenes is split by whole
@@ -38,7 +40,7 @@ import pandas as pd
 
 from ..io import MANIFEST_SCHEMA, POSE_COLUMNS, atomic_dir, read_image, write_image, write_table
 from ..photometric import from_list
-from .filter import count_reasons
+from .filter import HOLE_ALPHA, count_reasons
 
 log = logging.getLogger(__name__)
 
@@ -233,7 +235,15 @@ def match_colour(image: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     return np.clip(image @ coeffs[:, :3].T + coeffs[:, 3], 0.0, 1.0).astype(np.float32)
 
 
-def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str | Path) -> pd.DataFrame:
+def coverage_mask(alpha_path: str | Path, hole_alpha: float) -> np.ndarray:
+    """The render's coverage as an 8-bit mask (H, W): 255 where its alpha reaches ``hole_alpha``, 0 in holes."""
+    alpha = read_image(alpha_path)[..., 0]
+    return np.where(alpha >= hole_alpha, 255, 0).astype(np.uint8)
+
+
+def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str | Path, hole_alpha: float = HOLE_ALPHA) -> pd.DataFrame:
+    """Write the dataset folder. ``hole_alpha``: ``score.hole_alpha``, the coverage threshold of the masks
+    (``mask_path``) packed beside every kept sharp image and patch."""
     out_dir = Path(out_dir)
     names = [sc.scene for sc in scenes]
     problems = split_problems(names, settings)
@@ -245,7 +255,7 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
         for sc in scenes:
             pairs = sc.pairs.merge(sc.refined.drop(columns=["scene", "name"]), on="index", how="left")
             pairs = pairs.merge(sc.scores.drop(columns=["scene", "name"]), on="index", how="left")
-            pairs = pairs.merge(sc.renders[["index", "blurry_path", "sharp_path"]], on="index", how="left")
+            pairs = pairs.merge(sc.renders[["index", "blurry_path", "sharp_path", "alpha_path"]], on="index", how="left")
             per_scene, lineage = scene_lineage(sc)
             pairs = pairs.merge(lineage, on="index", how="left")
             pairs["split"] = by_scene[sc.scene] if by_scene is not None else frame_splits(pairs["index"], settings)
@@ -265,7 +275,7 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                     **per_scene,
                     **{c: (None if pd.isna(p[c]) else p[c]) for c in lineage.columns if c != "index"},
                 }
-                blurry_rel = sharp_rel = None
+                blurry_rel = sharp_rel = mask_rel = None
                 width = height = None
                 if isinstance(p.get("sharp_path"), str):
                     blurry_img = read_image(p["blurry_path"])
@@ -274,13 +284,17 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                     stem = Path(p["name"])
                     blurry_rel = f"{p['split']}/blurry/{sc.scene}/{stem}"
                     sharp_rel = f"{p['split']}/sharp/{sc.scene}/{stem}"
+                    mask_rel = f"{p['split']}/mask/{sc.scene}/{stem.with_suffix('.png')}"
+                    mask = coverage_mask(p["alpha_path"], hole_alpha)
+                    write_image(tmp / mask_rel, mask)
                     _place(p["blurry_path"], tmp / blurry_rel)
                     if base["sharp_colour_matched"]:
                         (tmp / sharp_rel).parent.mkdir(parents=True, exist_ok=True)
                         write_image(tmp / sharp_rel, match_colour(read_image(p["sharp_path"]), coeffs))
                     else:
                         _place(p["sharp_path"], tmp / sharp_rel)
-                rows.append({**base, "kind": "pair", "blurry_path": blurry_rel, "sharp_path": sharp_rel, "image_width": width, "image_height": height,
+                rows.append({**base, "kind": "pair", "blurry_path": blurry_rel, "sharp_path": sharp_rel, "mask_path": mask_rel,
+                             "image_width": width, "image_height": height,
                              "patch": None, "patch_x": 0 if width else None, "patch_y": 0 if width else None, "patch_width": width, "patch_height": height})
                 if p["kept"] and settings.write_patches and p["index"] in patches_by_index:
                     sharp_img = read_image(p["sharp_path"])
@@ -288,12 +302,12 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                         sharp_img = match_colour(sharp_img, coeffs)
                     for q in patches_by_index[p["index"]].itertuples(index=False):
                         stem = Path(p["name"]).stem
-                        rel = {k: f"{p['split']}/patches/{k}/{sc.scene}/{stem}_p{q.patch:03d}.png" for k in ("blurry", "sharp")}
+                        rel = {k: f"{p['split']}/patches/{k}/{sc.scene}/{stem}_p{q.patch:03d}.png" for k in ("blurry", "sharp", "mask")}
                         box = (slice(q.y, q.y + q.height), slice(q.x, q.x + q.width))
-                        for k, img in (("blurry", blurry_img), ("sharp", sharp_img)):
+                        for k, img in (("blurry", blurry_img), ("sharp", sharp_img), ("mask", mask)):
                             (tmp / rel[k]).parent.mkdir(parents=True, exist_ok=True)
                             write_image(tmp / rel[k], img[box])
-                        rows.append({**base, "kind": "patch", "blurry_path": rel["blurry"], "sharp_path": rel["sharp"], "image_width": width,
+                        rows.append({**base, "kind": "patch", "blurry_path": rel["blurry"], "sharp_path": rel["sharp"], "mask_path": rel["mask"], "image_width": width,
                                      "image_height": height, "patch": q.patch, "patch_x": q.x, "patch_y": q.y, "patch_width": q.width,
                                      "patch_height": q.height, "hole_share": q.hole_share})
             write_scene_tables(sc, tmp / "scenes" / sc.scene)
@@ -302,7 +316,7 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
         from .figures import write_figures
 
         figures = write_figures(scenes, manifest, tmp, tmp / "figures", settings.contact_sheet_pairs)
-        (tmp / "README.md").write_text(dataset_card(scenes, manifest, figures, settings))
+        (tmp / "README.md").write_text(dataset_card(scenes, manifest, figures, settings, hole_alpha))
         (tmp / "summary.json").write_text(json.dumps(summary(scenes, manifest), indent=2))
     pairs = manifest[manifest.kind == "pair"]
     kept = {split: int((pairs.kept & (pairs.split == split)).sum()) for split in SPLITS}
@@ -363,7 +377,8 @@ pairs = pairs.cast_column("blurry", Image()).cast_column("sharp", Image())  # PI
 In DuckDB: `SELECT split, count(*) FROM 'manifest.parquet' WHERE kind = 'pair' AND kept GROUP BY split`."""
 
 
-def dataset_card(scenes: list[SceneInputs], manifest: pd.DataFrame, figures: dict[str, str], settings: PackSettings | None = None) -> str:
+def dataset_card(scenes: list[SceneInputs], manifest: pd.DataFrame, figures: dict[str, str], settings: PackSettings | None = None,
+                 hole_alpha: float = HOLE_ALPHA) -> str:
     settings = settings or PackSettings()
     info = summary(scenes, manifest)
     pairs = manifest[manifest.kind == "pair"]
@@ -373,7 +388,9 @@ def dataset_card(scenes: list[SceneInputs], manifest: pd.DataFrame, figures: dic
         "# gs-realblur dataset", "",
         "Real blurry frames paired with sharp 3D Gaussian Splatting renders at their blur-aware refined camera poses (GS-RealBlur).",
         "Images are 8-bit sRGB PNG. `manifest.parquet` lists every pair (kept or rejected, with reasons) and every kept patch; "
-        "poses are world-to-camera, quaternions wxyz.", "",
+        "poses are world-to-camera, quaternions wxyz. `mask_path` is each kept sharp image's (and patch's) coverage: 8-bit, 255 where "
+        f"the render's alpha reaches {hole_alpha:g} (`score.hole_alpha`), 0 where the 3DGS model left a hole; train and score only where it is 255 "
+        "(gs-realblur's trainer and `evaluate` do).", "",
         f"**{info['kept']} of {info['pairs']} pairs kept** ({splits['train']} train, {splits['val']} val, {splits['test']} test), "
         f"{info['patches']} patches; image quality scorer: {scorer}.", "",
         "## Splits", "", split_rule([sc.scene for sc in scenes], settings), "",

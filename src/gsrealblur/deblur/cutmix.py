@@ -1,8 +1,6 @@
 """CutMix-Dynamic: a bank of aligned (blurry, sharp) patches of dynamic objects, pasted into training pairs.
 
-``build_bank`` runs a detector (:mod:`gsrealblur.deblur.detect`) over the blurry frames of paired data and
-stores every box of the nine dynamic COCO classes as an aligned patch pair (PNG + ``bank.parquet`` with
-class, score, detector and source). ``paste`` puts a patch pair at the same place into the input
+:class:`PatchBank` reads a bank folder (:mod:`gsrealblur.deblur.bank` builds it). ``paste`` puts a patch pair at the same place into the input
 and the target, with an optional linear soft border; ``plain CutMix`` (the ablation baseline) pastes a
 random box of another training pair instead.
 """
@@ -16,45 +14,10 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..io import BANK_SCHEMA, atomic_dir, read_image, write_image, write_table
-from .data import PairRecord, to_tensor
-from .detect import DYNAMIC_CLASSES
+from ..io import read_image
+from .data import to_tensor
 
 log = logging.getLogger(__name__)
-
-
-def build_bank(pairs: list[PairRecord], detector, out_dir: str | Path, min_size: int = 16) -> pd.DataFrame:
-    """Detect dynamic objects in every blurry frame and bank the aligned (blurry, sharp) box crops."""
-    rows = []
-    with atomic_dir(Path(out_dir)) as tmp:
-        (tmp / "blurry").mkdir()
-        (tmp / "sharp").mkdir()
-        for i, pair in enumerate(pairs):
-            blurry = read_image(pair.blurry)
-            sharp = read_image(pair.sharp)
-            if blurry.shape != sharp.shape:
-                raise ValueError(f"{pair.blurry} and {pair.sharp} differ in size: not an aligned pair")
-            for det in detector(blurry):
-                if det.class_id not in DYNAMIC_CLASSES:
-                    continue
-                x, y, w, h = det.box
-                x, y = max(x, 0), max(y, 0)
-                w, h = min(w, blurry.shape[1] - x), min(h, blurry.shape[0] - y)
-                if w < min_size or h < min_size:
-                    continue
-                k = len(rows)
-                rel = {key: f"{key}/{k:06d}.png" for key in ("blurry", "sharp")}
-                write_image(tmp / rel["blurry"], blurry[y : y + h, x : x + w])
-                write_image(tmp / rel["sharp"], sharp[y : y + h, x : x + w])
-                rows.append({"patch": k, "class_id": det.class_id, "class_name": DYNAMIC_CLASSES[det.class_id], "score": det.score,
-                             "detector": detector.name, "source": pair.name, "x": x, "y": y, "width": w, "height": h,
-                             "blurry_path": rel["blurry"], "sharp_path": rel["sharp"]})
-            if (i + 1) % 20 == 0 or i + 1 == len(pairs):
-                log.info("dynamic bank: %d/%d frames searched, %d patches", i + 1, len(pairs), len(rows))
-        table = write_table(pd.DataFrame(rows, columns=BANK_SCHEMA.names), tmp / "bank.parquet", BANK_SCHEMA)
-    by_class = table.class_name.value_counts().to_dict() if len(table) else {}
-    log.info("dynamic bank: %d patches from %d frames (%s) with %s", len(table), len(pairs), by_class or "none found", detector.name)
-    return table
 
 
 class PatchBank:

@@ -1,7 +1,10 @@
 """Training and test pairs for the deblurring model, from a packed manifest or a folder of pairs.
 
 Training samples are random aligned crops with random flips and rot90 (the same transform for input and
-target), optionally mixed with CutMix(-Dynamic), as float32 CHW sRGB in [0, 1]. The decoded training
+target), optionally mixed with CutMix(-Dynamic), as float32 CHW sRGB in [0, 1]. A pair of our dataset
+carries its render's coverage mask (``mask_path``: 255 where the render's alpha reaches ``score.hole_alpha``):
+crops are drawn where the target has no hole (:meth:`PairCache.random_crop`), and where none can be, the crop's
+mask travels with it so the loss skips the uncovered pixels. The decoded training
 pairs stay uint8 (1 byte per channel) until a crop is cut: in memory (``cache: memory``) or as uint8
 ``.npy`` files read through memory maps (``cache: disk``), so host memory need not hold the split.
 """
@@ -24,11 +27,16 @@ CACHE_MODES = ("memory", "disk")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
+# Tries for a hole-free crop of a pair with holes before the crop is taken with its mask (masked loss).
+HOLE_FREE_TRIES = 20
+
+
 @dataclass(frozen=True)
 class PairRecord:
     name: str
     blurry: Path
     sharp: Path | None  # None: no ground truth (no-reference evaluation)
+    mask: Path | None = None  # the sharp image's coverage (8-bit, 255 = covered); None: covered everywhere
 
 
 def manifest_pairs(dataset_dir: str | Path, split: str) -> list[PairRecord]:
@@ -39,7 +47,15 @@ def manifest_pairs(dataset_dir: str | Path, split: str) -> list[PairRecord]:
         raise FileNotFoundError(f"{path} not found: build the dataset first (snakemake --cores 2 results/dataset)")
     m = pd.read_parquet(path)
     rows = m[(m.kind == "pair") & m.kept & (m.split == split)].sort_values(["scene", "index"])
-    return [PairRecord(f"{r.scene}/{r.frame}", dataset_dir / r.blurry_path, dataset_dir / r.sharp_path) for r in rows.itertuples()]
+    has_mask = "mask_path" in m.columns  # datasets packed before coverage masks have none
+    return [PairRecord(f"{r.scene}/{r.frame}", dataset_dir / r.blurry_path, dataset_dir / r.sharp_path,
+                       dataset_dir / r.mask_path if has_mask and isinstance(r.mask_path, str) else None) for r in rows.itertuples()]
+
+
+def read_coverage(path: str | Path) -> np.ndarray:
+    """A coverage mask file as bool (H, W): True where the sharp image is covered (pixel value >= 128)."""
+    image = read_image_uint8(path)
+    return image[..., 0] >= 128
 
 
 def folder_pairs(blurry_dir: str | Path, sharp_dir: str | Path | None) -> list[PairRecord]:
@@ -67,7 +83,8 @@ def to_tensor(img: np.ndarray) -> torch.Tensor:
 
 
 def augment(blurry: torch.Tensor, sharp: torch.Tensor, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random horizontal/vertical flips and rot90 applied identically to both (CHW)."""
+    """Random horizontal/vertical flips and rot90 applied identically to both (CHW; a coverage mask travels as
+    an extra channel of ``sharp``)."""
     if rng.random() < 0.5:
         blurry, sharp = blurry.flip(-1), sharp.flip(-1)
     if rng.random() < 0.5:
@@ -130,7 +147,9 @@ class PairCache:
     ``mode="memory"``: the arrays live in this process (``host_bytes()`` = their uint8 size).
     ``mode="disk"``: each image is decoded once into ``cache_dir`` (:func:`cached_image`) and read through
     a memory map: crops touch only their pages, which the OS may drop again (``host_bytes()`` = 0).
-    Conversion to float happens after cropping and equals :func:`gsrealblur.io.read_image` bit for bit."""
+    Conversion to float happens after cropping and equals :func:`gsrealblur.io.read_image` bit for bit.
+    Coverage masks (``PairRecord.mask``) are kept, as bool (H, W) in this process, only for pairs that have a
+    hole; a fully covered pair keeps none."""
 
     def __init__(self, pairs: list[PairRecord], mode: str = "memory", cache_dir: str | Path | None = None):
         if not pairs:
@@ -147,11 +166,16 @@ class PairCache:
 
         load = read_image_uint8 if mode == "memory" else mapped
         self.images: list[tuple[np.ndarray, np.ndarray]] = []
+        self.masks: list[np.ndarray | None] = []  # bool (H, W), True = covered; None: no hole
         for p in pairs:
             blurry, sharp = load(p.blurry), load(p.sharp)
             if blurry.shape != sharp.shape:
                 raise ValueError(f"{p.blurry} {blurry.shape[:2]} and {p.sharp} {sharp.shape[:2]} differ in size: not an aligned pair")
             self.images.append((blurry, sharp))
+            covered = read_coverage(p.mask) if p.mask is not None else None
+            if covered is not None and covered.shape != sharp.shape[:2]:
+                raise ValueError(f"{p.mask} {covered.shape} and {p.sharp} {sharp.shape[:2]} differ in size: not that image's coverage mask")
+            self.masks.append(None if covered is None or covered.all() else covered)
 
     def __len__(self) -> int:
         return len(self.images)
@@ -165,13 +189,28 @@ class PairCache:
         return tuple(uint8_to_float(torch.from_numpy(np.array(img[y : y + h, x : x + w].transpose(2, 0, 1), order="C")))
                      for img in self.images[i])
 
-    def random_crop(self, crop: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """A random pair, then a random aligned ``crop`` x ``crop`` box of it (smaller images: all of it)."""
+    def crop_mask(self, i: int, y: int, x: int, h: int, w: int) -> torch.Tensor | None:
+        """Coverage of the box as float32 (1, h, w) (1 covered, 0 hole), or None when the box has no hole."""
+        mask = self.masks[i]
+        if mask is None:
+            return None
+        box = mask[y : y + h, x : x + w]
+        return None if box.all() else torch.from_numpy(box.astype(np.float32))[None]
+
+    def random_crop(self, crop: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """A random pair, then a random aligned ``crop`` x ``crop`` box of it (smaller images: all of it), and the
+        box's coverage (:meth:`crop_mask`). A pair with holes gets up to :data:`HOLE_FREE_TRIES` boxes until one
+        has none; if none does, the last comes with its mask. (A pair without holes draws exactly as before.)"""
         i = int(rng.integers(len(self.images)))
         h, w = self.shape(i)
         ch, cw = min(crop, h), min(crop, w)
         y, x = int(rng.integers(h - ch + 1)), int(rng.integers(w - cw + 1))
-        return self.crop(i, y, x, ch, cw)
+        if self.masks[i] is not None:
+            for _ in range(HOLE_FREE_TRIES - 1):
+                if self.masks[i][y : y + ch, x : x + cw].all():
+                    break
+                y, x = int(rng.integers(h - ch + 1)), int(rng.integers(w - cw + 1))
+        return (*self.crop(i, y, x, ch, cw), self.crop_mask(i, y, x, ch, cw))
 
     def stored_bytes(self) -> int:
         """uint8 bytes of all decoded images (in memory or in the disk cache)."""
@@ -179,5 +218,7 @@ class PairCache:
 
     def host_bytes(self) -> int:
         """Bytes of decoded pixels this process holds in its own memory: the uint8 images in memory mode,
-        0 in disk mode (memory-mapped pages belong to the OS page cache, which drops them under pressure)."""
-        return self.stored_bytes() if self.mode == "memory" else 0
+        0 in disk mode (memory-mapped pages belong to the OS page cache, which drops them under pressure),
+        plus the coverage masks of pairs with holes (1 byte per pixel, both modes)."""
+        masks = sum(m.nbytes for m in self.masks if m is not None)
+        return (self.stored_bytes() if self.mode == "memory" else 0) + masks

@@ -4,7 +4,10 @@ A benchmark is ``{name, dataset}`` (a gs-realblur dataset folder: its test split
 sharp}`` (two folders matched by file name) or ``{name, blurry}`` (no ground truth). With ground truth:
 PSNR/SSIM under the benchmark's ``protocol`` (``realblur``: intensity scaling + ECC homography + masked
 metrics; ``plain``), LPIPS when ``lpips_weights`` is configured. Without: the no-reference scorer (MUSIQ
-etc. with local weights, else PIQE). The blurry input itself is scored as the baseline row.
+etc. with local weights, else PIQE). The blurry input itself is scored as the baseline row. On a
+gs-realblur dataset every metric covers only the pixels its sharp render covers (the packed ``mask_path``):
+PSNR/SSIM average over them (and the realblur alignment fits on them), LPIPS sees the target's own pixels in
+the holes (so they add no distance); ``coverage`` records the share of pixels scored.
 
 A dataset benchmark whose split holds no kept pair (every test pair rejected by the gates or in review)
 does not stop the rule: its summary rows say ``images = 0`` and ``note = "no images: <why>"``, the
@@ -24,9 +27,9 @@ import pandas as pd
 import torch
 
 from ..io import EVAL_METRICS_SCHEMA, EVAL_SUMMARY_SCHEMA, read_image, write_image, write_table
-from ..metrics import full_reference, import_pyiqa, make_scorer
+from ..metrics import Lpips, full_reference, make_scorer
 from ..tensors import describe_device, pick_device, set_torch_threads
-from .data import PairRecord, folder_pairs, manifest_pairs
+from .data import PairRecord, folder_pairs, manifest_pairs, read_coverage
 from .inference import deblur_image, load_model
 
 log = logging.getLogger(__name__)
@@ -82,22 +85,6 @@ def benchmark_pairs(bench: dict) -> tuple[list[PairRecord], str, str]:
     return pairs, protocol, ""
 
 
-class Lpips:
-    """LPIPS through pyiqa from a local checkpoint (it also needs its backbone weights staged locally)."""
-
-    def __init__(self, weights: str, device: torch.device):
-        if not Path(weights).is_file():
-            raise FileNotFoundError(f"LPIPS weights {weights} not found (evaluate.lpips_weights)")
-        pyiqa = import_pyiqa("LPIPS (evaluate.lpips_weights)")
-        self.metric = pyiqa.create_metric("lpips", device=device, pretrained_model_path=str(weights))
-        self.device = device
-
-    def __call__(self, a: np.ndarray, b: np.ndarray) -> float:
-        t = lambda x: torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None].float().to(self.device)  # noqa: E731
-        with torch.no_grad():
-            return float(self.metric(t(a), t(b)))
-
-
 def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str | Path, out_summary: str | Path, out_markdown: str | Path,
              outputs_dir: str | Path | None = None, *, num_threads: int = 1) -> pd.DataFrame:
     """Rule ``evaluate``; ``num_threads``: torch's CPU threads (the job's). The summary records the device."""
@@ -106,7 +93,7 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
     where = describe_device(device)
     log.info("evaluating %s on %s, %d torch threads", model_path, where, torch.get_num_threads())
     model = load_model(model_path, device)
-    scorer = make_scorer(settings.noref_scorer, settings.noref_weights)
+    scorer = make_scorer(settings.noref_scorer, settings.noref_weights, key="evaluate.noref_weights")
     lpips = Lpips(settings.lpips_weights, device) if settings.lpips_weights else None
     if not settings.benchmarks:
         raise ValueError("evaluate.benchmarks is empty: name at least one benchmark (a dataset folder or blurry/sharp folders)")
@@ -135,12 +122,14 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
             mp = blurry.shape[0] * blurry.shape[1] / 1e6
             for method, img, sec in (("input", blurry, float("nan")), ("nafnet", out, secs)):
                 row = {"benchmark": name, "image": p.name, "method": method, "protocol": protocol, "psnr": np.nan, "ssim": np.nan, "lpips": np.nan,
-                       "noref": np.nan, "noref_scorer": "", "seconds": sec, "megapixels": mp}
+                       "noref": np.nan, "noref_scorer": "", "coverage": np.nan, "seconds": sec, "megapixels": mp}
                 if p.sharp is not None:
                     sharp = read_image(p.sharp)
-                    row.update(full_reference(img, sharp, protocol))
+                    covered = read_coverage(p.mask) if p.mask is not None else None
+                    row.update(full_reference(img, sharp, protocol, coverage=covered))
+                    row["coverage"] = 1.0 if covered is None else float(covered.mean())
                     if lpips is not None:
-                        row["lpips"] = lpips(img, sharp)
+                        row["lpips"] = lpips(img if covered is None else np.where(covered[..., None], img, sharp), sharp)
                 else:
                     row.update(noref=scorer.score(img), noref_scorer=scorer.name)
                 rows.append(row)

@@ -8,6 +8,11 @@ pair (``plain``). Validation PSNR/SSIM (plain protocol) on the validation split 
 test split) every ``val_every`` iterations and at the end, skipped with a logged reason when that split
 is empty; a checkpoint every ``checkpoint_every`` (a killed run resumes from it); seeded.
 
+Only covered pixels are learnt from: crops avoid the holes of a render (:meth:`PairCache.random_crop`), and
+a crop that cannot avoid them carries its coverage mask into the loss, which then averages over covered
+pixels only (a pasted bank patch is covered; a soft border over a hole is not). The log table counts, per
+logged interval, the samples drawn, the CutMix pastes among them, and the crops trained with a mask.
+
 ``processes`` > 1 trains with DistributedDataParallel, one process per GPU (or CPU share): every rank
 draws the same global batch from the seeded RNG and trains on its ``batch_size / processes`` slice, the
 gradients are averaged, so the run takes the steps one process takes on the whole batch (to float
@@ -104,10 +109,33 @@ def check_settings(config: dict) -> list[str]:
     return [error] if error else []
 
 
-def psnr_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """NAFNet's PSNR loss: mean over images of 10 log10(MSE + 1e-8) (minimising it maximises PSNR)."""
-    mse = ((pred - target) ** 2).mean(dim=(1, 2, 3))
-    return (10.0 / math.log(10.0)) * torch.log(mse + 1e-8).mean()
+def _masked_mean(err: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per image (N, C, H, W) mean of ``err`` over the pixels where ``mask`` (N, 1, H, W) is 1, and which images
+    have any such pixel. Without a mask: the plain mean, every image."""
+    if mask is None:
+        return err.mean(dim=(1, 2, 3)), torch.ones(err.shape[0], dtype=torch.bool, device=err.device)
+    weight = mask.sum(dim=(1, 2, 3)) * err.shape[1]
+    return (err * mask).sum(dim=(1, 2, 3)) / weight.clamp_min(1.0), weight > 0
+
+
+def psnr_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """NAFNet's PSNR loss: mean over images of 10 log10(MSE + 1e-8) (minimising it maximises PSNR); with a
+    coverage ``mask`` (N, 1, H, W), each image's MSE is over its covered pixels (images with none are left out)."""
+    mse, valid = _masked_mean((pred - target) ** 2, mask)
+    return (10.0 / math.log(10.0)) * torch.log(mse[valid] + 1e-8).mean()
+
+
+def l1_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean absolute error (over covered pixels with a ``mask``)."""
+    if mask is None:
+        return (pred - target).abs().mean()
+    mae, valid = _masked_mean((pred - target).abs(), mask)
+    return mae[valid].mean()
+
+
+# Counters of the samples since the last log row (columns of the training log).
+WINDOW_COUNTS = ("samples", "pasted", "masked_crops")
+LOG_INTEGERS = ("iteration", *WINDOW_COUNTS)
 
 
 def cosine_lr(it: int, total: int, lr: float, lr_min: float) -> float:
@@ -146,38 +174,60 @@ class DeblurTrainer:
             self.net = DistributedDataParallel(self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=s.lr, betas=s.betas, weight_decay=s.weight_decay)
         self.iteration, self.elapsed, self.pasted = 0, 0.0, 0
+        self.window = dict.fromkeys(WINDOW_COUNTS, 0)  # since the last log row: samples, pastes, masked crops
         self.log_rows: list[dict] = []
 
     # ------------------------------------------------------------------ data
-    def sample(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """This rank's slice of one global batch of ``batch_size`` samples. Every rank draws all of them, so
-        the shared RNG stays in step, and batches them at the global batch's common size."""
-        s, xs, ys = self.s, [], []
+    def sample(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """This rank's slice of one global batch of ``batch_size`` samples and its coverage mask (N, 1, H, W;
+        None when every crop is covered everywhere). Every rank draws all of them, so the shared RNG stays in
+        step, and batches them at the global batch's common size. A crop's mask rides as a fourth channel of
+        its target through flips and pastes; a pixel stays covered only where the blend is wholly covered."""
+        s, xs, ys, ms = self.s, [], [], []
         for _ in range(s.batch_size):
-            b, t = self.data.random_crop(s.crop_size, self.rng)
+            b, t, m = self.data.random_crop(s.crop_size, self.rng)
+            if m is not None:
+                t = torch.cat([t, m])
             b, t = augment(b, t, self.rng)
             if s.cutmix.mode != "none" and self.rng.random() < s.cutmix.prob:
                 patch = None
                 if s.cutmix.mode == "dynamic" and self.bank is not None and len(self.bank):
-                    patch = self.bank.patches[int(self.rng.integers(len(self.bank)))]
+                    patch = (*self.bank.patches[int(self.rng.integers(len(self.bank)))], None)  # a bank patch is covered
                 elif s.cutmix.mode == "plain":  # a box of another pair, cut from its uint8 storage
                     other = int(self.rng.integers(len(self.data)))
-                    patch = self.data.crop(other, *plain_cutmix_box(*self.data.shape(other), s.crop_size, self.rng))
+                    box = plain_cutmix_box(*self.data.shape(other), s.crop_size, self.rng)
+                    patch = (*self.data.crop(other, *box), self.data.crop_mask(other, *box))
                 if patch is not None:
-                    b, t, _ = paste(b, t, patch[0], patch[1], self.rng, s.cutmix.soft_border)
+                    pb, ps, pm = patch
+                    if t.shape[0] == 4 or pm is not None:
+                        t = t if t.shape[0] == 4 else torch.cat([t, torch.ones_like(t[:1])])
+                        ps = torch.cat([ps, pm if pm is not None else torch.ones_like(ps[:1])])
+                    b, t, _ = paste(b, t, pb, ps, self.rng, s.cutmix.soft_border)
                     self.pasted += 1
+                    self.window["pasted"] += 1
+            if t.shape[0] == 4:
+                m, t = (t[3:] > 0.999).float(), t[:3]
+                m = None if bool(m.all()) else m
+            else:
+                m = None
+            self.window["samples"] += 1
+            self.window["masked_crops"] += m is not None
             xs.append(b)
             ys.append(t)
+            ms.append(m)
         h = min(x.shape[-2] for x in xs)  # crops of images smaller than crop_size: batch at the common size
         w = min(x.shape[-1] for x in xs)
         share = s.batch_size // self.world
         mine = slice(self.rank * share, (self.rank + 1) * share)
+        mask = None
+        if any(m is not None for m in ms[mine]):
+            mask = torch.stack([(m if m is not None else torch.ones_like(y[:1]))[:, :h, :w] for m, y in zip(ms[mine], ys[mine])]).to(self.device)
         return (torch.stack([x[:, :h, :w] for x in xs[mine]]).to(self.device),
-                torch.stack([y[:, :h, :w] for y in ys[mine]]).to(self.device))
+                torch.stack([y[:, :h, :w] for y in ys[mine]]).to(self.device), mask)
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, path: Path) -> None:
-        state = {"digest": self.s.digest(), "iteration": self.iteration, "elapsed": self.elapsed, "pasted": self.pasted,
+        state = {"digest": self.s.digest(), "iteration": self.iteration, "elapsed": self.elapsed, "pasted": self.pasted, "window": dict(self.window),
                  "model": self.model.state_dict(), "optimizer": self.opt.state_dict(), "torch_rng": torch.get_rng_state(),
                  "numpy_rng": json.dumps(self.rng.bit_generator.state),
                  "log": {k: torch.tensor([float("nan") if r[k] is None else r[k] for r in self.log_rows], dtype=torch.float64) for k in DEBLUR_TRAIN_LOG_SCHEMA.names}}
@@ -200,8 +250,9 @@ class DeblurTrainer:
         torch.set_rng_state(state["torch_rng"])
         self.rng.bit_generator.state = json.loads(state["numpy_rng"])
         self.iteration, self.elapsed, self.pasted = int(state["iteration"]), float(state["elapsed"]), int(state["pasted"])
+        self.window = {k: int(state["window"][k]) for k in WINDOW_COUNTS}
         cols = state["log"]
-        self.log_rows = [{k: (None if math.isnan(float(cols[k][i])) and k.startswith("val") else (int(cols[k][i]) if k == "iteration" else float(cols[k][i])))
+        self.log_rows = [{k: (None if math.isnan(float(cols[k][i])) and k.startswith("val") else (int(cols[k][i]) if k in LOG_INTEGERS else float(cols[k][i])))
                           for k in DEBLUR_TRAIN_LOG_SCHEMA.names} for i in range(len(cols["iteration"]))]
         log.info("resumed deblur training from iteration %d", self.iteration)
         return True
@@ -235,14 +286,14 @@ class DeblurTrainer:
         """Train to ``s.iterations`` (or stop after iteration ``until``: what a kill looks like, for tests)."""
         s = self.s
         self.net.train()
-        loss_fn = psnr_loss if s.loss == "psnr" else (lambda a, b: (a - b).abs().mean())
+        loss_fn = psnr_loss if s.loss == "psnr" else l1_loss
         t0, running = time.perf_counter() - self.elapsed, []
         while self.iteration < min(s.iterations, until or s.iterations):
             lr = cosine_lr(self.iteration, s.iterations, s.lr, s.lr_min)
             for g in self.opt.param_groups:
                 g["lr"] = lr
-            x, y = self.sample()
-            loss = loss_fn(self.net(x), y)  # a mean over the slice's images; DDP averages the ranks' gradients
+            x, y, mask = self.sample()
+            loss = loss_fn(self.net(x), y, mask)  # a mean over the slice's images; DDP averages the ranks' gradients
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
             self.opt.step()
@@ -254,11 +305,14 @@ class DeblurTrainer:
             val = self.validate_on_rank0() if due and self.val else (None, None)  # the same on every rank: val_pairs are shared
             if self.iteration % s.log_every == 0 or val[0] is not None or last:
                 mean_loss = self.mean_over_ranks(float(np.mean(running)))
-                self.log_rows.append({"iteration": self.iteration, "elapsed_s": self.elapsed, "loss": mean_loss, "lr": lr,
-                                      "val_psnr": val[0], "val_ssim": val[1]})
-                log.info("iteration %d/%d: loss %.4f, lr %.2e, %.2f it/s%s", self.iteration, s.iterations, mean_loss, lr,
-                         self.iteration / max(self.elapsed, 1e-9), f", val PSNR {val[0]:.2f} dB SSIM {val[1]:.4f}" if val[0] is not None else "")
+                epoch = self.iteration * s.batch_size / len(self.data)
+                self.log_rows.append({"iteration": self.iteration, "epoch": epoch, "elapsed_s": self.elapsed, "loss": mean_loss, "lr": lr,
+                                      "val_psnr": val[0], "val_ssim": val[1], **self.window})
+                log.info("iteration %d/%d (epoch %.1f): loss %.4f, lr %.2e, %.2f it/s, %d of %d samples pasted, %d masked%s", self.iteration,
+                         s.iterations, epoch, mean_loss, lr, self.iteration / max(self.elapsed, 1e-9), self.window["pasted"], self.window["samples"],
+                         self.window["masked_crops"], f", val PSNR {val[0]:.2f} dB SSIM {val[1]:.4f}" if val[0] is not None else "")
                 running = []
+                self.window = dict.fromkeys(WINDOW_COUNTS, 0)
             if checkpoint is not None and self.rank == 0 and s.checkpoint_every > 0 and self.iteration % s.checkpoint_every == 0 and not last:
                 self.save_checkpoint(checkpoint)
 
