@@ -66,11 +66,12 @@ def test_a_paired_dataset_with_people_fills_the_bank_with_their_boxes(tmp_path):
     root = write_gopro_tree(tmp_path / "GOPRO_Large" / "train", photos())
     settings = {"extra": [{"name": "gopro", "layout": "gopro", "root": str(root)}]}
     table = run_dynamic_bank(None, settings, tmp_path / "bank")
-    assert len(table) >= 2 and set(table.class_name) == {"person"} and set(table.dataset) == {"gopro"}
+    assert len(table) == 3 and set(table.class_name) == {"person"} and set(table.dataset) == {"gopro"}  # as the README says
     assert (table.detector == "opencv-hog-people").all() and not table.verified.any()
     by_file = {name: g for name, g in table.groupby("source")}
     assert set(by_file) == {"GOPR0001_00_00/01.png", "GOPR0002_00_00/24.png"}  # nobody in frame 16
     walker = by_file["GOPR0001_00_00/01.png"]
+    assert sorted(walker.score.round(1)) == [0.7, 2.3] and by_file["GOPR0002_00_00/24.png"].score.round(1).tolist() == [1.6]
     assert all(contains(b, WALKER) for b in walker[["x", "y", "width", "height"]].values.tolist())
     assert any(contains(b, GROUP) for b in by_file["GOPR0002_00_00/24.png"][["x", "y", "width", "height"]].values.tolist())
     assert (table.score >= 0.5).all() and table.lowfreq_psnr.gt(30).all()  # a 5 px blur hardly changes a x4-downsampled patch
@@ -126,20 +127,25 @@ def test_our_own_pairs_bank_a_detection_only_where_the_render_confirms_it(tmp_pa
     erased[y : y + h, x : x + w] = walker_frame[y : y + h, x - 250 : x - 250 + w]  # street from further left: nobody there
     darker = walker_frame.copy()
     darker[y : y + h, x : x + w] *= 0.45
-    cases = {"present": walker_frame, "erased": erased, "darker": darker}
+    cases = {"present": walker_frame, "erased": erased, "darker": darker, "holed": walker_frame}
+    full = np.full(walker_frame.shape[:2], 255, np.uint8)
+    holed = full.copy()
+    holed[WALKER[1] - 5 : WALKER[1] + 5, WALKER[0] - 5 : WALKER[0] + 5] = 0  # a 10 px hole of the render on the walker
     pairs = []
     for name, sharp in cases.items():
         write_image(tmp_path / "blurry" / f"{name}.png", motion_blur(walker_frame))
         write_image(tmp_path / "sharp" / f"{name}.png", sharp)
-        pairs.append(PairRecord(f"scene/{name}.png", tmp_path / "blurry" / f"{name}.png", tmp_path / "sharp" / f"{name}.png"))
+        write_image(tmp_path / "mask" / f"{name}.png", holed if name == "holed" else full)
+        pairs.append(PairRecord(f"scene/{name}.png", tmp_path / "blurry" / f"{name}.png", tmp_path / "sharp" / f"{name}.png",
+                                tmp_path / "mask" / f"{name}.png"))
     table = build_bank([BankSource("own", pairs, verify=True)], HogPeopleDetector(), tmp_path / "bank", min_iou=0.5, min_lowfreq_psnr=25.0)
     assert set(table.source) == {"scene/present.png"} and table.verified.all() and (table.dataset == "own").all()
     assert table.match_iou.ge(0.5).all() and table.sharp_score.ge(0.5).all() and table.lowfreq_psnr.ge(25).all()
     rejected = json.loads((tmp_path / "bank" / "summary.json").read_text())["rejected"]
-    assert rejected["no_match_in_sharp"] >= 1 and rejected["lowfreq_mismatch"] >= 1
+    assert rejected["no_match_in_sharp"] >= 1 and rejected["lowfreq_mismatch"] >= 1 and rejected["holes"] >= 1  # a patch is pasted as covered
     # the same pairs unverified (a source that is not a render) bank all three
     loose = build_bank([BankSource("paired", pairs)], HogPeopleDetector(), tmp_path / "bank2")
-    assert set(loose.source) == {f"scene/{n}.png" for n in cases} and loose.match_iou.isna().all()
+    assert set(loose.source) == {f"scene/{n}.png" for n in cases} - {"scene/holed.png"} and loose.match_iou.isna().all()
 
 
 def test_box_iou_and_lowfreq_psnr():

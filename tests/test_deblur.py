@@ -184,10 +184,15 @@ def test_a_killed_training_resumes_to_the_uninterrupted_model(tmp_path):
     assert resumed.load_checkpoint(ckpt) and resumed.iteration == 40
     resumed.train()
     assert [r["iteration"] for r in resumed.log_rows] == [r["iteration"] for r in full.log_rows]
+    assert [(r["samples"], r["pasted"]) for r in resumed.log_rows] == [(r["samples"], r["pasted"]) for r in full.log_rows]  # counters resume too
     for a, b in zip(full.model.state_dict().values(), resumed.model.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
     other = TrainDeblurSettings(**{**s.__dict__, "lr": 5e-4})
     assert not DeblurTrainer(pairs, pairs, None, other).load_checkpoint(ckpt)  # settings changed: start over
+    state = torch.load(ckpt, weights_only=True)
+    state.pop("format")  # a checkpoint written before the log's sample counters
+    torch.save(state, ckpt)
+    assert not DeblurTrainer(pairs, pairs, None, s).load_checkpoint(ckpt)  # an older format: start over, no KeyError
 
 
 def test_bank_keeps_only_dynamic_classes_and_records_the_detector(tmp_path):

@@ -101,10 +101,11 @@ def test_each_rank_samples_its_own_slice_of_the_global_batch(pairs):
     for r, t in enumerate(ranks):  # a slice is a pure function of rank and world: no process group needed to check it
         t.rank, t.world = r, 2
     for _ in range(3):
-        x, y = whole.sample()
+        x, y, mask = whole.sample()
         parts = [t.sample() for t in ranks]
         assert all(p[0].shape[0] == 2 for p in parts)
         assert torch.equal(torch.cat([p[0] for p in parts]), x) and torch.equal(torch.cat([p[1] for p in parts]), y)
+        assert mask is None and all(p[2] is None for p in parts)  # no coverage masks: every crop covered
 
 
 def live_processes(marker: str) -> list[int]:

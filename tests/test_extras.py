@@ -20,7 +20,6 @@ import os
 import socket
 import subprocess
 import sys
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -268,20 +267,6 @@ def random_lpips(seed: int = 0):
     return net.eval()
 
 
-def identity_checkpoint(path: Path) -> Path:
-    """A NAFNet checkpoint whose output is its input (ending convolution zero), as in test_stage_outputs."""
-    import torch
-
-    from gsrealblur.deblur.nafnet import NAFNet, NAFNetConfig
-
-    cfg = NAFNetConfig(width=8, enc_blocks=[1, 1], middle_blocks=1, dec_blocks=[1, 1])
-    model = NAFNet(cfg)
-    torch.nn.init.zeros_(model.ending.weight)
-    torch.nn.init.zeros_(model.ending.bias)
-    torch.save({"config": json.dumps(asdict(cfg)), "model": model.state_dict()}, path)
-    return path
-
-
 def test_lpips_from_a_local_file_without_any_download_fills_the_evaluation(tmp_path, offline):
     import torch
 
@@ -313,7 +298,9 @@ def test_lpips_from_a_local_file_without_any_download_fills_the_evaluation(tmp_p
     write_image(tmp_path / "blurry" / "a.png", np.clip(sharp * 0.8, 0, 1))
     bench = [{"name": "known", "blurry": str(tmp_path / "blurry"), "sharp": str(tmp_path / "sharp"), "protocol": "plain"}]
     settings = EvaluateSettings(benchmarks=bench, device="cpu", save_outputs=False, lpips_weights=str(weights))
-    table = evaluate(identity_checkpoint(tmp_path / "m.pt"), settings, tmp_path / "metrics.parquet", tmp_path / "summary.parquet",
+    from test_stage_outputs import _identity_checkpoint
+
+    table = evaluate(_identity_checkpoint(tmp_path / "m.pt"), settings, tmp_path / "metrics.parquet", tmp_path / "summary.parquet",
                      tmp_path / "summary.md").set_index("method")
     from gsrealblur.io import read_image
 

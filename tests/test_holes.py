@@ -37,6 +37,7 @@ def holed_pairs(folder, fill: float, hole: tuple[int, int, int, int]) -> list[Pa
 
 
 def trained(pairs, crop: int, mode: str = "plain", iterations: int = 12) -> DeblurTrainer:
+    """A tiny NAFNet trained on ``pairs`` (``mode``: train_deblur.cutmix.mode, prob 0.5)."""
     s = TrainDeblurSettings(model=TINY, iterations=iterations, batch_size=4, crop_size=crop, lr=2e-3, val_every=0, checkpoint_every=0,
                             log_every=4, cutmix=CutMixSettings(mode=mode, prob=0.5, soft_border=2))
     trainer = DeblurTrainer(pairs, [], None, s)
@@ -52,9 +53,10 @@ def test_no_crop_or_loss_term_touches_a_render_hole(tmp_path, hole, crop, masked
     runs = [trained(holed_pairs(tmp_path / str(fill), fill, hole), crop) for fill in (0.0, 1.0)]
     for a, b in zip(runs[0].model.state_dict().values(), runs[1].model.state_dict().values()):
         assert torch.equal(a, b)
-    masked_crops = sum(r["masked_crops"] for r in runs[0].log_rows)
-    assert (masked_crops > 0) == masked  # the corner hole is always avoided; the band only ever masked
     assert sum(r["pasted"] for r in runs[0].log_rows) > 0 and sum(r["samples"] for r in runs[0].log_rows) == 12 * 4
+    # the crops alone (no pastes, which may bring a box of the holed pair): the corner hole is always avoided, the band never
+    crops_only = trained(holed_pairs(tmp_path / "none", 0.5, hole), crop, mode="none")
+    assert (sum(r["masked_crops"] for r in crops_only.log_rows) > 0) == masked
 
 
 def test_a_crop_that_avoids_the_hole_is_drawn_whenever_one_exists(tmp_path):
@@ -79,6 +81,10 @@ def test_the_masked_loss_is_the_loss_of_the_covered_pixels_only():
     torch.testing.assert_close(psnr_loss(pred, target, mask), expected)
     mask[1] = 0  # an image with no covered pixel is left out, not a NaN
     torch.testing.assert_close(psnr_loss(pred, target, mask), 10 / np.log(10) * torch.log(((pred[0, :, 4:] - target[0, :, 4:]) ** 2).mean() + 1e-8))
+    pred.requires_grad_(True)
+    nothing = psnr_loss(pred, target, torch.zeros(2, 1, 8, 8))  # every image wholly in a hole: 0, with a zero gradient
+    nothing.backward()
+    assert float(nothing.detach()) == 0.0 and torch.equal(pred.grad, torch.zeros_like(pred))
 
 
 def test_evaluate_scores_only_the_covered_pixels_of_a_dataset_pair(tmp_path):

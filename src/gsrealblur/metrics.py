@@ -55,6 +55,8 @@ def ssim(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None
         return float(smap.mean())
     r = SSIM_RADIUS
     m = np.broadcast_to(mask, smap.shape)[r:-r, r:-r]
+    if not (m > 0).any():
+        return float("nan")  # nothing to average over (as psnr)
     s = (smap * np.broadcast_to(mask, smap.shape))[r:-r, r:-r]
     per_channel = s.sum(axis=(0, 1)) / np.maximum(m.sum(axis=(0, 1)), 1e-12)
     return float(per_channel.mean())
@@ -92,7 +94,9 @@ def full_reference(output: np.ndarray, reference: np.ndarray, protocol: str = "r
 
     ``coverage``: bool (H, W), where ``reference`` holds a target (a render's covered pixels); both metrics are
     then averaged over those pixels only (SSIM over the pixels whose whole 11 x 11 window is covered), and the
-    realblur alignment fits the homography on them."""
+    realblur intensity scale is fitted on them; the ECC fit takes them as its input-image mask (OpenCV masks the
+    image being warped, the output here: with the near-identity warps of a pair, the same pixels up to the
+    warp)."""
     if output.shape != reference.shape:
         raise ValueError(f"output {output.shape} and reference {reference.shape} differ in size")
     if coverage is not None and coverage.shape != reference.shape[:2]:
@@ -253,7 +257,8 @@ class PyiqaScorer(Scorer):
     def __init__(self, metric: str, weights: str | Path, device: str = "cpu", key: str = "score.weights"):
         weights = Path(weights)
         if not weights.is_file():
-            raise FileNotFoundError(f"{metric} weights {weights} not found: download the checkpoint once and point the config at it, or set the scorer to piqe")
+            how = MUSIQ_CONVERT if metric == "musiq" else 'see README "Checkpoints"'
+            raise FileNotFoundError(f"{key}: {metric} weights {weights} not found; make the local state-dict file once ({how}), or set the scorer to piqe")
         pyiqa = import_pyiqa(f"scoring with {metric} (or set the scorer to piqe)")
         import torch
 

@@ -52,6 +52,16 @@ def lowpass(img: torch.Tensor, factor: int) -> torch.Tensor:
     return F.avg_pool2d(img[:h, :w].permute(2, 0, 1)[None], factor)[0].permute(1, 2, 0)
 
 
+def lowfreq_psnr(a: np.ndarray, b: np.ndarray, factor: int = 4) -> float:
+    """PSNR (dB) of two float (H, W, C) images in [0, 1] after :func:`lowpass` (``factor`` x ``factor`` block
+    means): their agreement at low frequency, where blur hardly matters. Score's ``lowfreq_psnr`` and the
+    CutMix-Dynamic bank's patch check."""
+    from .metrics import psnr
+
+    to = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
+    return psnr(lowpass(to(a), factor).numpy(), lowpass(to(b), factor).numpy())
+
+
 def fit_colour(source: torch.Tensor, target: torch.Tensor, model: str = "gain_offset", mask: torch.Tensor | None = None, iterations: int = 6,
                ridge: float = 1e-5, clip_low: float = 0.004, clip_high: float = 0.996, min_pixels: int = 16) -> torch.Tensor:
     """(3, 4) coefficients with ``target ~ A source + b`` on (H, W, 3) images of the same size (already

@@ -29,8 +29,8 @@ from ..bpr.kernel import BlurMeasureSettings, measure_blur
 from ..geometry import camera_center, quat_to_rotmat
 from ..geometry.align import mean_spacing
 from ..io import SCORES_SCHEMA, read_image, write_table
-from ..metrics import make_scorer, psnr
-from ..photometric import apply_colour, as_list, check_model, fit_lowpassed, lowpass
+from ..metrics import make_scorer
+from ..photometric import apply_colour, as_list, check_model, fit_lowpassed, lowfreq_psnr
 from ..tensors import describe_device, pick_device, set_torch_threads
 from .filter import HOLE_ALPHA
 
@@ -67,11 +67,6 @@ def pose_centre(row) -> np.ndarray:
 def camera_centres(poses: pd.DataFrame) -> np.ndarray:
     """(N, 3) camera centres of a pose table's rows, in row order."""
     return np.array([pose_centre(r) for _, r in poses.iterrows()]).reshape(-1, 3)
-
-
-def lowfreq_psnr(render: np.ndarray, blurry: np.ndarray, factor: int = 4) -> float:
-    to = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
-    return psnr(lowpass(to(blurry), factor).numpy(), lowpass(to(render), factor).numpy())
 
 
 def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_poses: pd.DataFrame, settings: ScoreSettings, out_path,

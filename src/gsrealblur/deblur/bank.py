@@ -25,13 +25,12 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 
 from ..io import BANK_SCHEMA, atomic_dir, read_image, write_image, write_table
-from ..metrics import psnr
-from .data import PairRecord, folder_pairs
+from ..photometric import lowfreq_psnr as blockwise_lowfreq_psnr
+from .data import PairRecord, folder_pairs, read_coverage
 from .detect import DYNAMIC_CLASSES, Detection
 
 log = logging.getLogger(__name__)
@@ -94,12 +93,10 @@ def box_iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float
 
 
 def lowfreq_psnr(a: np.ndarray, b: np.ndarray, factor: int = LOWFREQ_FACTOR) -> float:
-    """PSNR (dB) of two patches after ``factor`` x ``factor`` area downsampling: their agreement at low
-    frequency, where the blur of one of them hardly matters. Patches under 2 ``factor`` px a side use a
-    smaller factor."""
-    f = max(1, min(factor, min(a.shape[:2]) // 2))
-    size = (max(1, a.shape[1] // f), max(1, a.shape[0] // f))
-    return psnr(cv2.resize(a, size, interpolation=cv2.INTER_AREA), cv2.resize(b, size, interpolation=cv2.INTER_AREA))
+    """PSNR (dB) of two patches after ``factor`` x ``factor`` block means (:func:`gsrealblur.photometric.lowfreq_psnr`,
+    the measure of score's ``lowfreq_psnr``): their agreement at low frequency, where the blur of one of them
+    hardly matters. Patches under 2 ``factor`` px a side use a smaller factor."""
+    return blockwise_lowfreq_psnr(a, b, max(1, min(factor, min(a.shape[:2]) // 2)))
 
 
 def best_match(det: Detection, candidates: list[Detection]) -> tuple[Detection | None, float]:
@@ -117,7 +114,7 @@ def build_bank(sources: list[BankSource], detector, out_dir: str | Path, min_siz
     of their boxes: ``out_dir/{blurry,sharp}/<patch>.png``, ``bank.parquet`` (:data:`BANK_SCHEMA`: source
     dataset, file, box, class, score, detector, low-frequency agreement and, for verified sources, the
     render's matching detection) and ``summary.json`` (counts by dataset, class and outcome)."""
-    rows, rejected = [], {"no_match_in_sharp": 0, "lowfreq_mismatch": 0, "too_small": 0}
+    rows, rejected = [], {"no_match_in_sharp": 0, "lowfreq_mismatch": 0, "holes": 0, "too_small": 0}
     classes = tuple(getattr(detector, "classes", tuple(DYNAMIC_CLASSES)))
     searched = 0
     total = sum(len(s.pairs) for s in sources)
@@ -130,6 +127,7 @@ def build_bank(sources: list[BankSource], detector, out_dir: str | Path, min_siz
                 if blurry.shape != sharp.shape:
                     raise ValueError(f"{pair.blurry} {blurry.shape[:2]} and {pair.sharp} {sharp.shape[:2]} differ in size: not an aligned pair")
                 height, width = blurry.shape[:2]
+                covered = read_coverage(pair.mask) if pair.mask is not None else None  # our renders: their holes
                 in_sharp = detector(sharp) if source.verify else []
                 for det in detector(blurry):
                     if det.class_id not in DYNAMIC_CLASSES:
@@ -137,6 +135,9 @@ def build_bank(sources: list[BankSource], detector, out_dir: str | Path, min_siz
                     x, y, w, h = clip_box(det.box, width, height)
                     if w < min_size or h < min_size:
                         rejected["too_small"] += 1
+                        continue
+                    if covered is not None and not covered[y : y + h, x : x + w].all():
+                        rejected["holes"] += 1  # a bank patch is pasted as wholly covered target
                         continue
                     patch_b, patch_s = blurry[y : y + h, x : x + w], sharp[y : y + h, x : x + w]
                     agreement = lowfreq_psnr(patch_b, patch_s)

@@ -200,16 +200,23 @@ class PairCache:
     def random_crop(self, crop: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """A random pair, then a random aligned ``crop`` x ``crop`` box of it (smaller images: all of it), and the
         box's coverage (:meth:`crop_mask`). A pair with holes gets up to :data:`HOLE_FREE_TRIES` boxes until one
-        has none; if none does, the last comes with its mask. (A pair without holes draws exactly as before.)"""
+        has none; if none does, the most covered of them comes with its mask. (A pair without holes draws
+        exactly as before.)"""
         i = int(rng.integers(len(self.images)))
         h, w = self.shape(i)
         ch, cw = min(crop, h), min(crop, w)
         y, x = int(rng.integers(h - ch + 1)), int(rng.integers(w - cw + 1))
         if self.masks[i] is not None:
-            for _ in range(HOLE_FREE_TRIES - 1):
-                if self.masks[i][y : y + ch, x : x + cw].all():
+            best, best_covered = (y, x), -1
+            for k in range(HOLE_FREE_TRIES):
+                if k:
+                    y, x = int(rng.integers(h - ch + 1)), int(rng.integers(w - cw + 1))
+                covered = int(np.count_nonzero(self.masks[i][y : y + ch, x : x + cw]))
+                if covered > best_covered:
+                    best, best_covered = (y, x), covered
+                if covered == ch * cw:
                     break
-                y, x = int(rng.integers(h - ch + 1)), int(rng.integers(w - cw + 1))
+            y, x = best
         return (*self.crop(i, y, x, ch, cw), self.crop_mask(i, y, x, ch, cw))
 
     def stored_bytes(self) -> int:

@@ -80,7 +80,7 @@ class YoloDetector:
             raise ValueError(f"dynamic_bank.architecture {architecture!r}: a bundled model yaml name or a local file, never a URL")
         import os
 
-        os.environ["YOLO_OFFLINE"] = "1"  # read once, when ultralytics is first imported
+        os.environ["YOLO_OFFLINE"] = "true"  # read once, when ultralytics is first imported
         try:
             from ultralytics import YOLO
         except ImportError as exc:

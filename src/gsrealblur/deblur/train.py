@@ -37,7 +37,7 @@ from ..io import DEBLUR_TRAIN_LOG_SCHEMA, atomic_path, read_image, write_table
 from ..metrics import full_reference
 from ..tensors import describe_device, pick_device, set_torch_threads
 from .cutmix import PatchBank, paste, plain_cutmix_box
-from .data import PairCache, PairRecord, augment
+from .data import PairCache, PairRecord, augment, read_coverage
 from .inference import deblur_image, save_model
 from .nafnet import NAFNet, NAFNetConfig, count_parameters
 
@@ -118,11 +118,17 @@ def _masked_mean(err: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Te
     return (err * mask).sum(dim=(1, 2, 3)) / weight.clamp_min(1.0), weight > 0
 
 
+def _mean_of_valid(per_image: torch.Tensor, valid: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
+    """The mean over the valid images; with none (every image wholly in a hole) a zero that still carries the
+    graph (no NaN reaches the weights, and DDP's gradient all-reduce still sees every parameter)."""
+    return per_image[valid].mean() if bool(valid.any()) else 0.0 * pred.sum()
+
+
 def psnr_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """NAFNet's PSNR loss: mean over images of 10 log10(MSE + 1e-8) (minimising it maximises PSNR); with a
     coverage ``mask`` (N, 1, H, W), each image's MSE is over its covered pixels (images with none are left out)."""
     mse, valid = _masked_mean((pred - target) ** 2, mask)
-    return (10.0 / math.log(10.0)) * torch.log(mse[valid] + 1e-8).mean()
+    return _mean_of_valid((10.0 / math.log(10.0)) * torch.log(mse + 1e-8), valid, pred)
 
 
 def l1_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -130,8 +136,11 @@ def l1_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None 
     if mask is None:
         return (pred - target).abs().mean()
     mae, valid = _masked_mean((pred - target).abs(), mask)
-    return mae[valid].mean()
+    return _mean_of_valid(mae, valid, pred)
 
+
+# The checkpoint's layout: 2 added the log's sample counters and epoch (an older checkpoint is not resumed).
+CHECKPOINT_FORMAT = 2
 
 # Counters of the samples since the last log row (columns of the training log).
 WINDOW_COUNTS = ("samples", "pasted", "masked_crops")
@@ -227,7 +236,7 @@ class DeblurTrainer:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, path: Path) -> None:
-        state = {"digest": self.s.digest(), "iteration": self.iteration, "elapsed": self.elapsed, "pasted": self.pasted, "window": dict(self.window),
+        state = {"format": CHECKPOINT_FORMAT, "digest": self.s.digest(), "iteration": self.iteration, "elapsed": self.elapsed, "pasted": self.pasted, "window": dict(self.window),
                  "model": self.model.state_dict(), "optimizer": self.opt.state_dict(), "torch_rng": torch.get_rng_state(),
                  "numpy_rng": json.dumps(self.rng.bit_generator.state),
                  "log": {k: torch.tensor([float("nan") if r[k] is None else r[k] for r in self.log_rows], dtype=torch.float64) for k in DEBLUR_TRAIN_LOG_SCHEMA.names}}
@@ -244,6 +253,9 @@ class DeblurTrainer:
             return False
         if state.get("digest") != self.s.digest():
             log.info("checkpoint %s was written with other settings; starting over", path)
+            return False
+        if state.get("format") != CHECKPOINT_FORMAT:
+            log.info("checkpoint %s is of an older format (%s, now %d); starting over", path, state.get("format", "none"), CHECKPOINT_FORMAT)
             return False
         self.model.load_state_dict(state["model"])
         self.opt.load_state_dict(state["optimizer"])
@@ -263,7 +275,8 @@ class DeblurTrainer:
         if not self.val:
             return float("nan"), float("nan")
         self.model.eval()
-        scores = [full_reference(deblur_image(self.model, read_image(p.blurry), self.device), read_image(p.sharp), "plain") for p in self.val]
+        scores = [full_reference(deblur_image(self.model, read_image(p.blurry), self.device), read_image(p.sharp), "plain",
+                                 coverage=read_coverage(p.mask) if p.mask is not None else None) for p in self.val]  # as evaluate: covered pixels
         self.model.train()
         return float(np.mean([x["psnr"] for x in scores])), float(np.mean([x["ssim"] for x in scores]))
 
