@@ -32,5 +32,6 @@ rule all:
         "results/blur_stats/blur_stats.md",
         expand("results/scenes/{scene}/pose_benchmark/summary.md", scene=DEMO_SCENES),
         expand("results/scenes/{scene}/bpr_accuracy.md", scene=DEMO_SCENES),
+        expand("results/scenes/{scene}/alignment.md", scene=DEMO_SCENES),
         expand("results/scenes/{scene}/pose_accuracy.json", scene=DEMO_SCENES),
     default_target: True

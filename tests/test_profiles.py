@@ -19,7 +19,7 @@ def test_slurm_profile_parses_and_names_the_gpu_rules():
 # The rules that run torch/COLMAP work on several threads, and the config section whose num_threads they take
 THREADED_RULES = {"reconstruct": "reconstruct", "estimate_pose": "estimate_pose", "train_3dgs": "train_3dgs", "refine_bpr": "refine_bpr",
                   "pose_benchmark": "refine_bpr", "render": "render", "score": "score", "train_deblur": "train_deblur",
-                  "evaluate": "evaluate", "blur_stats": "blur_stats"}
+                  "evaluate": "evaluate", "blur_stats": "blur_stats", "alignment": "render"}
 
 
 def _expected_threads() -> dict[str, int]:

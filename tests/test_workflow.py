@@ -15,7 +15,7 @@ pytestmark = pytest.mark.slow
 # Each stage's rules and everything downstream of it (pose_benchmark also takes the BPR and registration settings).
 AFTER_PACK = {"pack", "train_deblur", "evaluate", "blur_stats", "all"}  # the bank reads our dataset only with dynamic_bank.own_dataset
 AFTER_SCORE = {"score", "merge_shards", "filter"} | AFTER_PACK
-AFTER_BPR = {"refine_bpr", "render", "bpr_accuracy", "pose_benchmark"} | AFTER_SCORE
+AFTER_BPR = {"refine_bpr", "render", "bpr_accuracy", "pose_benchmark", "alignment"} | AFTER_SCORE
 AFTER_3DGS = {"train_3dgs"} | AFTER_BPR
 AFTER_POSE = {"estimate_pose", "pose_accuracy"} | AFTER_BPR
 AFTER_SFM = {"reconstruct"} | AFTER_POSE | AFTER_3DGS
@@ -26,7 +26,7 @@ PARAM_CHANGES = [
     ("pack.test_share", 0.5, AFTER_PACK),
     ("filter.max_hole_share", 0.5, {"filter"} | AFTER_PACK),
     ("filter.patches.size", 48, {"filter"} | AFTER_PACK),
-    ("score.hole_alpha", 0.3, AFTER_SCORE),
+    ("score.hole_alpha", 0.3, AFTER_SCORE | {"alignment"}),  # alignment compares covered pixels only
     ("blur_kernel.kernel_size", 31, AFTER_SCORE),  # the blur measure: score and blur_stats (downstream of score anyway)
     ("pose_benchmark.views", 2, {"pose_benchmark", "all"}),
     ("refine_bpr.alpha", 0.2, AFTER_BPR),
@@ -103,6 +103,44 @@ def test_demo_build_outputs(built):
     stats = pd.read_parquet(built / "results/blur_stats/blur_stats.parquet")
     assert len(stats) == pairs.kept.sum() and (stats.magnitude_px > 0).all()
     assert planned_jobs(built) == {}  # finished: nothing left to do
+
+
+def test_the_ground_truth_image_lands_on_the_pipeline_pixel_grid_and_alignment_is_measured(built):
+    """The alignment rule's truth (the demo's ray cast, sRGB, COLMAP's undistortion) of a *sharp* frame's pose
+    matches that frame as the pipeline undistorted it to a tenth of a pixel: the comparison grid is right. Then
+    the rule's table: every refined pair at both references and both poses, finite, sub-few-pixel numbers, and
+    the dataset card's section."""
+    from gsrealblur.analysis.alignment import AlignmentSettings, compare, ground_truth_image, undistorter
+    from gsrealblur.capture.demo import DemoSettings, build_scene, intrinsics
+    from gsrealblur.io import read_image
+    from conftest import SMALL_DEMO
+
+    scene_dir = built / "results/scenes/demo"
+    gt = pd.read_parquet(built / "results/demo/demo/ground_truth.parquet")
+    frames = pd.read_parquet(scene_dir / "frames.parquet")
+    import yaml
+
+    demo = yaml.safe_load((built / "config/config.yaml").read_text())["demo"]
+    from gsrealblur.capture.demo import scene_seed
+
+    settings = DemoSettings.from_config({**demo, "seed": scene_seed(demo["seed"], "demo")})
+    sharp = frames[frames.role == "sharp"].iloc[0]
+    row = gt[(gt.role == "sharp") & (gt["index"] == sharp.source_index)].iloc[0]
+    truth = undistorter(scene_dir / "sfm")(ground_truth_image(build_scene(settings.seed, settings.texture_px_per_m), row, intrinsics(settings),
+                                                               settings.width, settings.height, settings.sharp_supersample))
+    frame = read_image(scene_dir / "sfm/undistorted/images" / Path(sharp.path).name)
+    m = compare(truth, frame, np.ones(truth.shape[:2], bool), AlignmentSettings())
+    assert m["flow_median_px"] < 0.1 and m["psnr"] > 28, m  # the same grid (only H.264 and noise differ)
+    assert SMALL_DEMO["width"] == settings.width
+
+    table = pd.read_parquet(scene_dir / "alignment.parquet")
+    refined = pd.read_parquet(scene_dir / "poses_refined.parquet")
+    n = int((refined.status == "refined").sum())
+    assert len(table) == 4 * n and n > 0
+    assert set(zip(table.reference, table.pose)) == {(r, p) for r in ("mean", "mid") for p in ("initial", "refined")}
+    assert table.flow_median_px.notna().all() and table.flow_median_px.lt(5).all() and table.psnr.gt(15).all()
+    card = (built / "results/dataset/README.md").read_text()
+    assert "## Alignment in pixels (scenes with ground truth)" in card and "| demo | mean exposure pose | refined pose |" in card
 
 
 def test_bpr_tables_agree_with_the_poses_they_record(built):
@@ -194,7 +232,7 @@ def test_adding_a_scene_runs_only_its_jobs_and_the_dataset_rules(built):
                             ("demo2", "results/demo/demo2/sharp.mp4", "results/demo/demo2/blurry.mp4")])
         jobs = planned_jobs(built)
         per_scene = {"demo_capture", "check_capture", "extract", "reconstruct", "estimate_pose", "pose_accuracy", "train_3dgs", "refine_bpr", "render",
-                     "bpr_accuracy", "pose_benchmark", "score", "filter"}
+                     "bpr_accuracy", "pose_benchmark", "alignment", "score", "filter"}
         assert set(jobs) == per_scene | {"merge_shards"} | AFTER_PACK
         assert all(jobs[r] == 1 for r in per_scene) and jobs["merge_shards"] == 4  # the new scene's jobs only: nothing reruns for 'demo'
     finally:
@@ -225,7 +263,7 @@ def test_jobs_use_the_threads_snakemake_granted_and_a_thread_change_reruns_nothi
 def test_dry_run_and_rulegraph(tmp_path):
     work = make_workdir(tmp_path)
     assert planned_jobs(work) == {"demo_capture": 1, "extract": 1, "reconstruct": 1, "estimate_pose": 1, "pose_accuracy": 1, "train_3dgs": 1, "refine_bpr": 1,
-                                  "render": 1, "bpr_accuracy": 1, "pose_benchmark": 1, "score": 1, "merge_shards": 4, "filter": 1, "pack": 1,
+                                  "render": 1, "bpr_accuracy": 1, "pose_benchmark": 1, "alignment": 1, "score": 1, "merge_shards": 4, "filter": 1, "pack": 1,
                                   "dynamic_bank": 1, "train_deblur": 1, "evaluate": 1, "blur_stats": 1, "check_capture": 1, "all": 1}
     graph = run_snakemake(work, "--rulegraph").stdout
     assert graph.lstrip().startswith("digraph") and "demo_capture" in graph and "extract" in graph
@@ -301,7 +339,7 @@ def test_three_frame_shards_give_the_same_dataset_as_one(built, tmp_path):
     work = copy_build(built, tmp_path)
     edit_config(work, "sharding.frame_shards", 3)
     jobs = planned_jobs(work, "results/dataset")
-    assert jobs == {"estimate_pose": 3, "merge_shards": 4, "refine_bpr": 3, "render": 3, "score": 3, "filter": 1, "pack": 1}
+    assert jobs == {"estimate_pose": 3, "merge_shards": 4, "refine_bpr": 3, "render": 3, "score": 3, "filter": 1, "alignment": 1, "pack": 1}
     run_snakemake(work, "results/dataset")
     for name in ("1of3", "2of3", "3of3"):
         shard = pd.read_parquet(work / f"results/scenes/demo/shards/{name}/poses_refined.parquet")
@@ -325,7 +363,8 @@ def test_a_sheet_column_shards_one_scene(built, tmp_path):
     work = copy_build(built, tmp_path)
     (work / "config/scenes.tsv").write_text("scene\tsharp\tblurry\tframe_shards\tnotes\n"
                                             "demo\tresults/demo/demo/sharp.mp4\tresults/demo/demo/blurry.mp4\t2\t\n")
-    assert planned_jobs(work, "results/dataset") == {"estimate_pose": 2, "merge_shards": 4, "refine_bpr": 2, "render": 2, "score": 2, "filter": 1, "pack": 1}
+    assert planned_jobs(work, "results/dataset") == {"estimate_pose": 2, "merge_shards": 4, "refine_bpr": 2, "render": 2, "score": 2, "filter": 1,
+                                                     "alignment": 1, "pack": 1}
     (work / "config/scenes.tsv").write_text("scene\tsharp\tblurry\tframe_shards\tnotes\n"
                                             "demo\tresults/demo/demo/sharp.mp4\tresults/demo/demo/blurry.mp4\t0\t\n")
     proc = run_snakemake(work, "-n", check=False)
@@ -402,7 +441,7 @@ def test_three_scenes_build_in_parallel_and_a_fourth_adds_only_its_jobs(tmp_path
     write_sheet(work, scenes + [("demo4", "results/demo/demo4/sharp.mp4", "results/demo/demo4/blurry.mp4")])
     jobs = planned_jobs(work, "results/dataset")
     assert jobs == {"demo_capture": 1, "extract": 1, "reconstruct": 1, "estimate_pose": 1, "train_3dgs": 1, "refine_bpr": 1, "render": 1,
-                    "score": 1, "merge_shards": 4, "filter": 1, "pack": 1}
+                    "score": 1, "merge_shards": 4, "filter": 1, "alignment": 1, "pack": 1}
 
 
 def test_bad_inputs_give_their_messages_and_leave_the_good_scene_alone(built, tmp_path):

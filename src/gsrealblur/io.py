@@ -357,6 +357,22 @@ BANK_SCHEMA = pa.schema(
     ]
 )
 
+# Rule alignment (scenes with ground truth): per pair, ground-truth reference pose and target pose, the misalignment in pixels.
+ALIGNMENT_SCHEMA = pa.schema(
+    [
+        pa.field("scene", pa.string()),
+        pa.field("index", pa.int32()),  # the blurry frame's index
+        pa.field("name", pa.string()),
+        pa.field("reference", pa.string()),  # mean | mid: the ground-truth exposure pose the truth image is rendered at
+        pa.field("pose", pa.string()),  # initial | refined: the pose the 3DGS target is rendered at
+        pa.field("flow_median_px", pa.float64()),  # median optical-flow magnitude truth -> target over covered, textured pixels
+        pa.field("flow_p90_px", pa.float64()),
+        pa.field("flow_pixels", pa.int64()),  # how many pixels the flow statistics cover
+        pa.field("psnr", pa.float64()),  # dB, over covered pixels
+        pa.field("ssim", pa.float64()),
+    ]
+)
+
 # Rule train_deblur: NAFNet's training log (results/deblur/train_log.parquet).
 DEBLUR_TRAIN_LOG_SCHEMA = pa.schema(
     [

@@ -9,6 +9,7 @@ from gsrealblur import memory
 
 from gsrealblur.capture.demo import scene_seed
 from gsrealblur.config import DEFAULT_SCENE_OVERRIDES, DEMO_PATH, ConfigError, load_scene_overrides, load_scene_sheet, scene_section, validate_config
+from gsrealblur.curate.filter import HOLE_ALPHA
 from gsrealblur.curate.pack import check_split_settings
 from gsrealblur.deblur.train import check_settings as check_deblur_settings
 from gsrealblur.shards import shard_names

@@ -81,6 +81,8 @@ rule pack:
         frames=expand("results/scenes/{scene}/frames.parquet", scene=SCENES),
         cameras=expand("results/scenes/{scene}/cameras.parquet", scene=SCENES),
         sfm=expand("results/scenes/{scene}/sfm", scene=SCENES),
+        # scenes with ground truth (demo captures): the alignment in pixels, for the dataset card
+        alignment=expand("results/scenes/{scene}/alignment.json", scene=DEMO_SCENES),
     output:
         dataset=directory("results/dataset"),
         holdout=report("results/report/holdout_psnr.png", caption="../report/holdout_psnr.rst", category="Dataset"),
@@ -90,6 +92,7 @@ rule pack:
         contact=report("results/report/contact_sheet.png", caption="../report/contact_sheet.rst", category="Dataset"),
     params:
         scenes=SCENES,
+        alignment_scenes=DEMO_SCENES,
         sheet=sheet_lineage(),
         settings=stable(config["pack"]),
         hole_alpha=config["score"].get("hole_alpha", HOLE_ALPHA),  # score's threshold: the packed coverage masks

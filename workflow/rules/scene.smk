@@ -125,3 +125,37 @@ rule bpr_accuracy:
         runtime=10,
     script:
         "../scripts/bpr_accuracy.py"
+
+
+rule alignment:
+    """Alignment in pixels against a synthetic scene's exact ground truth: optical flow and PSNR/SSIM of every refined
+    pair's target (and of the render at its initial pose) against the true sharp image at the mean and mid exposure pose."""
+    input:
+        ground_truth=lambda w: demo_ground_truth(w.scene),
+        frames="results/scenes/{scene}/frames.parquet",
+        cameras="results/scenes/{scene}/cameras.parquet",
+        sfm="results/scenes/{scene}/sfm",
+        ply="results/scenes/{scene}/3dgs/scene.ply",
+        poses_initial="results/scenes/{scene}/poses_initial.parquet",
+        refined="results/scenes/{scene}/poses_refined.parquet",
+        renders="results/scenes/{scene}/renders.parquet",
+    output:
+        table="results/scenes/{scene}/alignment.parquet",
+        summary="results/scenes/{scene}/alignment.json",
+        markdown="results/scenes/{scene}/alignment.md",
+    params:
+        scene="{scene}",
+        demo=lambda w: demo_settings(DEMO_PATH.match(SHEET.loc[w.scene, "sharp"])["name"]),
+        hole_alpha=config["score"].get("hole_alpha", HOLE_ALPHA),
+        backend=config["render"]["backend"],
+        device=config["render"]["device"],
+    log:
+        "results/logs/alignment/{scene}.log",
+    benchmark:
+        "results/benchmarks/alignment/{scene}.tsv"
+    threads: config["render"]["num_threads"]
+    resources:
+        mem_mb=2000,
+        runtime=30,
+    script:
+        "../scripts/alignment.py"

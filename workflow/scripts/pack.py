@@ -24,11 +24,12 @@ def sfm_summary(sfm_dir):
 i = snakemake.input
 with script_logging(snakemake.log[0], "pack"):
     sheet = {row["scene"]: row for row in snakemake.params.sheet}
+    alignment = {scene: json.loads(Path(path).read_text()) for scene, path in zip(snakemake.params.alignment_scenes, i.alignment)}
     scenes = [
         SceneInputs(scene, read_table(i.pairs[k], PAIRS_SCHEMA), read_table(i.patches[k], PATCHES_SCHEMA), read_table(i.scores[k], SCORES_SCHEMA),
                     read_table(i.refined[k], POSES_REFINED_SCHEMA), read_table(i.renders[k], RENDERS_SCHEMA), json.loads(Path(i.gates[k]).read_text()),
                     frames=checked(i.frames[k], FRAMES_SCHEMA), cameras=checked(i.cameras[k], CAMERAS_SCHEMA), sfm=sfm_summary(i.sfm[k]),
-                    sheet={key: v for key, v in sheet[scene].items() if key != "scene"},
+                    sheet={key: v for key, v in sheet[scene].items() if key != "scene"}, alignment=alignment.get(scene, {}),
                     files={"frames.parquet": i.frames[k], "cameras.parquet": i.cameras[k]})
         for k, scene in enumerate(snakemake.params.scenes)
     ]

@@ -158,7 +158,8 @@ class SceneInputs:
 
     ``frames``/``cameras``: the scene's frames.parquet and cameras.parquet (None: lineage columns null);
     ``sfm``: SfM's summary.json; ``sheet``: the scene sheet's row (``sharp``, ``blurry``, ``notes``);
-    ``files``: tables copied as they are into ``scenes/<scene>/`` (name -> path)."""
+    ``files``: tables copied as they are into ``scenes/<scene>/`` (name -> path); ``alignment``: the scene's
+    alignment summary against ground truth (rule alignment; empty for a scene without ground truth)."""
 
     scene: str
     pairs: pd.DataFrame
@@ -172,6 +173,28 @@ class SceneInputs:
     sfm: dict = field(default_factory=dict)
     sheet: dict = field(default_factory=dict)
     files: dict[str, str] = field(default_factory=dict)
+    alignment: dict = field(default_factory=dict)
+
+
+def alignment_section(scenes: list[SceneInputs]) -> list[str]:
+    """The card's "Alignment in pixels" lines for the scenes with ground truth (none: no section)."""
+    measured = [sc for sc in scenes if sc.alignment]
+    if not measured:
+        return []
+    lines = ["", "## Alignment in pixels (scenes with ground truth)", "",
+             "Each refined pair's sharp target against the exact ground-truth sharp image at the blurry frame's mean and mid exposure pose: "
+             "median over pairs of the per-pair median optical-flow magnitude (OpenCV DIS) over covered, textured pixels, and PSNR over "
+             "covered pixels; the render at the frame's initial (registered) pose for comparison. "
+             "Per pair: `scenes/<scene>/alignment.parquet` in the build (`results/scenes/<scene>/`).", "",
+             "| scene | ground truth at | target at | pairs | flow median (px) | flow p90 (px) | PSNR (dB) |", "|---|---|---|---|---|---|---|"]
+    for sc in measured:
+        for ref in ("mean", "mid"):
+            for pose in ("initial", "refined"):
+                s = sc.alignment.get(ref, {}).get(pose)
+                if s:
+                    lines.append(f"| {sc.scene} | {ref} exposure pose | {pose} pose | {s['pairs']} | {s['flow_median_px']:.3f} | "
+                                 f"{s['flow_p90_px']:.3f} | {s['psnr']:.2f} |")
+    return lines
 
 
 def _num(value, kind=float):
@@ -425,6 +448,7 @@ def dataset_card(scenes: list[SceneInputs], manifest: pd.DataFrame, figures: dic
               "## Loading", "", "Paths in the manifest are relative to this folder. With Hugging Face `datasets`:", "", LOADING_RECIPE, "",
               "## Figures", ""]
     lines += [f"![{name}]({path})" for name, path in figures.items()]
+    lines += alignment_section(scenes)
     kept = pairs[pairs.kept]
     if len(kept):
         lines += ["", "## Blur", "", f"Kernel magnitude (2-sigma extent of the major axis) over kept pairs: median {kept.blur_magnitude_px.median():.1f} px, "

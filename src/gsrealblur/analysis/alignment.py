@@ -1,0 +1,183 @@
+"""Alignment in pixels: how far a pair's sharp target sits from where the blurry frame's content is.
+
+For a scene with ground truth (the demo's captures) every pair's sharp target — the 3DGS render at the
+refined pose, and for comparison the render at the initial (registered) pose — is compared with the exact
+ground-truth sharp image at two poses of the blurry frame's exposure: its *mean* pose (chordal mean
+rotation, mean camera centre: where a blur kernel's centroid points) and its *mid* pose (mid-exposure).
+The ground-truth image is ray cast by the demo's renderer with the true camera, converted to sRGB as the
+capture is, and resampled to the pair's undistorted PINHOLE grid by the same COLMAP undistortion the
+blurry frame went through, so target and truth share one pixel grid.
+
+Per comparison: the dense optical flow (OpenCV DIS, medium preset, on 8-bit grey) from truth to target,
+its median magnitude in pixels over *covered* (render alpha >= ``hole_alpha``) and *textured* (truth's
+gradient magnitude >= ``min_gradient``, flow is unreliable on flat colour) pixels, and PSNR / SSIM over
+covered pixels. Images are float32 sRGB in [0, 1]; poses world-to-camera, quaternions wxyz.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from ..geometry import quat_to_rotmat
+from ..io import ALIGNMENT_SCHEMA, linear_to_srgb, read_image, write_table
+from ..metrics import psnr, ssim
+from .pose_accuracy import with_mean_exposure_poses
+
+log = logging.getLogger(__name__)
+
+REFERENCES = ("mean", "mid")  # the ground-truth pose of a blurry frame the target is compared with
+POSES = ("initial", "refined")  # the pose the target is rendered at
+
+
+@dataclass(frozen=True)
+class AlignmentSettings:
+    hole_alpha: float = 0.5  # score.hole_alpha: render pixels below it are not compared
+    min_gradient: float = 0.02  # per pixel, intensities in [0, 1]: flow is measured where the truth has texture
+    min_pixels: int = 200  # fewer covered, textured pixels: the flow median is not reported (NaN)
+
+
+def grey8(image: np.ndarray) -> np.ndarray:
+    """8-bit grey of a float sRGB (H, W, 3) image in [0, 1]."""
+    return cv2.cvtColor(np.clip(np.round(image * 255), 0, 255).astype(np.uint8), cv2.COLOR_RGB2GRAY)
+
+
+def flow_magnitude(reference: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(H, W) length in pixels of the dense optical flow (DIS, medium preset) from ``reference`` to ``target``:
+    where each reference pixel's content is found in the target."""
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    flow = dis.calc(grey8(reference), grey8(target), None)
+    return np.hypot(flow[..., 0], flow[..., 1])
+
+
+def textured(image: np.ndarray, min_gradient: float) -> np.ndarray:
+    """Pixels whose grey gradient magnitude (Sobel / 8, per pixel, on [0, 1]) reaches ``min_gradient``."""
+    grey = grey8(image).astype(np.float32) / 255.0
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+    return np.hypot(gx, gy) >= min_gradient
+
+
+def compare(truth: np.ndarray, target: np.ndarray, covered: np.ndarray, settings: AlignmentSettings) -> dict[str, float]:
+    """The misalignment of ``target`` against ``truth`` over ``covered`` pixels (bool (H, W))."""
+    magnitude = flow_magnitude(truth, target)
+    measured = covered & textured(truth, settings.min_gradient)
+    n = int(measured.sum())
+    cover = covered.astype(np.float32)[..., None]
+    return {"flow_median_px": float(np.median(magnitude[measured])) if n >= settings.min_pixels else float("nan"),
+            "flow_p90_px": float(np.percentile(magnitude[measured], 90)) if n >= settings.min_pixels else float("nan"),
+            "flow_pixels": n, "psnr": psnr(truth, target, cover), "ssim": ssim(truth, target, cover)}
+
+
+def ground_truth_image(scene, row: pd.Series, K: np.ndarray, width: int, height: int, supersample: int) -> np.ndarray:
+    """The exact sharp image of ground-truth pose ``row`` (linear ray cast averaged over ``supersample``^2 pixel
+    offsets, as the demo's sharp frames, without their noise), as float sRGB in [0, 1]."""
+    import torch
+
+    from ..capture.demo import render
+
+    rot = quat_to_rotmat(np.array([row.qw, row.qx, row.qy, row.qz]))
+    t = np.array([row.tx, row.ty, row.tz])
+    ss = max(1, supersample)
+    offsets = [((a + 0.5) / ss, (b + 0.5) / ss) for b in range(ss) for a in range(ss)]
+    with torch.no_grad():
+        linear = torch.stack([render(scene, rot, t, K, width, height, o).rgb for o in offsets]).mean(0).numpy()
+    return linear_to_srgb(linear).astype(np.float32)
+
+
+def undistorter(sfm_dir: str | Path):
+    """A function that resamples an sRGB frame-sized image to the scene's undistorted PINHOLE grid exactly as
+    estimate_pose resamples the blurry frames (pycolmap.undistort_image with the SfM camera)."""
+    import tempfile
+
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(Path(sfm_dir) / "sparse"))
+    (_, camera), = rec.cameras.items()
+    options = pycolmap.UndistortCameraOptions()
+
+    def undistort(image: np.ndarray) -> np.ndarray:
+        with tempfile.TemporaryDirectory() as tmp:
+            src, dst = Path(tmp) / "in.png", Path(tmp) / "out.png"
+            cv2.imwrite(str(src), cv2.cvtColor(np.clip(np.round(image * 255), 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
+            und, _ = pycolmap.undistort_image(options, pycolmap.Bitmap.read(str(src), True), camera)
+            und.write(str(dst))
+            return read_image(dst)
+
+    return undistort
+
+
+def scene_alignment(scene_name: str, gt: pd.DataFrame, frames: pd.DataFrame, poses_initial: pd.DataFrame, refined: pd.DataFrame,
+                    renders: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, sfm_dir: str | Path, demo: dict,
+                    settings: AlignmentSettings, out_path: str | Path, backend: str = "auto", device: str = "cpu") -> pd.DataFrame:
+    """Rule ``alignment``: one row per refined pair, reference (mean / mid) and pose (initial / refined)."""
+    import torch
+
+    from ..bpr.scene import Camera, FrozenScene
+    from ..capture.demo import DemoSettings, build_scene, intrinsics
+    from ..geometry.lie import viewmat
+    from ..tensors import pick_backend, pick_device
+
+    demo_settings = DemoSettings.from_config(demo)
+    truth_scene = build_scene(demo_settings.seed, demo_settings.texture_px_per_m)
+    blurry_frames = frames[frames.role == "blurry"].set_index("index")
+    width, height = int(blurry_frames.width.iloc[0]), int(blurry_frames.height.iloc[0])
+    K = intrinsics(demo_settings) * np.array([[width / demo_settings.width], [height / demo_settings.height], [1.0]])  # extract.downscale
+    references = {"mid": gt[gt.role == "blurry"].set_index("index"), "mean": with_mean_exposure_poses(gt)[lambda g: g.role == "blurry"].set_index("index")}
+    undistort = undistorter(sfm_dir)
+    cam = cameras.iloc[0]
+    torch_device = pick_device(device, "alignment.device")
+    frozen = FrozenScene(ply, Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)),
+                         pick_backend(backend, torch_device, "alignment.backend"), torch_device)
+    initial = poses_initial.set_index("index")
+    rendered = renders.set_index("index")
+    rows = []
+    todo = refined[refined.status == "refined"].sort_values("index")
+    for k, (_, fr) in enumerate(todo.iterrows()):
+        i = int(fr["index"])
+        source = int(blurry_frames.loc[i, "source_index"])
+        targets = {"refined": (read_image(rendered.loc[i, "sharp_path"]), read_image(rendered.loc[i, "alpha_path"])[..., 0])}
+        p0 = initial.loc[i]
+        with torch.no_grad():
+            rot = torch.from_numpy(quat_to_rotmat([p0.qw, p0.qx, p0.qy, p0.qz])).float()
+            image, alpha = frozen.render(viewmat(rot, torch.tensor([p0.tx, p0.ty, p0.tz], dtype=torch.float32)))
+        targets["initial"] = (np.clip(image.cpu().numpy(), 0, 1), alpha.cpu().numpy())
+        for ref in REFERENCES:
+            truth = undistort(ground_truth_image(truth_scene, references[ref].loc[source], K, width, height, demo_settings.sharp_supersample))
+            for pose in POSES:
+                target, alpha = targets[pose]
+                if truth.shape != target.shape:
+                    raise ValueError(f"scene '{scene_name}': the undistorted truth {truth.shape[:2]} and the render {target.shape[:2]} differ in size")
+                rows.append({"scene": scene_name, "index": i, "name": fr["name"], "reference": ref, "pose": pose,
+                             **compare(truth, target, alpha >= settings.hole_alpha, settings)})
+        if (k + 1) % 10 == 0 or k + 1 == len(todo):
+            log.info("scene %s: alignment of %d/%d pairs measured", scene_name, k + 1, len(todo))
+    return write_table(pd.DataFrame(rows, columns=ALIGNMENT_SCHEMA.names), out_path, ALIGNMENT_SCHEMA)
+
+
+def alignment_summary(table: pd.DataFrame) -> dict:
+    """Medians per reference and pose: {reference: {pose: {flow_median_px, flow_p90_px, psnr, ssim, pairs}}}."""
+    out = {}
+    for (ref, pose), g in table.groupby(["reference", "pose"]):
+        finite = g.psnr.replace(np.inf, np.nan)
+        out.setdefault(ref, {})[pose] = {"pairs": int(len(g)), "flow_median_px": float(g.flow_median_px.median()),
+                                         "flow_p90_px": float(g.flow_p90_px.median()), "psnr": float(finite.median()), "ssim": float(g.ssim.median())}
+    return out
+
+
+def alignment_markdown(scene: str, summary: dict) -> str:
+    lines = [f"# Alignment in pixels: {scene}", "",
+             "Median over pairs of the per-pair median optical-flow magnitude (covered, textured pixels) between the sharp target and the "
+             "exact ground-truth sharp image, and PSNR / SSIM over covered pixels.", "",
+             "| ground truth at | target rendered at | pairs | flow median (px) | flow p90 (px) | PSNR (dB) | SSIM |", "|---|---|---|---|---|---|---|"]
+    for ref in REFERENCES:
+        for pose in POSES:
+            s = summary.get(ref, {}).get(pose)
+            if s:
+                lines.append(f"| {ref} exposure pose | {pose} pose | {s['pairs']} | {s['flow_median_px']:.3f} | {s['flow_p90_px']:.3f} | {s['psnr']:.2f} | {s['ssim']:.4f} |")
+    return "\n".join(lines) + "\n"
