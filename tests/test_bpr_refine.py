@@ -12,8 +12,8 @@ from gsrealblur.bpr.refine import refine_scene
 from gsrealblur.bpr.scene import Camera, FrozenScene
 from gsrealblur.bpr.settings import BPRSettings
 from gsrealblur.geometry.lie import viewmat
-from gsrealblur.geometry import rotation_error_deg, rotmat_to_quat, so3_exp
-from gsrealblur.io import linear_to_srgb, read_image, srgb_to_linear, write_image
+from gsrealblur.geometry import rotmat_to_quat, so3_exp
+from gsrealblur.io import linear_to_srgb, srgb_to_linear, write_image
 from gsrealblur.splat.ply import save_ply
 from gsrealblur.splat.sh import rgb_to_sh0
 

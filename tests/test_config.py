@@ -5,7 +5,7 @@ import copy
 import pytest
 import yaml
 
-from conftest import LUND, ROOT, make_workdir, repo_data, run_snakemake, write_sheet
+from conftest import LUND, ROOT, make_workdir, repo_data, run_snakemake
 from gsrealblur.config import ConfigError, load_scene_sheet, validate_config
 
 CONFIG_SCHEMA = ROOT / "workflow" / "schemas" / "config.schema.yaml"

@@ -4,9 +4,6 @@ import hashlib
 
 import av
 import numpy as np
-import pandas as pd
-import pytest
-import torch
 
 from conftest import TINY_DEMO
 from gsrealblur.capture.demo import DemoSettings, build_scene, ground_truth_pose, intrinsics, make_demo_capture, render

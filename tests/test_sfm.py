@@ -1,6 +1,5 @@
 """Reconstruction of the sharp frames and registration of the blurry frames (pycolmap)."""
 
-import hashlib
 import shutil
 from pathlib import Path
 

@@ -194,8 +194,6 @@ def test_filter_gates_decide_on_the_computed_scores(built, tmp_path):
 
 @pytest.mark.parametrize("key, value, expected", PARAM_CHANGES)
 def test_changing_one_setting_reruns_exactly_that_stage_and_downstream(built, key, value, expected):
-    import yaml
-
     path = built / "config" / "config.yaml"
     original = path.read_text()
     try:
