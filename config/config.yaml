@@ -79,9 +79,13 @@ reconstruct:
   seed: 0
   num_threads: 2
 
-# Localisation of the blurry frames in the fixed sharp model (rule estimate_pose).
+# Localisation of the blurry frames in the sharp model (rule estimate_pose). mode register: 2D-3D registration
+# of each blurry frame into the fixed sharp model. mode joint: the blurry frames join the sharp frames in one
+# GLOMAP model (the paper's calibration; sharp SIFT reused, the sharp camera shared and fixed), which is
+# Sim(3)-aligned to the sharp model by the shared sharp frames (residual in the log and localisation.json);
+# the sharp model stays the one 3DGS trains on. With frame_shards > 1 each shard maps its own blurry frames.
 estimate_pose:
-  mode: register                # register into the sharp-only model
+  mode: register                # register (fixed sharp model) | joint (one GLOMAP model, aligned to it)
   max_num_features: 4096
   retrieval_top_k: 6            # sharp frames each blurry frame is matched against
   ratio: 0.85                   # descriptor ratio test (nearest vs nearest other 3D point)
@@ -90,6 +94,11 @@ estimate_pose:
   min_inlier_ratio: 0.2
   min_registered_share: 0.3     # the scene fails when fewer blurry frames register
   seed: 0
+  joint_mapper: global          # joint: global (GLOMAP) | incremental
+  joint_fallback_share: 0.95    # joint: global places fewer blurry frames -> try incremental too, keep the better
+  joint_blurry_overlap: 5       # joint: each blurry frame also matched with its next 5 blurry frames
+  joint_max_alignment_error: 0.5  # joint: Sim(3) inlier threshold on shared sharp centres, mean sharp spacings
+  joint_min_covisible_points: 15  # joint: model images sharing fewer 3D points are not connected
   num_threads: 2
 
 # 3D Gaussian Splatting on the undistorted sharp frames (rule train_3dgs). CPU-sized for the demo.
@@ -136,6 +145,7 @@ refine_bpr:
   lr_rotation: 9.0e-4           # radians
   lr_translation: 6.0e-4        # x scene scale
   lr_final_factor: 0.1
+  step_px: null                 # per-direction steps: every pose parameter moves the image this many px per step (null: the lr_* above)
   downsample: 4
   appearance_intensity_scale: 255.0  # appearance L1 on the 0-255 scale (centroid term in px)
   appearance_render_scale: 1.0  # render at full resolution, then area-downsample (0.25: splat at 1/4, biased)
@@ -146,6 +156,15 @@ refine_bpr:
   kernel_threshold: 0.05
   colour_model: gain_offset     # render -> blurry colour model (exposure, white balance): none | gain_offset | affine
   colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
+  # bpr: the paper's two terms at one pose | trajectory (beyond the paper): the blurry frame as the mean, in linear RGB,
+  # of renders along a fitted exposure path (start and end pose), the target rendered at the path's mean pose.
+  # Demo setting below: ~7 s per frame on 2 cores (bpr ~4.5 s); README "Blur-aware pose refinement".
+  model: bpr
+  trajectory_samples: 4         # full-resolution renders along the path per iteration
+  trajectory_order: 1           # Bezier order of the path (1: start and end pose)
+  trajectory_iterations: 12
+  trajectory_downsample: 4      # mean render vs blurry frame, both area-downsampled by this
+  trajectory_lr_factor: 4.0     # x lr_rotation / lr_translation for the path's control points
   min_coverage: 0.9
   divergence_factor: 3.0
   seed: 0
@@ -166,6 +185,7 @@ score:
   hole_alpha: 0.5               # render pixels with coverage below this are holes (score's hole_share and filter's patches)
   colour_model: gain_offset     # render -> blurry colour model before lowfreq_psnr and the kernel (recorded per pair)
   colour_fit_downsample: 16     # full-resolution pixels per side averaged for the colour fit
+  flow_downsample: 4            # flow_lowfreq_px: render and blurry frame area-downsampled by this before the optical flow
   num_threads: 2
   device: auto                  # where the blur-kernel estimate runs
 
@@ -189,6 +209,7 @@ filter:
                                 # median 4.8; paper.yaml: 3.0)
   max_centroid_offset_px: 2.0   # residual blur-kernel centroid offset after BPR
   min_lowfreq_psnr: null        # PSNR (dB) of the x4-downsampled render vs blurry frame
+  max_flow_px: null             # score's flow_lowfreq_px (px): reject as flow_misaligned above it (null: off; README "Score")
   patches:
     size: 128                   # paper trains on 256 crops; the demo frames are 320x240
     stride: 96
@@ -281,8 +302,8 @@ pose_benchmark:
   blur_px: [4.0, 20.0]          # [min, max] px: the demo capture's blur_min_px..blur_max_px
   translation_factor: 0.5       # GS-Blur: x mean spacing of consecutive sharp cameras (with pixels: the path's shape only)
   rotation_range: 0.0094248     # GS-Blur: 0.003 pi rad per axis (likewise)
-  initial_offset_spacing: 0.0   # extra initial pose offset (x mean camera spacing) added to the registered pose, for harder starts
-  initial_offset_deg: 0.0       # likewise, a rotation offset in degrees
+  initial_offset_spacing: 0.0   # a worse start: > 0 also refines each registered pose after this random offset (x mean camera spacing)
+  initial_offset_deg: 0.0       # and this random rotation (deg); bench/bench_pose_ablation.py runs 0.3 and 0.4 with 24 frames
   noise: 0.0
   seed: 0
   device: auto

@@ -54,7 +54,7 @@ reconstruct:
   num_threads: 16
 
 estimate_pose:
-  mode: register
+  mode: register                # joint: the blurry frames in one GLOMAP model with the sharp ones (README, Estimate pose)
   max_num_features: 8192
   retrieval_top_k: 8
   ratio: 0.85
@@ -107,6 +107,7 @@ refine_bpr:
   lr_rotation: 3.0e-4
   lr_translation: 2.0e-4
   lr_final_factor: 0.1
+  step_px: null
   downsample: 4
   appearance_intensity_scale: 255.0  # appearance L1 on the 0-255 scale (centroid term in px)
   appearance_render_scale: 1.0
@@ -117,6 +118,12 @@ refine_bpr:
   kernel_threshold: 0.05
   colour_model: gain_offset     # render -> blurry colour model (exposure, white balance): none | gain_offset | affine
   colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
+  model: bpr                    # the paper's; trajectory: the exposure-path model (README "Blur-aware pose refinement")
+  trajectory_samples: 8
+  trajectory_order: 1
+  trajectory_iterations: 60
+  trajectory_downsample: 4
+  trajectory_lr_factor: 2.0
   min_coverage: 0.9
   divergence_factor: 3.0
   seed: 0

@@ -38,7 +38,7 @@ THREADED_SECTIONS = ("reconstruct", "estimate_pose", "train_3dgs", "refine_bpr",
 FAST_WORKFLOW = {
     "train_3dgs.max_steps": 30, "train_3dgs.eval_every": 30, "train_3dgs.checkpoint_every": 10, "train_3dgs.gate_psnr": 10.0,
     "train_3dgs.densify.refine_start": 10, "train_3dgs.densify.refine_stop": 25, "train_3dgs.densify.refine_every": 10,
-    "refine_bpr.iterations": 3, "pose_benchmark.views": 1, "pose_benchmark.blurs_per_view": 1, "pose_benchmark.samples": 8,
+    "refine_bpr.iterations": 3, "refine_bpr.trajectory_iterations": 2, "pose_benchmark.views": 1, "pose_benchmark.blurs_per_view": 1, "pose_benchmark.samples": 8,
     # a 30-step 3DGS renders too poorly for the quality/indicator gates: switch them off so pairs reach the model
     "filter.piqe_max": None, "filter.max_hole_share": None, "filter.max_camera_distance": None, "filter.max_centroid_offset_px": None,
     "filter.patches.size": 64, "filter.patches.stride": 64,
@@ -242,3 +242,29 @@ def demo_scene(tmp_path_factory):
     poses = estimate_scene_poses("demo", frames, root / "sfm", root / "poses_initial.parquet", root / "blurry_undistorted", RegisterSettings())
     after = digest_dir(root / "sfm" / "sparse"), digest_dir(root / "sfm" / "undistorted" / "sparse")
     return {"root": root, "gt": gt, "frames": frames, "summary": summary, "poses": poses, "digests": (before, after)}
+
+
+PLANE_W, PLANE_H, PLANE_F = 96, 72, 80.0  # the plane_scene fixture's camera
+
+
+@pytest.fixture(scope="module")
+def plane_scene(tmp_path_factory):
+    """A textured plane of Gaussians at z = 3 (colours from a real photo) and its camera (BPR's tests)."""
+    import torch
+
+    from gsrealblur.bpr.scene import Camera
+    from gsrealblur.splat.ply import save_ply
+    from gsrealblur.splat.sh import rgb_to_sh0
+
+    photo = bundled_photo()
+    nx, ny = 48, 36
+    xs, ys = np.meshgrid(np.linspace(-1.4, 1.4, nx), np.linspace(-1.05, 1.05, ny))
+    cols = photo[(np.linspace(0, 479, ny)).astype(int)][:, (np.linspace(0, 639, nx)).astype(int)].reshape(-1, 3)
+    n = nx * ny
+    z = 3.0 + 0.3 * np.sin(xs * 2).reshape(-1)  # a gentle relief: parallax for translation
+    params = {"means": torch.tensor(np.stack([xs.reshape(-1), ys.reshape(-1), z], -1), dtype=torch.float32),
+              "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1), "scales": torch.full((n, 3), float(np.log(0.045))),
+              "opacities": torch.full((n,), 3.0), "sh0": rgb_to_sh0(torch.tensor(cols, dtype=torch.float32))[:, None], "shN": torch.zeros(n, 0, 3)}
+    path = tmp_path_factory.mktemp("plane") / "scene.ply"
+    save_ply(path, params)
+    return path, Camera(PLANE_W, PLANE_H, PLANE_F, PLANE_F, PLANE_W / 2, PLANE_H / 2)

@@ -7,8 +7,9 @@ import pytest
 from scipy import ndimage
 
 from conftest import bundled_photo
-from gsrealblur.analysis.alignment import AlignmentSettings, alignment_markdown, alignment_summary, compare, textured
+from gsrealblur.analysis.alignment import AlignmentSettings, alignment_markdown, alignment_summary, compare
 from gsrealblur.curate.pack import SceneInputs, alignment_section
+from gsrealblur.flow import textured
 
 
 def shifted(image: np.ndarray, dx: float, dy: float) -> np.ndarray:

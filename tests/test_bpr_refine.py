@@ -5,36 +5,17 @@ import pandas as pd
 import pytest
 import torch
 
-from conftest import bundled_photo
+from conftest import PLANE_F, PLANE_H, PLANE_W
 from gsrealblur.bpr.objective import FrameObjective
 from gsrealblur.bpr.optimise import refine_frame
 from gsrealblur.bpr.refine import refine_scene
-from gsrealblur.bpr.scene import Camera, FrozenScene
+from gsrealblur.bpr.scene import FrozenScene
 from gsrealblur.bpr.settings import BPRSettings
 from gsrealblur.geometry.lie import viewmat
 from gsrealblur.geometry import rotmat_to_quat, so3_exp
 from gsrealblur.io import linear_to_srgb, srgb_to_linear, write_image
-from gsrealblur.splat.ply import save_ply
-from gsrealblur.splat.sh import rgb_to_sh0
 
-W, H, F_PX = 96, 72, 80.0
-
-
-@pytest.fixture(scope="module")
-def plane_scene(tmp_path_factory):
-    """A textured plane of Gaussians at z = 3 (colours from a real photo) and its camera."""
-    photo = bundled_photo()
-    nx, ny = 48, 36
-    xs, ys = np.meshgrid(np.linspace(-1.4, 1.4, nx), np.linspace(-1.05, 1.05, ny))
-    cols = photo[(np.linspace(0, 479, ny)).astype(int)][:, (np.linspace(0, 639, nx)).astype(int)].reshape(-1, 3)
-    n = nx * ny
-    z = 3.0 + 0.3 * np.sin(xs * 2).reshape(-1)  # a gentle relief: parallax for translation
-    params = {"means": torch.tensor(np.stack([xs.reshape(-1), ys.reshape(-1), z], -1), dtype=torch.float32),
-              "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1), "scales": torch.full((n, 3), float(np.log(0.045))),
-              "opacities": torch.full((n,), 3.0), "sh0": rgb_to_sh0(torch.tensor(cols, dtype=torch.float32))[:, None], "shN": torch.zeros(n, 0, 3)}
-    path = tmp_path_factory.mktemp("plane") / "scene.ply"
-    save_ply(path, params)
-    return path, Camera(W, H, F_PX, F_PX, W / 2, H / 2)
+W, H, F_PX = PLANE_W, PLANE_H, PLANE_F  # the plane_scene fixture (conftest)
 
 
 def blurry_frame(scene, rot_mid, t_mid, extent, samples=16):
@@ -59,7 +40,7 @@ def settings(**kw):
     return BPRSettings(**{**base, **kw})
 
 
-@pytest.mark.parametrize("variant", [{}, {"centroid": False}, {"appearance": False}])
+@pytest.mark.parametrize("variant", [{}, {"centroid": False}, {"appearance": False}, {"step_px": 0.5}])
 def test_refinement_lowers_its_loss_and_both_terms_fix_the_pose(plane_scene, variant):
     ply, cam = plane_scene
     scene = FrozenScene(ply, cam, "torch")

@@ -106,7 +106,7 @@ def make_scene(tmp_path, scene="s1", n=6):
                         "coverage": float((alpha > 0.5).mean())})
         scores.append({"scene": scene, "index": i, "name": name, "quality": 30.0, "quality_scorer": "piqe", "hole_share": float((alpha < 0.5).mean()),
                        "camera_distance": 0.5, "centroid_offset_px": 3.0 if i == 3 else 0.2, "lowfreq_psnr": 30.0, "blur_magnitude_px": 4.0 + i,
-                       "blur_minor_px": 1.0, "blur_orientation_deg": 15.0 * i})
+                       "blur_minor_px": 1.0, "blur_orientation_deg": 15.0 * i, "flow_lowfreq_px": 1.8 if i == 5 else float("nan") if i == 4 else 0.3})
     return (pd.DataFrame(refined, columns=POSES_REFINED_SCHEMA.names), pd.DataFrame(renders), pd.DataFrame(scores, columns=SCORES_SCHEMA.names))
 
 
@@ -132,6 +132,19 @@ def test_filter_gives_every_pair_all_its_reasons(tmp_path):
     # the same pairs with a stricter quality gate and a failed scene gate
     pairs, _, _ = run_filter(tmp_path / "b", gate={"passed": False, "mean_holdout_psnr": 20.0}, piqe_max=25.0)
     assert pairs.loc["000004.png", "reasons"] == "scene_gate_failed low_quality" and not pairs.kept.any()
+
+
+def test_the_flow_gate_rejects_misaligned_pairs_and_null_switches_it_off(tmp_path):
+    """``filter.max_flow_px`` on score's ``flow_lowfreq_px``: frame 5 reads 1.8 px, frame 4 could not be measured
+    (NaN: no texture), the others 0.3 px."""
+    pairs, _, _ = run_filter(tmp_path / "a", max_flow_px=1.0)
+    assert pairs.loc["000005.png", "reasons"] == "flow_misaligned" and not pairs.loc["000005.png", "kept"]
+    assert pairs.loc["000004.png", "kept"]  # unmeasured is not misaligned
+    assert pairs.loc["000003.png", "reasons"] == "kernel_off_centre"  # 0.3 px: not this gate's
+    pairs, _, _ = run_filter(tmp_path / "b", max_flow_px=2.0)
+    assert pairs.loc["000005.png", "kept"]
+    pairs, _, _ = run_filter(tmp_path / "c", max_flow_px=None)
+    assert "flow_misaligned" not in " ".join(pairs.reasons) and FilterSettings().max_flow_px is None  # off by default
 
 
 def test_review_decisions_reject_or_rescue_pairs_but_not_frames_without_a_render(tmp_path):
@@ -163,6 +176,8 @@ def test_pack_writes_a_manifest_pandas_and_pyarrow_read_with_the_declared_schema
     assert pair_rows.loc[~pair_rows.kept, "blurry_path"].isna().all()
     assert pair_rows.loc["000003.png", "reasons"] == "kernel_off_centre"
     assert pair_rows.loc["000004.png", "image_width"] == 320 and pair_rows.loc["000004.png", "blur_magnitude_px"] == pytest.approx(8.0)
+    assert pair_rows.loc["000005.png", "flow_lowfreq_px"] == pytest.approx(1.8) and np.isnan(pair_rows.loc["000004.png", "flow_lowfreq_px"])
+    assert "`flow_lowfreq_px`" in (out / "README.md").read_text()  # the card says what the column is
     patch_rows = df[df.kind == "patch"]
     assert len(patch_rows) == 18 and (patch_rows.patch_width == 128).all()
     p = patch_rows.iloc[4]

@@ -101,22 +101,28 @@ def test_frame_counts_and_markdown_report_registered_frames():
     ], columns=POSE_BENCH_FRAMES_SCHEMA.names)
     rows = []
     for view in ("v0.png", "v1.png"):
-        for variant in VARIANTS:
-            for ref in ("midpoint", "mean"):
-                err = np.nan if (view, variant) == ("v1.png", "centroid") else 0.1
-                rows.append({"scene": "s", "view": view, "variant": variant, "reference": ref, "rotation_error_deg": err, "translation_error": 0.01,
-                             "translation_error_spacing": 0.02, "blur_px": 4.0, "device": "cpu", "backend": "torch"})
+        for start in ("registered", "offset"):
+            for variant in VARIANTS:
+                for ref in ("midpoint", "mean"):
+                    err = np.nan if (view, variant) == ("v1.png", "centroid") else 0.1 if variant == "none" else 0.05
+                    rows.append({"scene": "s", "view": view, "start": start, "variant": variant, "reference": ref, "rotation_error_deg": err, "translation_error": 0.01,
+                                 "translation_error_spacing": 0.02 if start == "registered" else 0.04, "misalignment_px": 1.0 if variant == "none" else 0.2,
+                                 "seconds": 0.0 if variant == "none" else 4.5, "blur_px": 4.0, "device": "cpu", "backend": "torch"})
     bench = pd.DataFrame(rows, columns=POSE_BENCH_ERRORS_SCHEMA.names)
     counts = frame_counts(frames, bench, BenchmarkSettings())
     assert (counts["total"], counts["registered"]) == (3, 2)
-    assert counts["per_variant"] == {"none": 2, "appearance": 2, "centroid": 1, "both": 2}
+    assert counts["per_variant"] == {"none": 2, "appearance": 2, "centroid": 1, "both": 2, "trajectory": 2}  # from the registered start
     assert counts["blur_px_failed"]["max"] == pytest.approx(19.1) and counts["blur_px_range"] == [4.0, 20.0]
     json.dumps(counts)  # the summary.json
     summary = summary_table(bench)
-    assert summary.set_index(["reference", "variant"]).loc[("midpoint", "centroid"), "frames"] == 1
+    by = summary.set_index(["start", "reference", "variant"])
+    assert by.loc[("registered", "midpoint", "centroid"), "frames"] == 1 and by.loc[("offset", "mean", "trajectory"), "translation_spacing_mean"] == pytest.approx(0.04)
+    assert by.loc[("offset", "mean", "both"), "misalignment_px_median"] == pytest.approx(0.2) and by.loc[("offset", "mean", "both"), "seconds_mean"] == pytest.approx(4.5)
     md = summary_markdown("s", summary, "cpu, rasterizer torch", counts, frames)
     assert "**2 of 3 synthetic frames registered** (paths sized to 4-20 px of blur; blur 4.1-19.1 px, median 9.1)" in md
-    assert "none 2, appearance 2, centroid 1, both 2" in md and "| v2.png | 000000.png | 19.0 | 19.1 | no: too few 2D-3D matches (3 < 25) / x |" in md
+    assert "none 2, appearance 2, centroid 1, both 2, trajectory 2" in md and "| v2.png | 000000.png | 19.0 | 19.1 | no: too few 2D-3D matches (3 < 25) / x |" in md
+    assert "## From the offset start, against the path's mean pose" in md
+    assert "| both | 2 | 0.200 | 0.200 | 0.040 | 0.040 | 0.0500 | 0.0500 | +0% / +50% | 4.5 |" in md  # reduction against none
 
 
 def test_no_registered_frame_still_gives_a_summary():

@@ -117,6 +117,9 @@ def test_score_indicators_on_a_scene_with_a_known_hole_and_known_camera_distance
     # the first frame's blurry image is a 2-degree blur about its own pose: low frequencies agree; the second
     # frame's pose is 3 degrees away from that image's, so they do not
     assert first.lowfreq_psnr > 30 and table.loc[1].lowfreq_psnr < first.lowfreq_psnr - 8, table.lowfreq_psnr.tolist()
+    # the same by optical flow, in pixels, over the covered half only: the second render sits 80 tan(3 deg) = 4.2 px plus the
+    # sideways step's parallax (80 x 0.05 / depth 2.2-3.8: 1.1-1.8 px, the same way) off its frame; measured 0.05 and 6.4 px
+    assert first.flow_lowfreq_px < 0.3 and 5.3 < table.loc[1].flow_lowfreq_px < 7.0, table.flow_lowfreq_px.tolist()
     # a 2-degree turn about y at f = 80 px: a horizontal path of 80 tan(2 deg) = 2.8 px; measured 4.2 px (2 sigma of
     # the estimated kernel, which the smoothness prior widens), minor 0.9 px, orientation 0.2 deg
     assert 2.8 < first.blur_magnitude_px < 5.5 and first.blur_minor_px < first.blur_magnitude_px / 3

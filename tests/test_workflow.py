@@ -30,6 +30,9 @@ PARAM_CHANGES = [
     ("blur_kernel.kernel_size", 31, AFTER_SCORE),  # the blur measure: score and blur_stats (downstream of score anyway)
     ("pose_benchmark.views", 2, {"pose_benchmark", "all"}),
     ("refine_bpr.alpha", 0.2, AFTER_BPR),
+    ("refine_bpr.model", "trajectory", AFTER_BPR),
+    ("score.flow_downsample", 2, AFTER_SCORE),
+    ("filter.max_flow_px", 1.0, {"filter"} | AFTER_PACK),
     ("train_3dgs.max_steps", 31, AFTER_3DGS),
     ("estimate_pose.ratio", 0.8, AFTER_POSE),
     ("reconstruct.sequential_overlap", 5, AFTER_SFM),
@@ -66,8 +69,9 @@ def test_demo_build_outputs(built):
     # (a 30-step 3DGS renders too poorly for its synthetic frames to register reliably: only the table's form is checked here;
     # the benchmark's numbers come from the demo build)
     bench = pd.read_parquet(built / "results/scenes/demo/pose_benchmark/errors.parquet")
-    assert list(bench.columns) == ["scene", "view", "variant", "reference", "rotation_error_deg", "translation_error", "translation_error_spacing", "blur_px",
-                                   "device", "backend"]
+    assert list(bench.columns) == ["scene", "view", "start", "variant", "reference", "rotation_error_deg", "translation_error", "translation_error_spacing",
+                                   "misalignment_px", "seconds", "blur_px", "device", "backend"]
+    assert bench.empty or (set(bench.start) == {"registered"} and set(bench.variant) == {"none", "appearance", "centroid", "both", "trajectory"})
     # every torch stage records where it ran (this machine: the CPU and the project's rasterizer)
     done = refined[refined.status != "skipped"]
     assert len(done) and (done.device == "cpu").all() and (done.backend == "torch").all()
@@ -174,7 +178,7 @@ def test_bpr_tables_agree_with_the_poses_they_record(built):
 
 
 def test_filter_gates_decide_on_the_computed_scores(built, tmp_path):
-    """The build's own scores through the filter rule with two indicator gates on, set at the medians of
+    """The build's own scores through the filter rule with three indicator gates on, set at the medians of
     the computed values: exactly the pairs past a threshold carry its reason, and some pairs do."""
     work = tmp_path / "copy"
     shutil.copytree(built, work, symlinks=True)
@@ -183,6 +187,8 @@ def test_filter_gates_decide_on_the_computed_scores(built, tmp_path):
     distance, lowfreq = float(scores.camera_distance.median()), float(scores.lowfreq_psnr.median())
     edit_config(work, "filter.max_camera_distance", distance)
     edit_config(work, "filter.min_lowfreq_psnr", lowfreq)
+    flow = float(scores.flow_lowfreq_px.median())
+    edit_config(work, "filter.max_flow_px", flow)
     run_snakemake(work, "results/scenes/demo/pairs.parquet")
     pairs = pd.read_parquet(work / "results/scenes/demo/pairs.parquet").set_index("index")
     s = scores.set_index("index")
@@ -192,7 +198,9 @@ def test_filter_gates_decide_on_the_computed_scores(built, tmp_path):
     assert far.any() and (~far).any() and off.any() and (~off).any()
     assert (reasons.map(lambda r: "extrapolated" in r) == far).all()
     assert (reasons.map(lambda r: "lowfreq_mismatch" in r) == off).all()
-    assert not pairs.loc[s.index[far | off], "kept"].any()
+    misaligned = s.flow_lowfreq_px > flow
+    assert misaligned.any() and (reasons.map(lambda r: "flow_misaligned" in r) == misaligned).all()
+    assert not pairs.loc[s.index[far | off | misaligned], "kept"].any()
 
 
 @pytest.mark.parametrize("key, value, expected", PARAM_CHANGES)

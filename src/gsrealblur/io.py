@@ -221,6 +221,7 @@ SCORES_SCHEMA = pa.schema(
         pa.field("camera_distance", pa.float64()),  # mean sharp-camera spacings
         pa.field("centroid_offset_px", pa.float64()),
         pa.field("lowfreq_psnr", pa.float64()),
+        pa.field("flow_lowfreq_px", pa.float64()),  # median optical flow (full-resolution px) render -> blurry frame, both x4 area-downsampled
         pa.field("blur_magnitude_px", pa.float64()),
         pa.field("blur_minor_px", pa.float64()),
         pa.field("blur_orientation_deg", pa.float64()),
@@ -292,6 +293,7 @@ MANIFEST_SCHEMA = pa.schema(
         pa.field("camera_distance", pa.float64()),
         pa.field("centroid_offset_px", pa.float64()),
         pa.field("lowfreq_psnr", pa.float64()),
+        pa.field("flow_lowfreq_px", pa.float64()),  # score's alignment indicator (px): see gsrealblur.flow.lowfreq_flow
         pa.field("blur_magnitude_px", pa.float64()),
         pa.field("blur_minor_px", pa.float64()),
         pa.field("blur_orientation_deg", pa.float64()),
@@ -455,11 +457,14 @@ POSE_BENCH_ERRORS_SCHEMA = pa.schema(
     [
         pa.field("scene", pa.string()),
         pa.field("view", pa.string()),
+        pa.field("start", pa.string()),  # registered | offset (the registered pose pushed by pose_benchmark.initial_offset_*)
         pa.field("variant", pa.string()),
         pa.field("reference", pa.string()),  # midpoint | mean
         pa.field("rotation_error_deg", pa.float64()),
         pa.field("translation_error", pa.float64()),
         pa.field("translation_error_spacing", pa.float64()),
+        pa.field("misalignment_px", pa.float64()),  # mean image displacement (px) of the view's grid points between the estimate and the reference pose
+        pa.field("seconds", pa.float64()),  # this variant's refinement of this frame
         pa.field("blur_px", pa.float64()),
         pa.field("device", pa.string()),  # where renders and refinement ran
         pa.field("backend", pa.string()),  # rasterizer: torch | gsplat
@@ -483,6 +488,7 @@ POSE_BENCH_FRAMES_SCHEMA = pa.schema(
 
 POSE_BENCH_SUMMARY_SCHEMA = pa.schema(
     [
+        pa.field("start", pa.string()),
         pa.field("reference", pa.string()),
         pa.field("variant", pa.string()),
         pa.field("frames", pa.int64()),  # registered frames this variant scored
@@ -491,6 +497,9 @@ POSE_BENCH_SUMMARY_SCHEMA = pa.schema(
         pa.field("translation_mean", pa.float64()),
         pa.field("rotation_deg_mean", pa.float64()),
         pa.field("rotation_deg_median", pa.float64()),
+        pa.field("misalignment_px_median", pa.float64()),
+        pa.field("misalignment_px_mean", pa.float64()),
+        pa.field("seconds_mean", pa.float64()),  # refinement seconds per frame
     ]
 )
 
@@ -545,11 +554,17 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
             shutil.rmtree(tmp)
 
 
+def to_uint8(image: np.ndarray) -> np.ndarray:
+    """A float image in [0, 1] as uint8 (rounded, clipped); a uint8 image as it is."""
+    if image.dtype == np.uint8:
+        return image
+    return np.clip(np.round(image * 255.0), 0, 255).astype(np.uint8)
+
+
 def write_image(path: str | Path, image: np.ndarray) -> None:
     """Write an RGB image (float in [0, 1] or uint8, (H, W, 3) or (H, W)) as PNG/JPEG, deterministically."""
     path = Path(path)
-    if image.dtype != np.uint8:
-        image = np.clip(np.round(image * 255.0), 0, 255).astype(np.uint8)
+    image = to_uint8(image)
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     path.parent.mkdir(parents=True, exist_ok=True)

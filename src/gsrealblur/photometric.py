@@ -146,3 +146,15 @@ def gains(coeffs: torch.Tensor | np.ndarray) -> np.ndarray:
     """The diagonal of ``A`` (per-channel gain) as a numpy array."""
     arr = coeffs.detach().cpu().numpy() if isinstance(coeffs, torch.Tensor) else np.asarray(coeffs)
     return np.diag(arr[:, :3]).copy()
+
+
+def srgb_to_linear_torch(x: torch.Tensor) -> torch.Tensor:
+    """sRGB [0, 1] to linear RGB (IEC 61966-2-1), differentiable (``io.srgb_to_linear`` for arrays)."""
+    x = x.clamp(0.0, 1.0)
+    return torch.where(x <= 0.04045, x / 12.92, ((x.clamp(min=0.04045) + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb_torch(x: torch.Tensor) -> torch.Tensor:
+    """Linear RGB to sRGB [0, 1], differentiable (finite gradients at 0; ``io.linear_to_srgb`` for arrays)."""
+    x = x.clamp(0.0, 1.0)
+    return torch.where(x <= 0.0031308, 12.92 * x, 1.055 * x.clamp(min=0.0031308) ** (1.0 / 2.4) - 0.055)

@@ -25,13 +25,15 @@ rule reconstruct:
 
 
 rule estimate_pose:
-    """Register one shard of the blurry frames into the fixed sharp model (2D-3D matches + absolute pose)."""
+    """Place one shard of the blurry frames in the sharp model: mode register (2D-3D matches + absolute pose into the
+    fixed model) or joint (one GLOMAP model with the sharp frames, Sim(3)-aligned to the sharp model)."""
     input:
         frames="results/scenes/{scene}/frames.parquet",
         sfm="results/scenes/{scene}/sfm",
     output:
         poses="results/scenes/{scene}/shards/{shard}/poses_initial.parquet",
         undistorted=directory("results/scenes/{scene}/shards/{shard}/blurry_undistorted"),
+        summary="results/scenes/{scene}/shards/{shard}/localisation.json",
     params:
         scene="{scene}",
         shard="{shard}",
@@ -142,7 +144,7 @@ rule alignment:
     output:
         table="results/scenes/{scene}/alignment.parquet",
         summary="results/scenes/{scene}/alignment.json",
-        markdown="results/scenes/{scene}/alignment.md",
+        markdown=report("results/scenes/{scene}/alignment.md", caption="../report/alignment.rst", category="Alignment"),
     params:
         scene="{scene}",
         demo=lambda w: demo_settings(DEMO_PATH.match(SHEET.loc[w.scene, "sharp"])["name"]),

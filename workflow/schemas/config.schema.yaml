@@ -85,7 +85,7 @@ properties:
     type: object
     additionalProperties: false
     properties:
-      mode: {enum: [register]}
+      mode: {enum: [register, joint], description: "register (into the fixed sharp model) or joint (one GLOMAP model of sharp and blurry frames, Sim(3)-aligned to the sharp model)"}
       max_num_features: {type: integer, minimum: 64}
       retrieval_top_k: {type: integer, minimum: 1}
       ratio: {type: number, exclusiveMinimum: 0, maximum: 1}
@@ -94,6 +94,11 @@ properties:
       min_inlier_ratio: {type: number, minimum: 0, maximum: 1}
       min_registered_share: {type: number, minimum: 0, maximum: 1}
       seed: {type: integer, minimum: 0}
+      joint_mapper: {enum: [global, incremental]}
+      joint_fallback_share: {type: number, minimum: 0, maximum: 1}
+      joint_blurry_overlap: {type: integer, minimum: 0}
+      joint_max_alignment_error: {type: number, exclusiveMinimum: 0}
+      joint_min_covisible_points: {type: integer, minimum: 1}
       num_threads: {type: integer, minimum: 1}
   train_3dgs:
     type: object
@@ -155,6 +160,13 @@ properties:
       kernel_threshold: {type: number, minimum: 0, maximum: 1}
       colour_model: {enum: [none, gain_offset, affine], description: "colour model render -> blurry frame (exposure / white balance), refitted each iteration"}
       colour_fit_downsample: {type: integer, minimum: 1, description: "the colour model is fitted on the x downsample appearance images averaged over this many more pixels per side"}
+      step_px: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "per-direction optimiser steps: each pose parameter moves the image by this many pixels per step (null: lr_rotation / lr_translation)"}
+      model: {enum: [bpr, trajectory], default: bpr, description: "bpr: the paper's two terms at one pose | trajectory: the blurry frame as the mean of renders along a fitted exposure path, the target at its mean pose"}
+      trajectory_samples: {type: integer, minimum: 1, default: 4, description: "model trajectory: full-resolution renders along the path per iteration"}
+      trajectory_order: {type: integer, minimum: 1, maximum: 3, default: 1, description: "model trajectory: Bezier order of the path (1: start and end pose)"}
+      trajectory_iterations: {type: integer, minimum: 1, default: 12}
+      trajectory_downsample: {type: integer, minimum: 1, default: 4, description: "model trajectory: mean render and blurry frame compared area-downsampled by this"}
+      trajectory_lr_factor: {type: number, exclusiveMinimum: 0, default: 4.0, description: "model trajectory: x lr_rotation / lr_translation for the path's control points"}
       min_coverage: {type: number, minimum: 0, maximum: 1}
       divergence_factor: {type: number, exclusiveMinimum: 1}
       seed: {type: integer, minimum: 0}
@@ -181,6 +193,7 @@ properties:
       hole_alpha: {type: number, minimum: 0, maximum: 1}
       colour_model: {enum: [none, gain_offset, affine], description: "colour model render -> blurry frame fitted per pair, applied before lowfreq_psnr and the kernel"}
       colour_fit_downsample: {type: integer, minimum: 1, description: "full-resolution pixels per side averaged for the colour fit"}
+      flow_downsample: {type: integer, minimum: 1, default: 4, description: "flow_lowfreq_px: render and blurry frame area-downsampled by this factor before the optical flow (result in full-resolution pixels)"}
       num_threads: {type: integer, minimum: 1, default: 2, description: "threads of the job (its threads:, capped by --cores); the script reads snakemake.threads, so changing it reruns nothing"}
       device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
   filter:
@@ -194,6 +207,7 @@ properties:
       max_camera_distance: {type: [number, "null"], minimum: 0}
       max_centroid_offset_px: {type: [number, "null"], minimum: 0}
       min_lowfreq_psnr: {type: [number, "null"]}
+      max_flow_px: {type: [number, "null"], minimum: 0, default: null, description: "reject a pair as flow_misaligned when score's flow_lowfreq_px exceeds this (px); null: off"}
       patches:
         type: object
         additionalProperties: false

@@ -1,4 +1,4 @@
-"""Rule estimate_pose: register one shard of a scene's blurry frames into its fixed sharp model."""
+"""Rule estimate_pose: place one shard of a scene's blurry frames in its sharp model (mode register or joint)."""
 from gsrealblur.io import FRAMES_SCHEMA, read_table
 from gsrealblur.logs import script_logging
 from gsrealblur.sfm.register import RegisterSettings, estimate_scene_poses
@@ -16,4 +16,5 @@ with script_logging(snakemake.log[0], f"estimate_pose scene '{snakemake.params.s
         RegisterSettings.from_config(snakemake.params.settings),
         check_share=False,  # the scene-level share is checked when merge_shards joins the shards
         num_threads=snakemake.threads,
+        summary_path=snakemake.output.summary,
     )

@@ -1,4 +1,4 @@
-"""Rule pose_benchmark: pose errors of synthetic blurry frames under the four refinement variants."""
+"""Rule pose_benchmark: pose errors of synthetic blurry frames under the five refinement variants (none, appearance, centroid, both, trajectory)."""
 import json
 import shutil
 from pathlib import Path

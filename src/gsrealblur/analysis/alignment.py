@@ -10,8 +10,9 @@ blurry frame went through, so target and truth share one pixel grid.
 
 Per comparison: the dense optical flow (OpenCV DIS, medium preset, on 8-bit grey) from truth to target,
 its median magnitude in pixels over *covered* (render alpha >= ``hole_alpha``) and *textured* (truth's
-gradient magnitude >= ``min_gradient``, flow is unreliable on flat colour) pixels, and PSNR / SSIM over
-covered pixels. Images are float32 sRGB in [0, 1]; poses world-to-camera, quaternions wxyz.
+gradient magnitude >= ``min_gradient``, flow is unreliable on flat colour) pixels (``gsrealblur.flow``,
+the measure score's real-scene indicator ``flow_lowfreq_px`` uses too), and PSNR / SSIM over covered
+pixels. Images are float32 sRGB in [0, 1]; poses world-to-camera, quaternions wxyz.
 """
 
 from __future__ import annotations
@@ -20,58 +21,31 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 
+from ..flow import MIN_GRADIENT, MIN_PIXELS, POSES, REFERENCES, alignment_table, flow_stats
 from ..geometry import quat_to_rotmat
-from ..io import ALIGNMENT_SCHEMA, linear_to_srgb, read_image, write_table
+from ..io import ALIGNMENT_SCHEMA, linear_to_srgb, read_image, to_uint8, write_table
 from ..metrics import psnr, ssim
 from .pose_accuracy import with_mean_exposure_poses
 
 log = logging.getLogger(__name__)
 
-REFERENCES = ("mean", "mid")  # the ground-truth pose of a blurry frame the target is compared with
-POSES = ("initial", "refined")  # the pose the target is rendered at
-
 
 @dataclass(frozen=True)
 class AlignmentSettings:
     hole_alpha: float = 0.5  # score.hole_alpha: render pixels below it are not compared
-    min_gradient: float = 0.02  # per pixel, intensities in [0, 1]: flow is measured where the truth has texture
-    min_pixels: int = 200  # fewer covered, textured pixels: the flow median is not reported (NaN)
-
-
-def grey8(image: np.ndarray) -> np.ndarray:
-    """8-bit grey of a float sRGB (H, W, 3) image in [0, 1]."""
-    return cv2.cvtColor(np.clip(np.round(image * 255), 0, 255).astype(np.uint8), cv2.COLOR_RGB2GRAY)
-
-
-def flow_magnitude(reference: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """(H, W) length in pixels of the dense optical flow (DIS, medium preset) from ``reference`` to ``target``:
-    where each reference pixel's content is found in the target."""
-    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-    flow = dis.calc(grey8(reference), grey8(target), None)
-    return np.hypot(flow[..., 0], flow[..., 1])
-
-
-def textured(image: np.ndarray, min_gradient: float) -> np.ndarray:
-    """Pixels whose grey gradient magnitude (Sobel / 8, per pixel, on [0, 1]) reaches ``min_gradient``."""
-    grey = grey8(image).astype(np.float32) / 255.0
-    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3) / 8.0
-    return np.hypot(gx, gy) >= min_gradient
+    min_gradient: float = MIN_GRADIENT  # per pixel, intensities in [0, 1]: flow is measured where the truth has texture
+    min_pixels: int = MIN_PIXELS  # fewer covered, textured pixels: the flow median is not reported (NaN)
 
 
 def compare(truth: np.ndarray, target: np.ndarray, covered: np.ndarray, settings: AlignmentSettings) -> dict[str, float]:
-    """The misalignment of ``target`` against ``truth`` over ``covered`` pixels (bool (H, W))."""
-    magnitude = flow_magnitude(truth, target)
-    measured = covered & textured(truth, settings.min_gradient)
-    n = int(measured.sum())
+    """The misalignment of ``target`` against ``truth`` over ``covered`` pixels (bool (H, W)): the flow
+    truth -> target (``flow.flow_stats``) and PSNR / SSIM over the covered pixels."""
     cover = covered.astype(np.float32)[..., None]
-    return {"flow_median_px": float(np.median(magnitude[measured])) if n >= settings.min_pixels else float("nan"),
-            "flow_p90_px": float(np.percentile(magnitude[measured], 90)) if n >= settings.min_pixels else float("nan"),
-            "flow_pixels": n, "psnr": psnr(truth, target, cover), "ssim": ssim(truth, target, cover)}
+    return {**flow_stats(truth, target, covered, settings.min_gradient, settings.min_pixels),
+            "psnr": psnr(truth, target, cover), "ssim": ssim(truth, target, cover)}
 
 
 def ground_truth_image(scene, row: pd.Series, K: np.ndarray, width: int, height: int, supersample: int) -> np.ndarray:
@@ -92,9 +66,8 @@ def ground_truth_image(scene, row: pd.Series, K: np.ndarray, width: int, height:
 
 def undistorter(sfm_dir: str | Path):
     """A function that resamples an sRGB frame-sized image to the scene's undistorted PINHOLE grid exactly as
-    estimate_pose resamples the blurry frames (pycolmap.undistort_image with the SfM camera)."""
-    import tempfile
-
+    estimate_pose resamples the blurry frames (pycolmap.undistort_image with the SfM camera), through 8 bits as
+    the frames are stored (a Bitmap from the array: the same pixels as a PNG round trip)."""
     import pycolmap
 
     rec = pycolmap.Reconstruction(str(Path(sfm_dir) / "sparse"))
@@ -102,12 +75,8 @@ def undistorter(sfm_dir: str | Path):
     options = pycolmap.UndistortCameraOptions()
 
     def undistort(image: np.ndarray) -> np.ndarray:
-        with tempfile.TemporaryDirectory() as tmp:
-            src, dst = Path(tmp) / "in.png", Path(tmp) / "out.png"
-            cv2.imwrite(str(src), cv2.cvtColor(np.clip(np.round(image * 255), 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
-            und, _ = pycolmap.undistort_image(options, pycolmap.Bitmap.read(str(src), True), camera)
-            und.write(str(dst))
-            return read_image(dst)
+        und, _ = pycolmap.undistort_image(options, pycolmap.Bitmap.from_array(to_uint8(image)), camera)
+        return und.to_array().astype(np.float32) / 255.0
 
     return undistort
 
@@ -173,11 +142,5 @@ def alignment_summary(table: pd.DataFrame) -> dict:
 def alignment_markdown(scene: str, summary: dict) -> str:
     lines = [f"# Alignment in pixels: {scene}", "",
              "Median over pairs of the per-pair median optical-flow magnitude (covered, textured pixels) between the sharp target and the "
-             "exact ground-truth sharp image, and PSNR / SSIM over covered pixels.", "",
-             "| ground truth at | target rendered at | pairs | flow median (px) | flow p90 (px) | PSNR (dB) | SSIM |", "|---|---|---|---|---|---|---|"]
-    for ref in REFERENCES:
-        for pose in POSES:
-            s = summary.get(ref, {}).get(pose)
-            if s:
-                lines.append(f"| {ref} exposure pose | {pose} pose | {s['pairs']} | {s['flow_median_px']:.3f} | {s['flow_p90_px']:.3f} | {s['psnr']:.2f} | {s['ssim']:.4f} |")
+             "exact ground-truth sharp image, and PSNR / SSIM over covered pixels.", "", *alignment_table({scene: summary}, with_scene=False)]
     return "\n".join(lines) + "\n"

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..geometry import align_trajectory, camera_centers, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, umeyama
+from ..geometry import align_trajectory, camera_centers, mean_pose, mean_spacing, quat_to_rotmat, rotation_error_deg, umeyama
 from ..io import POSE_ERRORS_SCHEMA
 
 
@@ -105,9 +105,7 @@ def with_mean_exposure_poses(gt: pd.DataFrame) -> pd.DataFrame:
     for i, row in out[out.role == "blurry"].iterrows():
         traj = np.array([list(p) for p in row.trajectory])
         rots = quat_to_rotmat(traj[:, :4])
-        centres = camera_centers(rots, traj[:, 4:])
-        rot = mean_rotation(rots)
-        t = -rot @ centres.mean(0)
+        rot, t = mean_pose(rots, traj[:, 4:])
         q = rotmat_to_quat(rot)
         out.loc[i, ["qw", "qx", "qy", "qz", "tx", "ty", "tz"]] = [*q, *t]
     return out
@@ -139,3 +137,22 @@ def refinement_markdown(scene: str, m: dict) -> str:
             r = m[ref][key]
             lines.append(f"| {label} | {key} | {r['rotation_deg_median']:.3f} | {r['rotation_deg_mean']:.3f} | {r['translation_spacing_median']:.3f} | {r['translation_spacing_mean']:.3f} |")
     return "\n".join(lines) + "\n"
+
+
+def blurry_references_in_model(gt: pd.DataFrame, frames: pd.DataFrame, sharp_poses: pd.DataFrame, blurry_poses: pd.DataFrame) -> dict[int, dict]:
+    """Ground-truth poses of the ``blurry_poses`` frames (by ``index``) in the SfM model's frame: the
+    similarity that aligns the registered sharp cameras to their ground truth (as :func:`pose_accuracy`),
+    inverted. Per frame: ``{"mid": (R, t), "mean": (R, t)}``, world-to-camera (the mean: the exposure's mean pose)."""
+    sharp_ok = sharp_poses[sharp_poses.registered].reset_index(drop=True)
+    rots, centres = _poses(sharp_ok)
+    rots_gt, centres_gt = _poses(_gt_for("sharp", sharp_ok, frames, gt))
+    sim = align_trajectory(centres, centres_gt, rots, rots_gt)  # model -> ground truth
+    rows = blurry_poses.reset_index(drop=True)
+    out: dict[int, dict] = {int(i): {} for i in rows["index"]}
+    for name, table in (("mid", gt), ("mean", with_mean_exposure_poses(gt))):
+        rot_gt, centre_gt = _poses(_gt_for("blurry", rows, frames, table))
+        for i, r, c in zip(rows["index"], rot_gt, centre_gt):
+            rot = r @ sim.rotation  # x_gt = s Ra x_model + ta  =>  camera rotation Rg Ra, centre Ra^T (c_gt - ta) / s
+            centre = sim.rotation.T @ (c - sim.translation) / sim.scale
+            out[int(i)][name] = (rot, -rot @ centre)
+    return out

@@ -25,6 +25,7 @@ CUDA when available) with the rasterizer ``refine_bpr.backend`` resolves to ther
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, replace
 from math import comb
 from pathlib import Path
@@ -39,7 +40,9 @@ from ..bpr.objective import FrameObjective
 from ..bpr.optimise import refine_frame
 from ..bpr.scene import Camera, FrozenScene
 from ..bpr.settings import BPRSettings
-from ..geometry import camera_center, camera_centers, mean_rotation, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
+from ..bpr.trajectory import TrajectoryObjective, refine_path
+from ..geometry import camera_center, camera_centers, image_displacement_px, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
+from ..geometry import mean_pose as geometry_mean_pose
 from ..geometry.lie import viewmat
 from ..io import POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA, linear_to_srgb, read_image, srgb_to_linear, write_image
 from ..sfm.register import ObservationBank, RegisterSettings, register_frames
@@ -49,9 +52,10 @@ log = logging.getLogger(__name__)
 
 VARIANTS = {
     "none": None,
-    "appearance": {"appearance": True, "centroid": False},
-    "centroid": {"appearance": False, "centroid": True},
-    "both": {"appearance": True, "centroid": True},
+    "appearance": {"model": "bpr", "appearance": True, "centroid": False},
+    "centroid": {"model": "bpr", "appearance": False, "centroid": True},
+    "both": {"model": "bpr", "appearance": True, "centroid": True},
+    "trajectory": {"model": "trajectory"},  # bpr.trajectory: the estimate is the fitted path's mean pose
 }
 
 
@@ -67,10 +71,11 @@ class BenchmarkSettings:
     size_by: str = "pixels"  # pixels: scale each path to a blur length drawn from blur_px | spacing: GS-Blur's sizes as they are
     blur_px: tuple[float, float] = (4.0, 20.0)  # [min, max] blur length (px) with size_by pixels
     noise: float = 0.0  # std of Gaussian noise added in linear RGB
-    # Diagnostic: push each registered pose by this much (random direction) before refining, to measure
-    # what BPR recovers from worse initial poses than registration gives on the demo.
-    initial_offset_spacing: float = 0.0  # camera-centre offset, x mean camera spacing
-    initial_offset_deg: float = 0.0  # rotation offset
+    # A second, worse start: each registered pose pushed by this much (random direction) before refining,
+    # to measure what each variant recovers from worse initial poses than registration gives on the demo
+    # (the paper's starts). With either > 0 every frame is refined from both starts (``start`` column).
+    initial_offset_spacing: float = 0.0  # camera-centre offset, x mean camera spacing (bench/bench_pose_ablation.py: 0.3)
+    initial_offset_deg: float = 0.0  # rotation offset (bench/bench_pose_ablation.py: 0.4)
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
 
@@ -158,15 +163,19 @@ def offset_pose(rot0: np.ndarray, t0: np.ndarray, off: np.ndarray) -> tuple[np.n
 
 
 def mean_pose(poses: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """Chordal mean rotation and mean camera centre."""
-    rot = mean_rotation(r for r, _ in poses)
-    centre = np.mean([camera_center(r, t) for r, t in poses], axis=0)
-    return rot, -rot @ centre
+    """Chordal mean rotation and mean camera centre (``geometry.mean_pose``)."""
+    return geometry_mean_pose([r for r, _ in poses], [t for _, t in poses])
 
 
 def _errors(rot, t, ref, spacing) -> tuple[float, float, float]:
     d = float(np.linalg.norm(camera_center(rot, t) - camera_center(*ref)))
     return rotation_error_deg(rot, ref[0]), d, d / spacing
+
+
+def misalignment_px(points: np.ndarray, pose: tuple[np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.ndarray], camera: Camera) -> float:
+    """Mean image displacement (px) of world ``points`` between ``pose`` and the reference pose ``ref``: how
+    far the target rendered at ``pose`` sits from where it should."""
+    return image_displacement_px(points, ref, pose, camera.fx, camera.fy, camera.cx, camera.cy)
 
 
 def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, bpr: BPRSettings,
@@ -218,7 +227,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
             write_image(work_dir / "frames" / name, linear_to_srgb(lin))
             mid = poses[len(poses) // 2]
             blur = blur_length_px(points, poses, camera)
-            truth[name] = {"view": v["name"], "midpoint": mid, "mean": mean_pose(poses), "blur_px": blur, "target_px": target, "scale": scale}
+            truth[name] = {"view": v["name"], "midpoint": mid, "mean": mean_pose(poses), "blur_px": blur, "target_px": target, "scale": scale, "points": points}
             log.info("benchmark frame %s: blur %.1f px (target %.1f, path x%.3g of GS-Blur's)", name, blur, target, scale)
             names.append(name)
     (_, pin_cam), = rec.cameras.items()
@@ -234,25 +243,34 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
         if res["status"] != "registered":
             log.info("benchmark frame %s (blur %.1f px) did not register: %s", name, tr["blur_px"], res["reason"])
             continue
-        rot_i, t_i = quat_to_rotmat([res["qw"], res["qx"], res["qy"], res["qz"]]), np.array([res["tx"], res["ty"], res["tz"]])
+        rot_r, t_r = quat_to_rotmat([res["qw"], res["qx"], res["qy"], res["qz"]]), np.array([res["tx"], res["ty"], res["tz"]])
+        starts = {"registered": (rot_r, t_r)}
         if settings.initial_offset_spacing > 0 or settings.initial_offset_deg > 0:
             u, v = rng.normal(size=3), rng.normal(size=3)
             off = np.concatenate([np.deg2rad(settings.initial_offset_deg) * u / np.linalg.norm(u), settings.initial_offset_spacing * spacing * v / np.linalg.norm(v)])
-            rot_i, t_i = offset_pose(rot_i, t_i, off)
+            starts["offset"] = offset_pose(rot_r, t_r, off)
         blurry = torch.from_numpy(read_image(work_dir / "frames" / name)).to(device)
-        for variant, switch in VARIANTS.items():
-            if switch is None:
-                rot, t = rot_i, t_i
-            else:
-                s = replace(bpr, **switch)
-                obj = FrameObjective(frozen, blurry, torch.from_numpy(rot_i).float(), torch.from_numpy(t_i).float(), s)
-                out = refine_frame(obj, s, scene_scale)
-                r, tt = obj.pose(out["omega"], out["dt"])
-                rot, t = r.detach().cpu().double().numpy(), tt.detach().cpu().double().numpy()
-            for ref in ("midpoint", "mean"):
-                er, et, es = _errors(rot, t, tr[ref], spacing)
-                rows.append({"scene": scene, "view": name, "variant": variant, "reference": ref, "rotation_error_deg": er, "translation_error": et,
-                             "translation_error_spacing": es, "blur_px": tr["blur_px"], "device": where, "backend": backend})
+        for start, (rot_i, t_i) in starts.items():
+            for variant, switch in VARIANTS.items():
+                t_run = time.perf_counter()
+                if switch is None:
+                    rot, t = rot_i, t_i
+                elif switch.get("model") == "trajectory":
+                    s = replace(bpr, **switch)
+                    obj = TrajectoryObjective(frozen, blurry, torch.from_numpy(rot_i).float(), torch.from_numpy(t_i).float(), s)
+                    rot, t = refine_path(obj, s, scene_scale)["mean_pose"]
+                else:
+                    s = replace(bpr, **switch)
+                    obj = FrameObjective(frozen, blurry, torch.from_numpy(rot_i).float(), torch.from_numpy(t_i).float(), s)
+                    out = refine_frame(obj, s, scene_scale)
+                    r, tt = obj.pose(out["omega"], out["dt"])
+                    rot, t = r.detach().cpu().double().numpy(), tt.detach().cpu().double().numpy()
+                seconds = time.perf_counter() - t_run
+                for ref in ("midpoint", "mean"):
+                    er, et, es = _errors(rot, t, tr[ref], spacing)
+                    rows.append({"scene": scene, "view": name, "start": start, "variant": variant, "reference": ref, "rotation_error_deg": er, "translation_error": et,
+                                 "translation_error_spacing": es, "misalignment_px": misalignment_px(tr["points"], (rot, t), tr[ref], camera), "seconds": seconds,
+                                 "blur_px": tr["blur_px"], "device": where, "backend": backend})
         log.info("benchmark frame %s: done", name)
     return _typed(rows, POSE_BENCH_ERRORS_SCHEMA), _typed(frames, POSE_BENCH_FRAMES_SCHEMA)
 
@@ -273,18 +291,19 @@ def view_points(rec: "pycolmap.Reconstruction", name: str) -> np.ndarray:
 
 
 def summary_table(bench: pd.DataFrame) -> pd.DataFrame:
-    """Errors per (reference, variant) over the registered frames; ``frames``: how many that variant scored."""
+    """Errors per (start, reference, variant) over the registered frames; ``frames``: how many that variant scored."""
     scored = bench[np.isfinite(bench.rotation_error_deg) & np.isfinite(bench.translation_error)]
-    g = scored.groupby(["reference", "variant"], sort=False)
+    g = scored.groupby(["start", "reference", "variant"], sort=False)
     out = g.agg(frames=("view", "count"), translation_spacing_mean=("translation_error_spacing", "mean"), translation_spacing_median=("translation_error_spacing", "median"),
-                translation_mean=("translation_error", "mean"), rotation_deg_mean=("rotation_error_deg", "mean"), rotation_deg_median=("rotation_error_deg", "median")).reset_index()
+                translation_mean=("translation_error", "mean"), rotation_deg_mean=("rotation_error_deg", "mean"), rotation_deg_median=("rotation_error_deg", "median"),
+                misalignment_px_median=("misalignment_px", "median"), misalignment_px_mean=("misalignment_px", "mean"), seconds_mean=("seconds", "mean")).reset_index()
     return out.astype({"frames": "int64"})
 
 
 def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkSettings) -> dict:
     """How many synthetic frames there were, registered, and each variant scored, with their blur lengths (the summary JSON)."""
     registered = frames[frames.registered]
-    scored = bench[(bench.reference == "midpoint") & np.isfinite(bench.rotation_error_deg) & np.isfinite(bench.translation_error)]
+    scored = bench[(bench.reference == "midpoint") & (bench.start == "registered") & np.isfinite(bench.rotation_error_deg) & np.isfinite(bench.translation_error)]
 
     def px(values):
         values = pd.Series(values, dtype="float64")
@@ -317,9 +336,22 @@ def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "", counts
             target = "—" if np.isnan(f.target_px) else f"{f.target_px:.1f}"
             lines.append(f"| {f.view} | {f.source_view} | {target} | {f.blur_px:.1f} | {'yes' if f.registered else 'no: ' + f.reason.replace('|', '/')} |")
         lines.append("")
-    for ref in summary.reference.unique():
-        lines += [f"## Against the path's {ref} pose", "", "| refinement | frames | translation mean (spacings) | translation median | rotation mean (deg) | rotation median |", "|---|---|---|---|---|---|"]
-        for _, r in summary[summary.reference == ref].iterrows():
-            lines.append(f"| {r.variant} | {r.frames} | {r.translation_spacing_mean:.3f} | {r.translation_spacing_median:.3f} | {r.rotation_deg_mean:.4f} | {r.rotation_deg_median:.4f} |")
-        lines.append("")
+    for start in summary.start.unique():
+        for ref in summary.reference.unique():
+            part = summary[(summary.start == start) & (summary.reference == ref)]
+            if part.empty:
+                continue
+            base = part[part.variant == "none"]
+            lines += [f"## From the {start} start, against the path's {ref} pose", "",
+                      "Reduction: of the mean translation / rotation error against no refinement (none).", "",
+                      "| refinement | frames | misalignment median (px) | misalignment mean (px) | translation mean (spacings) | translation median | rotation mean (deg) | rotation median | reduction transl. / rot. | s per frame |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+            for _, r in part.iterrows():
+                red = "—"
+                if len(base) and r.variant != "none":
+                    b = base.iloc[0]
+                    red = f"{1 - r.translation_spacing_mean / b.translation_spacing_mean:+.0%} / {1 - r.rotation_deg_mean / b.rotation_deg_mean:+.0%}"
+                lines.append(f"| {r.variant} | {r.frames} | {r.misalignment_px_median:.3f} | {r.misalignment_px_mean:.3f} | {r.translation_spacing_mean:.3f} | {r.translation_spacing_median:.3f} | "
+                             f"{r.rotation_deg_mean:.4f} | {r.rotation_deg_median:.4f} | {red} | {r.seconds_mean:.1f} |")
+            lines.append("")
     return "\n".join(lines)

@@ -3,8 +3,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
+from ..geometry import image_displacement_px, so3_exp
 from ..geometry.lie import so3_exp_torch, viewmat
 from ..photometric import apply_colour, fit_lowpassed, lowpass
 from .kernel import centroid, estimate_kernel, geometric_centre
@@ -41,6 +43,10 @@ class FrameObjective:
 
     def pose(self, omega: torch.Tensor, dt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return so3_exp_torch(omega) @ self.rot0, self.t0 + dt
+
+    def pixel_steps(self) -> torch.Tensor:
+        """``pixel_steps(scene, rot0, t0)`` of this frame (see there)."""
+        return pixel_steps(self.scene, self.rot0, self.t0)
 
     def __call__(self, omega: torch.Tensor, dt: torch.Tensor) -> dict:
         rot, t = self.pose(omega, dt)
@@ -85,3 +91,20 @@ class FrameObjective:
         else:
             out["loss"] = out["appearance"] if self.use_app else out["centroid"]
         return out
+
+
+def pixel_steps(scene: FrozenScene, rot0: torch.Tensor, t0: torch.Tensor, eps: float = 1e-4) -> torch.Tensor:
+    """(6,) change of each pose parameter [omega_x, omega_y, omega_z, dT_x, dT_y, dT_z] (``R = exp(omega) R0``,
+    ``T = T0 + dT``, camera axes) that moves the scene's Gaussians in view by 1 px on average: the units in
+    which ``refine_bpr.step_px`` sizes the optimiser's steps, so that every direction moves the image alike
+    (a rotation of 1e-3 rad and a translation of 1e-3 scene units move it by very different amounts)."""
+    cam = scene.camera
+    points = scene.params["means"].detach().double().cpu().numpy()
+    rot0, t0 = rot0.detach().double().cpu().numpy(), t0.detach().double().cpu().numpy()
+    steps = []
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = eps
+        moved = image_displacement_px(points, (rot0, t0), (so3_exp(e[:3]) @ rot0, t0 + e[3:]), cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height)
+        steps.append(eps / moved if moved > 0 else float("nan"))
+    return torch.tensor(steps, dtype=torch.float32)

@@ -13,10 +13,20 @@ def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) 
     """Optimise one frame; returns the best pose and its diagnostics."""
     g = torch.Generator().manual_seed(s.seed)
     device = getattr(objective, "device", torch.device("cpu"))  # a wrapped objective (test hook) runs on the CPU
-    omega = (torch.randn(3, generator=g) * 1e-6).to(device).requires_grad_()  # not exactly zero (see NOTES: NaNs); same draw on every device
-    dt = torch.zeros(3, device=device, requires_grad=True)
+    jitter = (torch.randn(3, generator=g) * 1e-6).to(device)  # omega not exactly zero (see NOTES: NaNs); same draw on every device
     zero = torch.zeros(3, device=device)
-    opt = torch.optim.Adam([{"params": [omega], "lr": s.lr_rotation}, {"params": [dt], "lr": s.lr_translation * scene_scale}], eps=1e-15)
+    if s.step_px is not None:  # per-direction steps of step_px image pixels (bpr.objective.pixel_steps)
+        unit = objective.pixel_steps().to(device) * s.step_px
+        if not torch.isfinite(unit).all():
+            unit = torch.tensor([s.lr_rotation] * 3 + [s.lr_translation * scene_scale] * 3, device=device)
+        u_omega, u_dt = torch.zeros(3, device=device, requires_grad=True), torch.zeros(3, device=device, requires_grad=True)
+        opt = torch.optim.Adam([u_omega, u_dt], lr=1.0, eps=1e-15)
+        params = lambda: (jitter + u_omega * unit[:3], u_dt * unit[3:])  # noqa: E731
+    else:
+        omega = jitter.clone().requires_grad_()
+        dt = torch.zeros(3, device=device, requires_grad=True)
+        opt = torch.optim.Adam([{"params": [omega], "lr": s.lr_rotation}, {"params": [dt], "lr": s.lr_translation * scene_scale}], eps=1e-15)
+        params = lambda: (omega, dt)  # noqa: E731
     gamma = s.lr_final_factor ** (1.0 / max(1, s.iterations))
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
     flags: list[str] = []
@@ -32,13 +42,14 @@ def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) 
     it = 0
     for it in range(1, s.iterations + 1):
         opt.zero_grad(set_to_none=True)
+        omega, dt = params()
         out = objective(omega, dt)
         loss = out["loss"]
         if not torch.isfinite(loss):
             flags.append("nan")
             break
         loss.backward()
-        if not (torch.isfinite(omega.grad).all() and torch.isfinite(dt.grad).all()):
+        if not all(torch.isfinite(p.grad).all() for group in opt.param_groups for p in group["params"]):
             flags.append("nan")
             break
         value = loss.item()

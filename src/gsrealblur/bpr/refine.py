@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,7 @@ from .optimise import refine_frame
 from .progress import load_progress, progress_digest, save_progress
 from .scene import Camera, FrozenScene
 from .settings import BPRSettings
+from .trajectory import TrajectoryObjective, refine_path
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +57,8 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
 
     ``progress_path``: refined rows are saved there after every frame (with a digest of the inputs and
     settings); a killed run that is started again skips the frames already done and gives the same table.
-    ``render_hook(index, objective)`` may wrap a frame's objective (a test hook to poison renders).
+    ``render_hook(index, objective)`` may wrap a frame's objective (a test hook to poison renders); the wrapper
+    must offer the objective's interface (``FrameObjective`` or, with ``model: trajectory``, ``TrajectoryObjective``).
     ``num_threads``: torch's CPU threads (the job's granted threads)."""
     set_torch_threads(num_threads)
     device = pick_device(settings.device, "refine_bpr.device")
@@ -95,13 +98,28 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
         t_frame = time.perf_counter()
         blurry = uint8_to_float(torch.from_numpy(read_image_uint8(fr.undistorted_path)).to(device))
         rot0 = torch.from_numpy(quat_to_rotmat(q0)).float()
-        objective = FrameObjective(frozen, blurry, rot0, torch.from_numpy(t0).float(), settings)
-        if render_hook is not None:
-            objective = render_hook(int(fr["index"]), objective)
-        res = refine_frame(objective, settings, scene_scale)
-        rot, t = objective.pose(res["omega"], res["dt"])
-        rot, t = rot.detach().cpu().double().numpy(), t.detach().cpu().double().numpy()
-        stats = kernel_stats(res["kernel"]) if res.get("kernel") is not None else {}
+        if settings.model == "trajectory":
+            objective = TrajectoryObjective(frozen, blurry, rot0, torch.from_numpy(t0).float(), settings)
+            if render_hook is not None:
+                objective = render_hook(int(fr["index"]), objective)
+            res = refine_path(objective, settings, scene_scale)
+            rot, t = res["mean_pose"]  # the target is rendered at the path's mean pose
+            # the kernel between the render and the frame at the initial and the final pose: the same centroid offset
+            # and blur statistics as BPR records (score and filter read them), one render each
+            kernel_settings = replace(settings, model="bpr", appearance=False, centroid=True)
+            initial = kernel_at(frozen, blurry, rot0, torch.from_numpy(t0).float(), kernel_settings)
+            final = kernel_at(frozen, blurry, torch.from_numpy(rot).float(), torch.from_numpy(t).float(), kernel_settings)
+            res.update(centroid_initial=initial["centroid"], centroid_final=final["centroid"], kernel=final["kernel"])
+            stats = kernel_stats(final["kernel"])
+            log.info("frame %s: exposure path %.1f px long", fr["name"], res["length_px"])
+        else:
+            objective = FrameObjective(frozen, blurry, rot0, torch.from_numpy(t0).float(), settings)
+            if render_hook is not None:
+                objective = render_hook(int(fr["index"]), objective)
+            res = refine_frame(objective, settings, scene_scale)
+            rot, t = objective.pose(res["omega"], res["dt"])
+            rot, t = rot.detach().cpu().double().numpy(), t.detach().cpu().double().numpy()
+            stats = kernel_stats(res["kernel"]) if res.get("kernel") is not None else {}
         q = rotmat_to_quat(rot)
         flags = res["flags"]
         row.update(status="flagged" if flags else "refined", flags=" ".join(flags), qw=q[0], qx=q[1], qy=q[2], qz=q[3], tx=t[0], ty=t[1], tz=t[2],
@@ -125,6 +143,14 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
     log.info("scene %s: %d refined, %d flagged, %d skipped in %.0f s (%.1f s per frame)", scene, (table.status == "refined").sum(), (table.status == "flagged").sum(),
              (table.status == "skipped").sum(), time.perf_counter() - t_scene, secs.mean() if len(secs) else 0.0)
     return table
+
+
+def kernel_at(scene: FrozenScene, blurry: torch.Tensor, rot: torch.Tensor, t: torch.Tensor, settings: BPRSettings) -> dict:
+    """BPR's centroid term at one pose, no optimisation: ``{"centroid": offset (px), "kernel": (k, k)}``."""
+    with torch.no_grad():
+        zero = torch.zeros(3, device=scene.device)
+        out = FrameObjective(scene, blurry, rot, t, settings)(zero, zero)
+    return {"centroid": float(out["centroid"]), "kernel": out["kernel"]}
 
 
 def scene_scale_from_poses(sharp_poses: pd.DataFrame) -> float:

@@ -63,9 +63,14 @@ class FrozenScene:
 
         ``size`` (w, h) defaults to the scaled image size. Scaling K by s maps full-resolution pixel edges
         onto the scaled grid's edges, which is exactly the grid of an s = 1/n area downsampling."""
+        colors, alphas = self.render_many(viewmat[None], scale, size)
+        return colors[0], alphas[0]
+
+    def render_many(self, viewmats: torch.Tensor, scale: float = 1.0, size: tuple[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`render` of C poses (C, 4, 4) in one rasterizer call: renders (C, H, W, 3), alphas (C, H, W)."""
         w, h = size if size is not None else self.camera.size(scale)
         p = self.params
-        K = self.camera.K(scale, self.device)
-        colors, alphas, _ = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], viewmat[None].to(self.device), K[None], w, h,
+        K = self.camera.K(scale, self.device)[None].expand(len(viewmats), 3, 3).contiguous()
+        colors, alphas, _ = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], viewmats.to(self.device), K, w, h,
                                       sh_degree=self.sh_degree, backend=self.backend)
-        return colors[0].clamp(0, 1), alphas[0, ..., 0]
+        return colors.clamp(0, 1), alphas[..., 0]

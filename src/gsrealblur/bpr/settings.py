@@ -24,6 +24,9 @@ class BPRSettings:
     lr_rotation: float = 9e-4  # radians
     lr_translation: float = 6e-4  # x scene scale
     lr_final_factor: float = 0.1
+    # Per-direction steps (None: lr_rotation / lr_translation): each of the six pose parameters moves by
+    # step_px image pixels per Adam step (bpr.objective.pixel_steps), decaying like the learning rates.
+    step_px: float | None = None
     downsample: int = 4
     appearance_render_scale: float = 1.0  # 1: render full, then area-downsample; < 1: splat directly at 1 / downsample (biased, see docs)
     kernel_render_scale: float = 0.5  # rounded to 1 / integer
@@ -36,6 +39,15 @@ class BPRSettings:
     # applied to the render in both terms: exposure / white-balance differences between the passes.
     colour_model: str = "gain_offset"  # none | gain_offset | affine
     colour_fit_downsample: int = 4
+    # The refinement model: bpr (the paper's two terms at one pose) | trajectory (the blurry frame as the mean
+    # of renders along a fitted exposure path, bpr.trajectory; the target at the path's mean pose).
+    model: str = "bpr"
+    # Demo setting (fits the demo's 15 min build): 4 samples x 12 iterations, ~7 s per 320x240 frame on 2 cores.
+    trajectory_samples: int = 4  # renders along the path per iteration (full resolution, forward and backward)
+    trajectory_order: int = 1  # Bézier order of the path: 1 start/end, 2 also a middle control
+    trajectory_iterations: int = 12
+    trajectory_downsample: int = 4  # the mean render and the blurry frame are compared area-downsampled by this
+    trajectory_lr_factor: float = 4.0  # x lr_rotation / lr_translation for the path's control points
     min_coverage: float = 0.9
     divergence_factor: float = 3.0
     seed: int = 0
@@ -44,6 +56,8 @@ class BPRSettings:
 
     def __post_init__(self):
         check_model(self.colour_model, "refine_bpr.colour_model")
+        if self.model not in ("bpr", "trajectory"):
+            raise ValueError(f"refine_bpr.model is {self.model!r}; use bpr or trajectory")
 
     @classmethod
     def from_config(cls, cfg: dict) -> "BPRSettings":

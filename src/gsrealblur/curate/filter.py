@@ -7,7 +7,9 @@ under the gate), ``pose_flagged`` (BPR flagged the frame: NaN, divergence, low c
 (render quality score past its threshold), ``holes`` (too much of the render uncovered),
 ``extrapolated`` (camera too far from every training camera), ``kernel_off_centre`` (residual blur-kernel
 centroid offset: misaligned), ``lowfreq_mismatch`` (render and blurry frame disagree at low frequencies),
-``rejected_in_review`` (a person rejected it). A review ``accept`` keeps a pair whose only reasons are
+``flow_misaligned`` (score's ``flow_lowfreq_px``, the optical flow between the low-passed render and blurry
+frame, over ``max_flow_px``: misaligned by that many pixels; a pair whose flow could not be measured, NaN,
+is not rejected by it), ``rejected_in_review`` (a person rejected it). A review ``accept`` keeps a pair whose only reasons are
 score/indicator gates (it cannot bring back a frame without a render).
 """
 
@@ -50,6 +52,7 @@ class FilterSettings:
     max_camera_distance: float | None = 7.0
     max_centroid_offset_px: float | None = 2.0
     min_lowfreq_psnr: float | None = None
+    max_flow_px: float | None = None  # score's flow_lowfreq_px (px); off by default (README "Score, filter")
     patches: PatchSettings = field(default_factory=PatchSettings)
 
     @classmethod
@@ -111,6 +114,8 @@ def automatic_reasons(refined_row: pd.Series, score_row: pd.Series | None, gate_
         reasons.append("kernel_off_centre")
     if s.min_lowfreq_psnr is not None and not score_row["lowfreq_psnr"] >= s.min_lowfreq_psnr:
         reasons.append("lowfreq_mismatch")
+    if s.max_flow_px is not None and score_row["flow_lowfreq_px"] > s.max_flow_px:
+        reasons.append("flow_misaligned")
     return reasons
 
 

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..flow import alignment_table
 from ..io import MANIFEST_SCHEMA, POSE_COLUMNS, atomic_dir, read_image, write_image, write_table
 from ..photometric import from_list
 from .filter import HOLE_ALPHA, count_reasons
@@ -183,17 +184,11 @@ def alignment_section(scenes: list[SceneInputs]) -> list[str]:
         return []
     lines = ["", "## Alignment in pixels (scenes with ground truth)", "",
              "Each refined pair's sharp target against the exact ground-truth sharp image at the blurry frame's mean and mid exposure pose: "
-             "median over pairs of the per-pair median optical-flow magnitude (OpenCV DIS) over covered, textured pixels, and PSNR over "
-             "covered pixels; the render at the frame's initial (registered) pose for comparison. "
-             "Per pair: `scenes/<scene>/alignment.parquet` in the build (`results/scenes/<scene>/`).", "",
-             "| scene | ground truth at | target at | pairs | flow median (px) | flow p90 (px) | PSNR (dB) |", "|---|---|---|---|---|---|---|"]
-    for sc in measured:
-        for ref in ("mean", "mid"):
-            for pose in ("initial", "refined"):
-                s = sc.alignment.get(ref, {}).get(pose)
-                if s:
-                    lines.append(f"| {sc.scene} | {ref} exposure pose | {pose} pose | {s['pairs']} | {s['flow_median_px']:.3f} | "
-                                 f"{s['flow_p90_px']:.3f} | {s['psnr']:.2f} |")
+             "median over pairs of the per-pair median optical-flow magnitude (OpenCV DIS) over covered, textured pixels, and PSNR / SSIM "
+             "over covered pixels; the render at the frame's initial (registered) pose for comparison. "
+             "Per pair: `scenes/<scene>/alignment.parquet` in the build (`results/scenes/<scene>/`). Every scene, ground truth or not, "
+             "has the ground-truth-free estimate of the same quantity per pair: the manifest's `flow_lowfreq_px`.", "",
+             *alignment_table({sc.scene: sc.alignment for sc in measured})]
     return lines
 
 
@@ -292,7 +287,7 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                     "scene_holdout_psnr": float(sc.gate.get("mean_holdout_psnr", float("nan"))), "scene_gate_passed": bool(sc.gate.get("passed", False)),
                     **{c: p[c] for c in POSE_COLUMNS}, **{c + "_init": p[c + "_init"] for c in POSE_COLUMNS},
                     **{c: p.get(c) for c in ("quality", "quality_scorer", "hole_share", "camera_distance", "centroid_offset_px", "lowfreq_psnr",
-                                             "blur_magnitude_px", "blur_minor_px", "blur_orientation_deg", "colour_model")},
+                                             "flow_lowfreq_px", "blur_magnitude_px", "blur_minor_px", "blur_orientation_deg", "colour_model")},
                     "colour_coefficients": None if coeffs is None else [float(v) for v in coeffs.reshape(-1)],
                     "sharp_colour_matched": bool(settings.match_colour and coeffs is not None and p["kept"]),
                     **per_scene,
@@ -386,6 +381,23 @@ def split_rule(scenes: list[str], s: PackSettings) -> str:
     return f"Split by whole scenes (no scene is in two splits): test scenes {test}, validation scenes {val}, the rest train.{seeded}"
 
 
+INDICATOR_COLUMNS = [
+    "## Per-pair scores and indicators (manifest columns)", "",
+    "- `quality`, `quality_scorer`: the render's no-reference quality (MUSIQ 0-100 higher is better, or PIQE 0-100 lower is better).",
+    "- `hole_share`: share of the render (patches: of the patch) its 3DGS model left uncovered.",
+    "- `camera_distance`: distance from the pair's camera to the nearest 3DGS training camera, in mean sharp-camera spacings.",
+    "- `centroid_offset_px`: residual blur-kernel centroid offset after pose refinement (px).",
+    "- `lowfreq_psnr`: PSNR (dB) of the x4 area-downsampled sharp render, mapped by the pair's colour model, against the blurry frame.",
+    "- `flow_lowfreq_px`: the sharp target's misalignment against the blurry frame's content in pixels, measured without ground "
+    "truth: median magnitude of the dense optical flow (OpenCV DIS) from the colour-mapped render to the blurry frame, both area-"
+    "downsampled (`score.flow_downsample`, x4) so that motion blur is mostly averaged away, over covered, textured pixels; in "
+    "full-resolution pixels (null/NaN: too little texture). A few tenths of a pixel is its floor under heavy blur.",
+    "- `blur_magnitude_px`, `blur_minor_px`, `blur_orientation_deg`: the blur kernel between sharp and blurry image (2-sigma extents "
+    "of its axes, major axis orientation).",
+    "- `colour_model`, `colour_coefficients`: exposure / white-balance model blurry ~ A sharp + b, 12 numbers `[A | b]` row-major.",
+]
+
+
 LOADING_RECIPE = """```python
 import os
 from datasets import Image, load_dataset
@@ -427,7 +439,7 @@ def dataset_card(scenes: list[SceneInputs], manifest: pd.DataFrame, figures: dic
         lines.append(f"| {sc.scene} | {psnr} | {'pass' if s['gate_passed'] else 'FAIL'} | {s['pairs']} | {s['kept']} | {sc.sheet.get('notes', '') or ''} |")
     lines += ["", "## Rejected pairs by reason", "", "| reason | pairs |", "|---|---|"]
     lines += [f"| {r} | {n} |" for r, n in info["rejected_by_reason"].items()] or ["| (none) | 0 |"]
-    lines += ["", "A pair rejected for several reasons counts under each.", "",
+    lines += ["", "A pair rejected for several reasons counts under each.", "", *INDICATOR_COLUMNS, "",
               "## Lineage: from a pair back to the original frame", "",
               "The blurry images are **not** the original frames: each is the extracted frame (the capture decoded, scaled by "
               "`extract.downscale`) resampled to the undistorted PINHOLE camera of its scene, the camera the sharp render uses, so the two "

@@ -30,7 +30,8 @@ log = logging.getLogger(__name__)
 HOST = "127.0.0.1"
 MAX_BODY = 4096
 IMAGE_KINDS = {"blurry": "blurry_path", "sharp": "sharp_path", "inspect": "inspect_path"}
-SCORE_COLUMNS = ["quality", "quality_scorer", "hole_share", "camera_distance", "centroid_offset_px", "lowfreq_psnr", "blur_magnitude_px"]
+SCORE_COLUMNS = ["quality", "quality_scorer", "hole_share", "camera_distance", "centroid_offset_px", "lowfreq_psnr", "flow_lowfreq_px",
+                 "blur_magnitude_px"]
 
 
 class ReviewStore:
@@ -129,7 +130,7 @@ function show() {{
   st.innerHTML = (pos + 1) + ' / ' + items.length + ' — ' + it.name + ' — ' + (d ? '<span class="' + d + '">' + d + '</span>' : 'undecided')
     + (it.reasons ? ' — filter: ' + it.reasons : '');
   st.dataset.name = it.name; st.dataset.decision = d || '';
-  const rows = ['quality', 'quality_scorer', 'hole_share', 'camera_distance', 'centroid_offset_px', 'lowfreq_psnr', 'blur_magnitude_px']
+  const rows = ['quality', 'quality_scorer', 'hole_share', 'camera_distance', 'centroid_offset_px', 'lowfreq_psnr', 'flow_lowfreq_px', 'blur_magnitude_px']
     .map(k => '<tr><td>' + k + '</td><td>' + (it[k] === null || it[k] === undefined ? '-' : (typeof it[k] === 'number' ? it[k].toFixed(3) : it[k])) + '</td></tr>');
   document.getElementById('scores').innerHTML = rows.join('');
 }}

@@ -7,6 +7,13 @@ Indicators (all per pair):
 - ``centroid_offset_px``: residual blur-kernel centroid offset after BPR (refine_bpr's final value);
 - ``lowfreq_psnr``: PSNR (dB) between the x4 area-downsampled render, mapped by the pair's colour model,
   and blurry frame (low frequencies agree when the pose matches; blur barely changes them);
+- ``flow_lowfreq_px``: the render's misalignment against the blurry frame in full-resolution pixels, without
+  ground truth: the median magnitude of the dense optical flow (OpenCV DIS, as the rule ``alignment``
+  measures against ground truth) from the colour-mapped render to the blurry frame, both area-downsampled
+  by ``flow_downsample`` (where motion blur is mostly averaged away), over blocks the render covers
+  entirely (alpha >= ``hole_alpha``) and that are textured (``gsrealblur.flow.lowfreq_flow``; NaN with
+  too little texture). On the demo it tracks the true misalignment against the mean-exposure ground
+  truth (Spearman 0.93 over the refined pairs, median error under 0.1 px; ``bench/bench_flow_indicator.py``);
 - ``colour_model`` / ``colour_coefficients``: the colour model render -> blurry frame (gsrealblur.photometric,
   fitted on the pair averaged over ``colour_fit_downsample`` pixels per side; 12 numbers ``[A | b]``): the
   exposure and white-balance difference between the two passes, applied before the two comparisons;
@@ -28,6 +35,7 @@ import torch
 from ..bpr.kernel import BlurMeasureSettings, measure_blur
 from ..geometry import camera_center, quat_to_rotmat
 from ..geometry.align import mean_spacing
+from ..flow import LOWFREQ_FACTOR, lowfreq_flow
 from ..io import SCORES_SCHEMA, read_image, write_table
 from ..metrics import make_scorer
 from ..photometric import apply_colour, as_list, check_model, fit_lowpassed, lowfreq_psnr
@@ -47,10 +55,13 @@ class ScoreSettings:
     hole_alpha: float = HOLE_ALPHA  # also the patches' hole threshold in filter
     colour_model: str = "gain_offset"  # none | gain_offset | affine (gsrealblur.photometric)
     colour_fit_downsample: int = 16  # full-resolution pixels per side averaged for the colour fit
+    flow_downsample: int = LOWFREQ_FACTOR  # flow_lowfreq_px: full-resolution pixels per side averaged before the flow
     device: str = "auto"  # auto | cpu | cuda: where the kernel estimate runs
 
     def __post_init__(self):
         check_model(self.colour_model, "score.colour_model")
+        if self.flow_downsample < 1:
+            raise ValueError(f"score.flow_downsample must be at least 1, not {self.flow_downsample}")
 
     @classmethod
     def from_config(cls, cfg: dict) -> "ScoreSettings":
@@ -102,6 +113,7 @@ def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_
             "scene": scene, "index": int(pair.index), "name": pair.name, "quality": quality, "quality_scorer": scorer.name,
             "hole_share": float((alpha < settings.hole_alpha).mean()), "camera_distance": dist,
             "centroid_offset_px": float(r["centroid_offset_final_px"]), "lowfreq_psnr": lowfreq_psnr(render, blurry),
+            "flow_lowfreq_px": lowfreq_flow(render, blurry, alpha >= settings.hole_alpha, settings.flow_downsample),
             "blur_magnitude_px": ks["magnitude_px"], "blur_minor_px": ks["minor_px"], "blur_orientation_deg": ks["orientation_deg"], "device": where,
             "colour_model": settings.colour_model, "colour_coefficients": as_list(coeffs),
         })
@@ -109,6 +121,7 @@ def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_
             log.info("scene %s: scored %d/%d pairs (%.1f s)", scene, i + 1, len(renders), time.perf_counter() - t0)
     table = write_table(pd.DataFrame(rows, columns=SCORES_SCHEMA.names), out_path, SCORES_SCHEMA)
     if len(table):
-        log.info("scene %s: %s median %.1f, holes median %.3f, camera distance median %.2f spacings, blur median %.1f px", scene, scorer.name,
-                 table.quality.median(), table.hole_share.median(), table.camera_distance.median(), table.blur_magnitude_px.median())
+        log.info("scene %s: %s median %.1f, holes median %.3f, camera distance median %.2f spacings, blur median %.1f px, "
+                 "low-frequency flow median %.2f px", scene, scorer.name, table.quality.median(), table.hole_share.median(),
+                 table.camera_distance.median(), table.blur_magnitude_px.median(), table.flow_lowfreq_px.median())
     return table

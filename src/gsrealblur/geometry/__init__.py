@@ -7,6 +7,7 @@ Convention (COLMAP's): a pose is world-to-camera, ``x_cam = R @ x_world + t``; q
 from .pose import (
     camera_center,
     camera_centers,
+    image_displacement_px,
     look_at,
     project,
     quat_to_rotmat,
@@ -18,6 +19,7 @@ from .pose import (
 __all__ = [
     "camera_center",
     "camera_centers",
+    "image_displacement_px",
     "look_at",
     "project",
     "quat_to_rotmat",
@@ -26,6 +28,6 @@ __all__ = [
     "so3_log",
 ]
 
-from .align import Sim3, align_trajectory, mean_rotation, mean_spacing, rotation_error_deg, umeyama  # noqa: E402
+from .align import Sim3, align_trajectory, mean_pose, mean_rotation, mean_spacing, rotation_error_deg, umeyama  # noqa: E402
 
-__all__ += ["Sim3", "align_trajectory", "mean_rotation", "mean_spacing", "rotation_error_deg", "umeyama"]
+__all__ += ["Sim3", "align_trajectory", "mean_pose", "mean_rotation", "mean_spacing", "rotation_error_deg", "umeyama"]

@@ -69,6 +69,15 @@ def mean_rotation(rotations) -> np.ndarray:
     return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
 
 
+def mean_pose(rotations, translations) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of world-to-camera poses: chordal mean rotation and mean camera centre (the pose a blurry frame's
+    content is centred on, for the poses of its exposure)."""
+    rots = [np.asarray(r) for r in rotations]
+    rot = mean_rotation(rots)
+    centre = np.mean([-r.T @ np.asarray(t) for r, t in zip(rots, translations)], axis=0)
+    return rot, -rot @ centre
+
+
 def align_trajectory(centres_src: np.ndarray, centres_dst: np.ndarray, rots_src: np.ndarray, rots_dst: np.ndarray) -> Sim3:
     """Similarity from frame A (src) to frame B (dst) using camera orientations and centres.
 

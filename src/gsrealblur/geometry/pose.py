@@ -115,3 +115,16 @@ def project(points_world: np.ndarray, rot: np.ndarray, t: np.ndarray, fx: float,
     z = cam[:, 2]
     uv = np.stack([fx * cam[:, 0] / z + cx, fy * cam[:, 1] / z + cy], axis=-1)
     return uv, z
+
+
+def image_displacement_px(points_world: np.ndarray, pose_a: tuple[np.ndarray, np.ndarray], pose_b: tuple[np.ndarray, np.ndarray],
+                          fx: float, fy: float, cx: float, cy: float, width: int | None = None, height: int | None = None) -> float:
+    """Mean image displacement (px) of world points between world-to-camera poses a and b: over the points in
+    front of camera a (depth > 0) and, when ``width`` / ``height`` are given, inside its image. How far a
+    target rendered at pose b sits from one at pose a; NaN when no point qualifies."""
+    uv_a, z_a = project(points_world, *pose_a, fx, fy, cx, cy)
+    uv_b, _ = project(points_world, *pose_b, fx, fy, cx, cy)
+    keep = z_a > 0
+    if width is not None and height is not None:
+        keep &= (uv_a[:, 0] >= 0) & (uv_a[:, 0] < width) & (uv_a[:, 1] >= 0) & (uv_a[:, 1] < height)
+    return float(np.linalg.norm(uv_a[keep] - uv_b[keep], axis=1).mean()) if keep.any() else float("nan")

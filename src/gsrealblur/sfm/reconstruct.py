@@ -57,12 +57,17 @@ def _camera_mode():
     return pycolmap.CameraMode.SINGLE
 
 
-def extract_sift(database: Path, image_dir: Path, names: list[str], settings: SfMSettings, camera_params: str = "", num_threads: int = 2) -> None:
-    """SIFT features of ``names`` (in ``image_dir``) into ``database``, one shared camera, on ``num_threads`` threads."""
+def extract_sift(database: Path, image_dir: Path, names: list[str], settings: SfMSettings, camera_params: str = "", num_threads: int = 2,
+                 existing_camera_id: int = -1) -> None:
+    """SIFT features of ``names`` (in ``image_dir``) into ``database``, one shared camera, on ``num_threads`` threads.
+
+    ``existing_camera_id``: attach the images to that camera of ``database`` instead of a new one."""
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = settings.camera_model
     if camera_params:
         reader.camera_params = camera_params
+    if existing_camera_id >= 0:
+        reader.existing_camera_id = existing_camera_id
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = num_threads
     extraction.max_image_size = settings.max_image_size
@@ -95,8 +100,12 @@ def match(database: Path, n_frames: int, settings: SfMSettings, num_threads: int
     return method
 
 
-def run_mapper(kind: str, database: Path, image_dir: Path, out: Path, settings: SfMSettings, num_threads: int = 2) -> pycolmap.Reconstruction | None:
-    """Run GLOMAP (``global``) or incremental mapping; return the model with most registered images."""
+def run_mapper(kind: str, database: Path, image_dir: Path, out: Path, settings: SfMSettings, num_threads: int = 2,
+               refine_intrinsics: bool = True, rank=None) -> pycolmap.Reconstruction | None:
+    """Run GLOMAP (``global``) or incremental mapping; return the model with most registered images.
+
+    ``refine_intrinsics=False`` keeps the database's camera parameters fixed in bundle adjustment;
+    ``rank`` (a model -> sortable key) picks the model returned instead of the registered-image count."""
     out.mkdir(parents=True, exist_ok=True)
     pycolmap.set_random_seed(settings.seed)
     if kind == "global":
@@ -107,17 +116,22 @@ def run_mapper(kind: str, database: Path, image_dir: Path, out: Path, settings: 
         opts.mapper.random_seed = settings.seed
         opts.mapper.global_positioning.use_gpu = False
         opts.mapper.bundle_adjustment.ceres.use_gpu = False
+        if not refine_intrinsics:
+            ba = opts.mapper.bundle_adjustment
+            ba.refine_focal_length = ba.refine_principal_point = ba.refine_extra_params = False
         models = pycolmap.global_mapping(database, image_dir, out, opts)
     elif kind == "incremental":
         opts = pycolmap.IncrementalPipelineOptions()
         opts.num_threads = num_threads
         opts.random_seed = settings.seed
+        if not refine_intrinsics:
+            opts.ba_refine_focal_length = opts.ba_refine_principal_point = opts.ba_refine_extra_params = False
         models = pycolmap.incremental_mapping(database, image_dir, out, opts)
     else:
         raise ValueError(f"reconstruct.mapper must be global or incremental, not {kind!r}")
     if not models:
         return None
-    return max(models.values(), key=lambda r: r.num_reg_images())
+    return max(models.values(), key=rank or (lambda r: r.num_reg_images()))
 
 
 def covisibility_components(rec: pycolmap.Reconstruction, min_shared: int) -> list[set[int]]:

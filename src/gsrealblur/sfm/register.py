@@ -1,4 +1,5 @@
-"""Register blurry frames into the fixed sharp model (estimate_pose).
+"""Register blurry frames into the fixed sharp model (estimate_pose, ``mode: register``; ``mode: joint`` is
+in :mod:`gsrealblur.sfm.joint`).
 
 The sharp model is only read: its poses, camera and 3D points never change. For each blurry frame:
 SIFT keypoints (same shared camera), 2D-3D matches against the descriptors of the 3D points' observations
@@ -10,6 +11,7 @@ camera for the later stages.
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass
@@ -22,7 +24,7 @@ import torch
 
 from ..capture.frames import unreadable_frames
 from ..config import settings_from_config
-from ..io import NAN_POSE, POSES_INITIAL_SCHEMA, atomic_dir, write_table
+from ..io import NAN_POSE, POSES_INITIAL_SCHEMA, atomic_dir, atomic_path, write_table
 from ..shards import DEFAULT_MIN_REGISTERED_SHARE, RegistrationError, check_registered_share
 from ..tensors import set_torch_threads
 from .model import pose_of
@@ -35,7 +37,7 @@ log = logging.getLogger(__name__)
 class RegisterSettings:
     """Config key ``estimate_pose``."""
 
-    mode: str = "register"  # register (into the sharp-only model) | joint (not built yet)
+    mode: str = "register"  # register (into the fixed sharp-only model) | joint (one GLOMAP model of sharp + blurry, Sim(3)-aligned to it)
     max_num_features: int = 4096
     retrieval_top_k: int = 6  # sharp frames to match each blurry frame against
     ratio: float = 0.85  # nearest / nearest-other-3D-point descriptor distance
@@ -44,6 +46,12 @@ class RegisterSettings:
     min_inlier_ratio: float = 0.2
     min_registered_share: float = DEFAULT_MIN_REGISTERED_SHARE  # the scene fails when fewer blurry frames register
     seed: int = 0
+    # mode joint only (sfm/joint.py):
+    joint_mapper: str = "global"  # global (GLOMAP) | incremental
+    joint_fallback_share: float = 0.95  # global placing a smaller share of blurry frames -> also try incremental, keep the better
+    joint_blurry_overlap: int = 5  # each blurry frame is also matched with this many following blurry frames
+    joint_max_alignment_error: float = 0.5  # Sim(3) RANSAC threshold on shared sharp camera centres, in mean sharp spacings
+    joint_min_covisible_points: int = 15  # joint-model images sharing fewer 3D points are not connected
 
     @classmethod
     def from_config(cls, cfg: dict) -> "RegisterSettings":
@@ -89,14 +97,19 @@ class ObservationBank:
         )
 
 
-def match_to_model(query: torch.Tensor, bank: ObservationBank, settings: RegisterSettings, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """2D-3D matches of a frame's descriptors: (query indices, 3D point ids, retrieved image ids)."""
-    # Retrieval: each query descriptor votes for the image of its nearest observation.
+def retrieve_images(query: torch.Tensor, bank: ObservationBank, top_k: int, chunk: int = 1024) -> list[int]:
+    """The ``top_k`` sharp model images a frame's descriptors vote for (each votes for the image of its
+    nearest observation), most votes first."""
     votes = np.zeros(int(bank.image_ids.max()) + 1, dtype=np.int64)
     for s in range(0, len(query), chunk):
         nearest = (query[s : s + chunk] @ bank.descriptors.T).argmax(dim=1).numpy()
         np.add.at(votes, bank.image_ids[nearest], 1)
-    retrieved = [int(i) for i in np.argsort(-votes)[: settings.retrieval_top_k] if votes[i] > 0]
+    return [int(i) for i in np.argsort(-votes)[:top_k] if votes[i] > 0]
+
+
+def match_to_model(query: torch.Tensor, bank: ObservationBank, settings: RegisterSettings, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """2D-3D matches of a frame's descriptors: (query indices, 3D point ids, retrieved image ids)."""
+    retrieved = retrieve_images(query, bank, settings.retrieval_top_k, chunk)
     sel = np.flatnonzero(np.isin(bank.image_ids, retrieved))
     local = bank.descriptors[sel]
     local_pids = bank.point3D_ids[sel]
@@ -194,15 +207,20 @@ def register_frames(image_dir: Path, names: list[str], rec: pycolmap.Reconstruct
 
 def estimate_scene_poses(
     scene: str, frames: pd.DataFrame, sfm_dir: str | Path, poses_path: str | Path, undistorted_dir: str | Path, settings: RegisterSettings,
-    check_share: bool = True, num_threads: int = 2,
+    check_share: bool = True, num_threads: int = 2, summary_path: str | Path | None = None,
 ) -> pd.DataFrame:
-    """Register every blurry frame of ``frames`` into the model in ``sfm_dir``; write poses_initial.parquet.
+    """Place every blurry frame of ``frames`` in the model in ``sfm_dir``; write poses_initial.parquet.
 
+    ``settings.mode``: ``register`` (2D-3D registration into the fixed model) or ``joint`` (one GLOMAP model
+    of the sharp and blurry frames, Sim(3)-aligned to the sharp model by the shared sharp frames, see
+    :mod:`gsrealblur.sfm.joint`; needs the sharp rows of ``frames``). Either way the sharp model is only
+    read and every blurry frame gets a row. ``summary_path``: also write a JSON summary (mode, counts,
+    seconds; joint: the mapper and the Sim(3) residual of the shared sharp frames).
     ``check_share=False`` leaves the scene-level ``min_registered_share`` check to the caller (a frame
     shard holds only part of the scene; the shards' merge checks the whole). ``num_threads``: COLMAP's and
     torch's threads (the job's granted threads)."""
-    if settings.mode != "register":
-        raise NotImplementedError(f"estimate_pose.mode {settings.mode!r} is not available yet; use 'register'")
+    if settings.mode not in ("register", "joint"):
+        raise ValueError(f"estimate_pose.mode must be register or joint, not {settings.mode!r}")
     set_torch_threads(num_threads)
     log.info("scene %s: COLMAP threads: %d", scene, num_threads)
     sfm_dir, undistorted_dir = Path(sfm_dir), Path(undistorted_dir)
@@ -222,8 +240,16 @@ def estimate_scene_poses(
                      "reason": "frame file unreadable (corrupt or truncated image): extract the scene again",
                      "num_keypoints": 0, "num_matches": 0, "num_inliers": 0, "inlier_ratio": 0.0, "reprojection_error": float("nan"),
                      **NAN_POSE, "retrieved": "", "undistorted_path": ""})
+    summary = {"scene": scene, "mode": settings.mode}
     with atomic_dir(undistorted_dir) as out_dir:
-        results = register_frames(Path(readable.path.iloc[0]).parent, names, rec, bank, camera, settings, out_dir, num_threads) if len(readable) else []
+        if not len(readable):
+            results = []
+        elif settings.mode == "joint":
+            from .joint import localise_joint
+
+            results, summary["joint"] = localise_joint(scene, frames[frames.role == "sharp"], readable, rec, sfm_dir / "database.db", bank, settings, out_dir, num_threads)
+        else:
+            results = register_frames(Path(readable.path.iloc[0]).parent, names, rec, bank, camera, settings, out_dir, num_threads)
         for (_, frame), res in zip(readable.iterrows(), results):
             pose = res.pop("cam_from_world")
             row = {"scene": scene, "index": int(frame["index"]), **res, "undistorted_path": ""}
@@ -238,5 +264,11 @@ def estimate_scene_poses(
             check_registered_share(scene, table, settings.min_registered_share)
     table = write_table(table, poses_path, POSES_INITIAL_SCHEMA)
     n_ok = int((table.status == "registered").sum())
-    log.info("scene %s: %d/%d blurry frames registered in %.1f s", scene, n_ok, len(table), time.perf_counter() - t0)
+    seconds = time.perf_counter() - t0
+    log.info("scene %s: %d/%d blurry frames registered (%s mode) in %.1f s", scene, n_ok, len(table), settings.mode, seconds)
+    if summary_path is not None:
+        summary.update(blurry_frames=int(len(table)), registered=n_ok, share=n_ok / max(1, len(table)), seconds=seconds,
+                       reasons={str(k): int(v) for k, v in table.loc[table.status != "registered", "reason"].value_counts().items()})
+        with atomic_path(summary_path) as tmp:
+            tmp.write_text(json.dumps(summary, indent=2, default=float) + "\n")
     return table
