@@ -23,18 +23,16 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import OUT_DIR, write_results  # noqa: E402
+from output import OUT_DIR, open_build, stage_settings, write_results  # noqa: E402
 
 from gsrealblur.analysis.pose_accuracy import blurry_references_in_model  # noqa: E402
 from gsrealblur.bpr.objective import FrameObjective  # noqa: E402
@@ -91,11 +89,8 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     set_torch_threads(args.threads)
-    args.config = args.config.resolve()
-    os.chdir(args.work)
-    scene_dir = Path("results") / "scenes" / args.scene
-    cfg = yaml.safe_load(args.config.read_text())
-    s = BPRSettings.from_config({k: v for k, v in cfg["refine_bpr"].items() if k != "num_threads"})
+    scene_dir, cfg = open_build(args.work, args.config, args.scene)
+    s = BPRSettings.from_config(stage_settings(cfg, "refine_bpr"))
     frames = read_table(scene_dir / "frames.parquet", FRAMES_SCHEMA)
     sharp = read_table(scene_dir / "sharp_poses.parquet", SHARP_POSES_SCHEMA)
     initial = read_table(scene_dir / "poses_initial.parquet", POSES_INITIAL_SCHEMA)
@@ -150,7 +145,7 @@ def main() -> None:
             total = sum(table[(t, name)]["weighted_curvature_median"] for t in TERMS)
             rows.append(f"| {term} | {name} | {e['argmin_px_median']:+.2f} | {e['argmin_px_abs_median']:.2f} | {e['convex_frames']}/{len(per_frame)} | "
                         f"{e['curvature_median']:.3f} | {e['weighted_curvature_median']:.3f} | {e['weighted_curvature_median'] / total:.0%} |")
-    notes = [f"Scene {args.scene}, {len(per_frame)} registered blurry frames, refine_bpr as configured in {args.config.name}; {time.perf_counter() - t_start:.0f} s on the CPU, "
+    notes = [f"Scene {args.scene}, {len(per_frame)} registered blurry frames, refine_bpr as configured in {Path(args.config).name}; {time.perf_counter() - t_start:.0f} s on the CPU, "
              f"{args.threads} threads. rx, ry, rz: rotation about the camera's x (right), y (down), z (forward) axes; cx, cy, cz: camera-centre shifts along them; "
              "1 px = the step that moves the scene's Gaussians 1 px on average.",
              "Along the line from the registered pose (s = 0) to the truth (s = 1): the s of each term's minimum, per frame (grid step 0.25): "

@@ -16,17 +16,15 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import write_results  # noqa: E402
+from output import open_build, stage_settings, write_results  # noqa: E402
 
 from gsrealblur.analysis.pose_benchmark import BenchmarkSettings, frame_counts, run_pose_benchmark, summary_markdown, summary_table  # noqa: E402
 from gsrealblur.bpr.refine import scene_scale_from_poses  # noqa: E402
@@ -34,9 +32,6 @@ from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
 from gsrealblur.io import CAMERAS_SCHEMA, SHARP_POSES_SCHEMA, read_table  # noqa: E402
 from gsrealblur.sfm.register import RegisterSettings  # noqa: E402
 from gsrealblur.tensors import set_torch_threads  # noqa: E402
-
-STAGE_ONLY = ("num_threads",)  # config keys of the job, not of the settings
-
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -52,19 +47,15 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     set_torch_threads(args.threads)
-    args.config = args.config.resolve()
-    os.chdir(args.work)
-    scene_dir = Path("results") / "scenes" / args.scene
-    cfg = yaml.safe_load(args.config.read_text())
-    strip = lambda section: {k: v for k, v in cfg[section].items() if k not in STAGE_ONLY}  # noqa: E731
-    bench_cfg = {k: v for k, v in cfg["pose_benchmark"].items() if k not in STAGE_ONLY}
+    scene_dir, cfg = open_build(args.work, args.config, args.scene)
+    bench_cfg = stage_settings(cfg, "pose_benchmark")
     bench_cfg.update(views=args.views, blurs_per_view=args.blurs, samples=args.samples, initial_offset_spacing=args.offset_spacing, initial_offset_deg=args.offset_deg)
     settings = BenchmarkSettings.from_config(bench_cfg)
     sharp = read_table(scene_dir / "sharp_poses.parquet", SHARP_POSES_SCHEMA)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as work:
         errors, frames = run_pose_benchmark(args.scene, scene_dir / "sfm", sharp, read_table(scene_dir / "cameras.parquet", CAMERAS_SCHEMA), scene_dir / "3dgs" / "scene.ply",
-                                            BPRSettings.from_config(strip("refine_bpr")), RegisterSettings.from_config(strip("estimate_pose")), settings, work,
+                                            BPRSettings.from_config(stage_settings(cfg, "refine_bpr")), RegisterSettings.from_config(stage_settings(cfg, "estimate_pose")), settings, work,
                                             scene_scale_from_poses(sharp), num_threads=args.threads)
     summary = summary_table(errors)
     counts = frame_counts(frames, errors, settings)

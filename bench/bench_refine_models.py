@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 import tempfile
 import time
@@ -26,11 +25,10 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import write_results  # noqa: E402
+from output import open_build, stage_settings, write_results  # noqa: E402
 
 from gsrealblur.analysis.alignment import AlignmentSettings, alignment_summary, scene_alignment  # noqa: E402
 from gsrealblur.bpr.refine import refine_scene, scene_scale_from_poses  # noqa: E402
@@ -50,11 +48,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    args.config = args.config.resolve()
-    os.chdir(args.work)
-    scene_dir = Path("results") / "scenes" / args.scene
-    cfg = yaml.safe_load(args.config.read_text())
-    base = BPRSettings.from_config({k: v for k, v in cfg["refine_bpr"].items() if k != "num_threads"})
+    scene_dir, cfg = open_build(args.work, args.config, args.scene)
+    base = BPRSettings.from_config(stage_settings(cfg, "refine_bpr"))
     initial = read_table(scene_dir / "poses_initial.parquet", POSES_INITIAL_SCHEMA)
     todo = initial[initial.status == "registered"].sort_values("index")
     if args.frames:

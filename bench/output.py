@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 OUT_DIR = Path(__file__).resolve().parents[1] / "results" / "bench"
@@ -20,3 +21,18 @@ def write_results(name: str, result: dict, header: list[str], rows: list[str], n
     (OUT_DIR / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return path
+
+
+def open_build(work: Path, config: Path, scene: str) -> tuple[Path, dict]:
+    """Change into the built workflow folder ``work`` (the scene's tables name their files relative to it)
+    and read ``config`` (resolved first); returns the scene's folder (relative) and the config."""
+    import yaml
+
+    config = Path(config).resolve()
+    os.chdir(work)
+    return Path("results") / "scenes" / scene, yaml.safe_load(config.read_text())
+
+
+def stage_settings(cfg: dict, section: str) -> dict:
+    """A config section without the job-only keys (``num_threads``), as a stage's settings dataclass takes it."""
+    return {k: v for k, v in cfg[section].items() if k != "num_threads"}
