@@ -21,7 +21,6 @@ results/bench/bpr_terms.{json,md,png}.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 import time
@@ -32,7 +31,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import OUT_DIR, open_build, stage_settings, write_results  # noqa: E402
+from output import OUT_DIR, build_arguments, stage_settings, start_on_build, write_results  # noqa: E402
 
 from gsrealblur.analysis.pose_accuracy import blurry_references_in_model  # noqa: E402
 from gsrealblur.bpr.objective import FrameObjective  # noqa: E402
@@ -41,7 +40,6 @@ from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
 from gsrealblur.geometry import camera_center, image_displacement_px, quat_to_rotmat, so3_exp, so3_log  # noqa: E402
 from gsrealblur.io import (CAMERAS_SCHEMA, FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_image_uint8,  # noqa: E402
                            read_table, uint8_to_float)
-from gsrealblur.tensors import set_torch_threads  # noqa: E402
 
 AXES = ("rx", "ry", "rz", "cx", "cy", "cz")
 TERMS = ("appearance", "centroid")
@@ -80,16 +78,10 @@ def parabola_min(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=ROOT, help="a built workflow folder (results/scenes/SCENE and results/demo/SCENE)")
-    ap.add_argument("--scene", default="demo")
-    ap.add_argument("--config", type=Path, default=ROOT / "config" / "config.yaml")
+    ap = build_arguments(__doc__)
     ap.add_argument("--frames", type=int, default=8)
-    ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    set_torch_threads(args.threads)
-    scene_dir, cfg = open_build(args.work, args.config, args.scene)
+    scene_dir, cfg = start_on_build(args)
     s = BPRSettings.from_config(stage_settings(cfg, "refine_bpr"))
     frames = read_table(scene_dir / "frames.parquet", FRAMES_SCHEMA)
     sharp = read_table(scene_dir / "sharp_poses.parquet", SHARP_POSES_SCHEMA)

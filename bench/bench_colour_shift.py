@@ -16,10 +16,7 @@ and .md.
 
 from __future__ import annotations
 
-import argparse
 import json
-import logging
-import os
 import sys
 import tempfile
 import time
@@ -28,15 +25,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import write_results  # noqa: E402
+from output import build_arguments, stage_settings, start_on_build, write_results  # noqa: E402
 
 from gsrealblur.bpr.refine import refine_scene, scene_scale_from_poses  # noqa: E402
 from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
-from gsrealblur.geometry import quat_to_rotmat, rotation_error_deg  # noqa: E402
+from gsrealblur.geometry import image_displacement_px, quat_to_rotmat, rotation_error_deg  # noqa: E402
 from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, linear_to_srgb, read_image, read_table, srgb_to_linear, write_image  # noqa: E402
 from gsrealblur.splat.ply import load_ply  # noqa: E402
 
@@ -48,31 +44,18 @@ def shift_frame(src: Path, dst: Path) -> None:
     write_image(dst, linear_to_srgb(np.clip(srgb_to_linear(read_image(src)) * GAIN, 0, 1)))
 
 
-def image_displacement_px(means: np.ndarray, cam: pd.Series, pose_a: np.ndarray, pose_b: np.ndarray) -> float:
-    """Mean image displacement (px) of the points in front of camera a and inside its image, between
-    world->camera poses a and b (each qw qx qy qz tx ty tz)."""
-    def project(pose):
-        c = means @ quat_to_rotmat(pose[:4]).T + pose[4:]
-        return c, np.stack([cam.fx * c[:, 0] / c[:, 2] + cam.cx, cam.fy * c[:, 1] / c[:, 2] + cam.cy], 1)
-    ca, ua = project(pose_a)
-    _, ub = project(pose_b)
-    inside = (ca[:, 2] > 0.01) & (ua[:, 0] >= 0) & (ua[:, 0] < cam.width) & (ua[:, 1] >= 0) & (ua[:, 1] < cam.height)
-    return float(np.linalg.norm(ua[inside] - ub[inside], axis=1).mean())
+def displacement_px(means: np.ndarray, cam: pd.Series, pose_a: np.ndarray, pose_b: np.ndarray) -> float:
+    """``geometry.image_displacement_px`` between world->camera poses a and b given as qw qx qy qz tx ty tz."""
+    return image_displacement_px(means, (quat_to_rotmat(pose_a[:4]), pose_a[4:]), (quat_to_rotmat(pose_b[:4]), pose_b[4:]),
+                                 cam.fx, cam.fy, cam.cx, cam.cy, int(cam.width), int(cam.height))
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=ROOT, help="a built workflow folder (with results/scenes/SCENE)")
-    ap.add_argument("--scene", default="demo")
-    ap.add_argument("--config", type=Path, default=ROOT / "config" / "config.yaml")
+    ap = build_arguments(__doc__)
     ap.add_argument("--frames", type=int, default=0, help="refine only this many registered frames, evenly spread (0: all)")
     args = ap.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    args.config = args.config.resolve()
-    os.chdir(args.work)  # the scene's tables name their files relative to the workflow folder
-    scene_dir = Path("results") / "scenes" / args.scene
-    cfg = yaml.safe_load(args.config.read_text())
-    base = BPRSettings.from_config({k: v for k, v in cfg["refine_bpr"].items() if k != "num_threads"})
+    scene_dir, cfg = start_on_build(args)
+    base = BPRSettings.from_config(stage_settings(cfg, "refine_bpr"))
     poses = read_table(scene_dir / "poses_initial.parquet", POSES_INITIAL_SCHEMA)
     reg = poses[poses.status == "registered"].sort_values("index")
     if args.frames:
@@ -96,7 +79,7 @@ def main() -> None:
             s = replace(base, colour_model=model)
             for name, table in (("original", reg), ("shifted", shifted)):
                 t0 = time.perf_counter()
-                runs[model, name] = refine_scene(args.scene, table, cameras, ply, gate, scale, s, tmp / f"{model}_{name}.parquet", num_threads=2).set_index("index")
+                runs[model, name] = refine_scene(args.scene, table, cameras, ply, gate, scale, s, tmp / f"{model}_{name}.parquet", num_threads=args.threads).set_index("index")
                 seconds[model, name] = time.perf_counter() - t0
                 print(f"{model} / {name}: {seconds[model, name]:.0f} s", flush=True)
     result = {"scene": args.scene, "work": str(args.work), "frames": int(len(reg)), "gain_linear": GAIN.tolist(), "models": {}}
@@ -108,7 +91,7 @@ def main() -> None:
         for idx in ok:
             p0 = orig.loc[idx, [f"{c}_init" for c in cols]].to_numpy(float)
             pa, pb = orig.loc[idx, cols].to_numpy(float), shift.loc[idx, cols].to_numpy(float)
-            per.append({"index": int(idx), "correction_px": image_displacement_px(means, cam, p0, pa), "shift_effect_px": image_displacement_px(means, cam, pa, pb),
+            per.append({"index": int(idx), "correction_px": displacement_px(means, cam, p0, pa), "shift_effect_px": displacement_px(means, cam, pa, pb),
                         "correction_deg": rotation_error_deg(quat_to_rotmat(pa[:4]), quat_to_rotmat(p0[:4])),
                         "shift_effect_deg": rotation_error_deg(quat_to_rotmat(pa[:4]), quat_to_rotmat(pb[:4])),
                         "correction_translation": float(np.linalg.norm(pa[4:] - p0[4:])), "shift_effect_translation": float(np.linalg.norm(pa[4:] - pb[4:]))})

@@ -14,8 +14,6 @@ reference and variant in the table: misalignment in pixels, pose errors, seconds
 
 from __future__ import annotations
 
-import argparse
-import logging
 import sys
 import tempfile
 import time
@@ -24,30 +22,23 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import open_build, stage_settings, write_results  # noqa: E402
+from output import build_arguments, stage_settings, start_on_build, write_results  # noqa: E402
 
 from gsrealblur.analysis.pose_benchmark import BenchmarkSettings, frame_counts, run_pose_benchmark, summary_markdown, summary_table  # noqa: E402
 from gsrealblur.bpr.refine import scene_scale_from_poses  # noqa: E402
 from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
 from gsrealblur.io import CAMERAS_SCHEMA, SHARP_POSES_SCHEMA, read_table  # noqa: E402
 from gsrealblur.sfm.register import RegisterSettings  # noqa: E402
-from gsrealblur.tensors import set_torch_threads  # noqa: E402
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=ROOT, help="a built workflow folder (with results/scenes/SCENE)")
-    ap.add_argument("--scene", default="demo")
-    ap.add_argument("--config", type=Path, default=ROOT / "config" / "config.yaml")
+    ap = build_arguments(__doc__)
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--blurs", type=int, default=3, help="synthetic blurry frames per held-out view")
     ap.add_argument("--samples", type=int, default=64, help="renders averaged per synthetic frame")
     ap.add_argument("--offset-spacing", type=float, default=0.3, help="worse start: camera-centre offset, x mean camera spacing")
     ap.add_argument("--offset-deg", type=float, default=0.4, help="worse start: rotation offset (degrees)")
-    ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    set_torch_threads(args.threads)
-    scene_dir, cfg = open_build(args.work, args.config, args.scene)
+    scene_dir, cfg = start_on_build(args)
     bench_cfg = stage_settings(cfg, "pose_benchmark")
     bench_cfg.update(views=args.views, blurs_per_view=args.blurs, samples=args.samples, initial_offset_spacing=args.offset_spacing, initial_offset_deg=args.offset_deg)
     settings = BenchmarkSettings.from_config(bench_cfg)

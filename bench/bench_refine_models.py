@@ -15,9 +15,7 @@ seconds per frame of the refinement on this machine. Work files go to a temporar
 
 from __future__ import annotations
 
-import argparse
 import json
-import logging
 import sys
 import tempfile
 import time
@@ -28,7 +26,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import open_build, stage_settings, write_results  # noqa: E402
+from output import build_arguments, stage_settings, start_on_build, write_results  # noqa: E402
 
 from gsrealblur.analysis.alignment import AlignmentSettings, alignment_summary, scene_alignment  # noqa: E402
 from gsrealblur.bpr.refine import refine_scene, scene_scale_from_poses  # noqa: E402
@@ -39,16 +37,11 @@ from gsrealblur.io import (CAMERAS_SCHEMA, FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, P
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=ROOT, help="a built workflow folder (results/scenes/SCENE and results/demo/SCENE)")
-    ap.add_argument("--scene", default="demo")
-    ap.add_argument("--config", type=Path, default=ROOT / "config" / "config.yaml")
+    ap = build_arguments(__doc__)
     ap.add_argument("--models", nargs="+", default=["bpr", "trajectory"], choices=["bpr", "trajectory"])
     ap.add_argument("--frames", type=int, default=0, help="only this many registered frames, evenly spread (0: all)")
-    ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    scene_dir, cfg = open_build(args.work, args.config, args.scene)
+    scene_dir, cfg = start_on_build(args)
     base = BPRSettings.from_config(stage_settings(cfg, "refine_bpr"))
     initial = read_table(scene_dir / "poses_initial.parquet", POSES_INITIAL_SCHEMA)
     todo = initial[initial.status == "registered"].sort_values("index")

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import logging
 import os
 from pathlib import Path
 
-OUT_DIR = Path(__file__).resolve().parents[1] / "results" / "bench"
+ROOT = Path(__file__).resolve().parents[1]
+OUT_DIR = ROOT / "results" / "bench"
 
 
 def write_results(name: str, result: dict, header: list[str], rows: list[str], notes: list[str] = ()) -> Path:
@@ -21,6 +24,26 @@ def write_results(name: str, result: dict, header: list[str], rows: list[str], n
     (OUT_DIR / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return path
+
+
+def build_arguments(description: str | None) -> argparse.ArgumentParser:
+    """A parser with the arguments of every benchmark over a built workflow folder: ``--work`` (the folder,
+    default this clone), ``--scene`` (demo), ``--config`` (config/config.yaml) and ``--threads`` (2)."""
+    ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", type=Path, default=ROOT, help="a built workflow folder (results/scenes/SCENE, and results/demo/SCENE for ground truth)")
+    ap.add_argument("--scene", default="demo")
+    ap.add_argument("--config", type=Path, default=ROOT / "config" / "config.yaml")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    return ap
+
+
+def start_on_build(args: argparse.Namespace) -> tuple[Path, dict]:
+    """Log at INFO, set torch's threads to ``args.threads`` and ``open_build`` the arguments' folder."""
+    from gsrealblur.tensors import set_torch_threads
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    set_torch_threads(args.threads)
+    return open_build(args.work, args.config, args.scene)
 
 
 def open_build(work: Path, config: Path, scene: str) -> tuple[Path, dict]:

@@ -73,7 +73,7 @@ def test_the_path_loss_gradient_matches_finite_differences(plane_scene):
     blurry = blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(3.0), samples=8)
     s = traj_settings(colour_model="none", trajectory_samples=4)
     obj = TrajectoryObjective(scene, blurry, torch.from_numpy(so3_exp(np.radians([0.2, -0.3, 0.0]))).float(), torch.zeros(3), s)
-    ctrl = obj.start().clone().requires_grad_()
+    ctrl = obj.start()[0].clone().requires_grad_()
     obj(ctrl)["loss"].backward()
     eps = 2e-4
     for k, j in ((0, 1), (1, 0), (1, 3)):
@@ -90,10 +90,11 @@ def test_the_start_path_follows_the_blur_kernel(plane_scene):
     scene = FrozenScene(ply, cam, "torch")
     blurry = blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(4.0))
     obj = TrajectoryObjective(scene, blurry, torch.eye(3), torch.zeros(3), traj_settings(kernel_size=21))
-    start = obj.start()
+    start, kernel = obj.start()
     true_px = obj.length_px(straight_path(F_PX * np.radians(4.0), 0.0, F_PX, F_PX, order=1))  # the exposure's path, measured alike
     assert obj.length_px(start) == pytest.approx(true_px, rel=0.35)
     assert abs(float(start[0, 0])) < 0.2 * abs(float(start[0, 1]))  # rotation about y: horizontal motion
+    assert np.isfinite(kernel["centroid"]) and kernel["kernel"].shape[0] % 2 == 1  # the kernel it was read from, recorded as the initial centroid
 
 
 def test_the_trajectory_model_finds_the_mean_pose_of_a_straight_exposure(plane_scene):

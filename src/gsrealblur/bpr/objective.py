@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -108,3 +110,13 @@ def pixel_steps(scene: FrozenScene, rot0: torch.Tensor, t0: torch.Tensor, eps: f
         moved = image_displacement_px(points, (rot0, t0), (so3_exp(e[:3]) @ rot0, t0 + e[3:]), cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height)
         steps.append(eps / moved if moved > 0 else float("nan"))
     return torch.tensor(steps, dtype=torch.float32)
+
+
+def kernel_at(scene: FrozenScene, blurry: torch.Tensor, rot: torch.Tensor, t: torch.Tensor, settings: BPRSettings) -> dict:
+    """BPR's centroid term at one pose, no optimisation: ``{"centroid": offset (full-resolution px), "kernel":
+    (k, k) at kernel_render_scale}``, with ``settings``' kernel and colour model (whatever its model and terms)."""
+    s = replace(settings, model="bpr", appearance=False, centroid=True)
+    with torch.no_grad():
+        zero = torch.zeros(3, device=scene.device)
+        out = FrameObjective(scene, blurry, rot, t, s)(zero, zero)
+    return {"centroid": float(out["centroid"]), "kernel": out["kernel"]}

@@ -1,7 +1,11 @@
-"""BPR's optimiser for one frame: Adam on (omega, dT) with an exponential learning-rate decay, the best pose
-seen kept, NaN/Inf and divergence stopping the frame with a flag, too little coverage skipping it."""
+"""BPR's optimiser: Adam with an exponential learning-rate decay, the best parameters seen kept, NaN/Inf and
+divergence stopping the frame with a flag, too little coverage skipping it. One loop (``minimise``) serves
+both refinement models: BPR's pose update (``refine_frame``) and the trajectory model's path
+(``bpr.trajectory.refine_path``)."""
 
 from __future__ import annotations
+
+from typing import Callable
 
 import torch
 
@@ -9,60 +13,74 @@ from .objective import FrameObjective
 from .settings import BPRSettings
 
 
-def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) -> dict:
-    """Optimise one frame; returns the best pose and its diagnostics."""
-    g = torch.Generator().manual_seed(s.seed)
-    device = getattr(objective, "device", torch.device("cpu"))  # a wrapped objective (test hook) runs on the CPU
-    jitter = (torch.randn(3, generator=g) * 1e-6).to(device)  # omega not exactly zero (see NOTES: NaNs); same draw on every device
-    zero = torch.zeros(3, device=device)
-    if s.step_px is not None:  # per-direction steps of step_px image pixels (bpr.objective.pixel_steps)
-        unit = objective.pixel_steps().to(device) * s.step_px
-        if not torch.isfinite(unit).all():
-            unit = torch.tensor([s.lr_rotation] * 3 + [s.lr_translation * scene_scale] * 3, device=device)
-        u_omega, u_dt = torch.zeros(3, device=device, requires_grad=True), torch.zeros(3, device=device, requires_grad=True)
-        opt = torch.optim.Adam([u_omega, u_dt], lr=1.0, eps=1e-15)
-        params = lambda: (jitter + u_omega * unit[:3], u_dt * unit[3:])  # noqa: E731
-    else:
-        omega = jitter.clone().requires_grad_()
-        dt = torch.zeros(3, device=device, requires_grad=True)
-        opt = torch.optim.Adam([{"params": [omega], "lr": s.lr_rotation}, {"params": [dt], "lr": s.lr_translation * scene_scale}], eps=1e-15)
-        params = lambda: (omega, dt)  # noqa: E731
-    gamma = s.lr_final_factor ** (1.0 / max(1, s.iterations))
-    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
+def minimise(evaluate: Callable[[torch.Tensor], dict], x0: torch.Tensor, units: torch.Tensor, iterations: int, s: BPRSettings,
+             jitter: torch.Tensor | None = None) -> dict:
+    """Minimise ``evaluate(x)["loss"]`` over ``x = x0 + jitter + u * units`` with Adam on ``u`` (learning rate 1,
+    so a step moves each coordinate of ``x`` by about its ``units``, broadcast against ``x0``), decayed to
+    ``lr_final_factor`` over ``iterations``; ``x0`` itself is the first candidate (``jitter`` only moves
+    the optimiser's start off a point where a gradient is undefined). ``evaluate`` returns a dict with ``loss`` (a scalar tensor) and
+    ``coverage``; at ``x0`` a coverage under ``min_coverage`` flags ``low_coverage`` and nothing is optimised.
+    Returns ``x`` (the best seen, detached), ``first`` and ``final`` (``evaluate``'s outputs at ``x0`` and at
+    ``x``, no gradient), ``flags`` (``low_coverage``, ``nan``, ``diverged``), ``iterations`` run and
+    ``trace`` (the loss per iteration)."""
+    x0 = x0.detach()
+    origin = x0 + jitter if jitter is not None else x0
+    u = torch.zeros_like(x0, requires_grad=True)
+    opt = torch.optim.Adam([u], lr=1.0, eps=1e-15)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, s.lr_final_factor ** (1.0 / max(1, iterations)))
     flags: list[str] = []
     trace: list[float] = []
     with torch.no_grad():
-        first = objective(zero, zero)
+        first = evaluate(x0)
     init_loss = float(first["loss"])
-    result = {"loss_initial": init_loss, "coverage": first["coverage"], "centroid_initial": float(first.get("centroid", float("nan")))}
-    best = (init_loss, zero, zero, first)
+    best = (init_loss, x0.clone())
     if first["coverage"] < s.min_coverage:
-        flags.append("low_coverage")
-        return {**result, "omega": best[1], "dt": best[2], "loss_final": init_loss, "centroid_final": result["centroid_initial"], "flags": flags, "iterations": 0, "trace": trace, "kernel": first.get("kernel")}
+        return {"x": best[1], "first": first, "final": first, "flags": ["low_coverage"], "iterations": 0, "trace": trace}
     it = 0
-    for it in range(1, s.iterations + 1):
+    for it in range(1, iterations + 1):
         opt.zero_grad(set_to_none=True)
-        omega, dt = params()
-        out = objective(omega, dt)
-        loss = out["loss"]
+        x = origin + u * units
+        loss = evaluate(x)["loss"]
         if not torch.isfinite(loss):
             flags.append("nan")
             break
         loss.backward()
-        if not all(torch.isfinite(p.grad).all() for group in opt.param_groups for p in group["params"]):
+        if not torch.isfinite(u.grad).all():
             flags.append("nan")
             break
         value = loss.item()
         trace.append(value)
         if value < best[0]:
-            best = (value, omega.detach().clone(), dt.detach().clone(), out)
+            best = (value, x.detach().clone())
         if value > s.divergence_factor * init_loss:
             flags.append("diverged")
             break
         opt.step()
         sched.step()
-    # evaluate the best pose once more (the stored one was before its step)
-    with torch.no_grad():
-        final = objective(best[1], best[2])
-    return {**result, "omega": best[1], "dt": best[2], "loss_final": float(final["loss"]), "centroid_final": float(final.get("centroid", float("nan"))),
-            "flags": flags, "iterations": it, "trace": trace, "kernel": final.get("kernel"), "colour": final.get("colour")}
+    with torch.no_grad():  # the best parameters once more (the stored value was before their step)
+        final = evaluate(best[1])
+    return {"x": best[1], "first": first, "final": final, "flags": flags, "iterations": it, "trace": trace}
+
+
+def step_units(pixel_steps: Callable[[], torch.Tensor], s: BPRSettings, scene_scale: float, device: torch.device) -> torch.Tensor:
+    """(6,) step size per pose parameter [omega | dT]: ``step_px`` image pixels (``pixel_steps()``, see
+    ``bpr.objective.pixel_steps``) when set and finite, else ``lr_rotation`` and ``lr_translation`` x the
+    scene scale."""
+    fixed = torch.tensor([s.lr_rotation] * 3 + [s.lr_translation * scene_scale] * 3, device=device)
+    if s.step_px is None:
+        return fixed
+    unit = pixel_steps().to(device) * s.step_px
+    return unit if torch.isfinite(unit).all() else fixed
+
+
+def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) -> dict:
+    """Optimise one frame's pose update (omega, dT); returns the best one and its diagnostics."""
+    g = torch.Generator().manual_seed(s.seed)
+    device = getattr(objective, "device", torch.device("cpu"))  # a wrapped objective (test hook) runs on the CPU
+    jitter = (torch.randn(3, generator=g) * 1e-6).to(device)  # omega not exactly zero (see NOTES: NaNs); same draw on every device
+    units = step_units(lambda: objective.pixel_steps(), s, scene_scale, device)
+    out = minimise(lambda x: objective(x[:3], x[3:]), torch.zeros(6, device=device), units, s.iterations, s, torch.cat([jitter, torch.zeros(3, device=device)]))
+    first, final, x = out["first"], out["final"], out["x"]
+    return {"omega": x[:3], "dt": x[3:], "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]), "coverage": first["coverage"],
+            "centroid_initial": float(first.get("centroid", float("nan"))), "centroid_final": float(final.get("centroid", float("nan"))),
+            "flags": out["flags"], "iterations": out["iterations"], "trace": out["trace"], "kernel": final.get("kernel"), "colour": final.get("colour")}

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +40,7 @@ from ..io import NAN_POSE, POSE_COLUMNS, POSES_REFINED_SCHEMA, read_image_uint8,
 from ..photometric import gains
 from ..tensors import describe_device, pick_backend, pick_device, set_torch_threads
 from .kernel import kernel_stats
-from .objective import FrameObjective
+from .objective import FrameObjective, kernel_at
 from .optimise import refine_frame
 from .progress import load_progress, progress_digest, save_progress
 from .scene import Camera, FrozenScene
@@ -104,12 +103,10 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
                 objective = render_hook(int(fr["index"]), objective)
             res = refine_path(objective, settings, scene_scale)
             rot, t = res["mean_pose"]  # the target is rendered at the path's mean pose
-            # the kernel between the render and the frame at the initial and the final pose: the same centroid offset
-            # and blur statistics as BPR records (score and filter read them), one render each
-            kernel_settings = replace(settings, model="bpr", appearance=False, centroid=True)
-            initial = kernel_at(frozen, blurry, rot0, torch.from_numpy(t0).float(), kernel_settings)
-            final = kernel_at(frozen, blurry, torch.from_numpy(rot).float(), torch.from_numpy(t).float(), kernel_settings)
-            res.update(centroid_initial=initial["centroid"], centroid_final=final["centroid"], kernel=final["kernel"])
+            # the kernel between the render and the frame at the initial (the start path's) and the final pose: the
+            # same centroid offset and blur statistics as BPR records (score and filter read them)
+            final = kernel_at(frozen, blurry, torch.from_numpy(rot).float(), torch.from_numpy(t).float(), settings)
+            res.update(centroid_initial=res["kernel_initial"]["centroid"], centroid_final=final["centroid"], kernel=final["kernel"])
             stats = kernel_stats(final["kernel"])
             log.info("frame %s: exposure path %.1f px long", fr["name"], res["length_px"])
         else:
@@ -143,14 +140,6 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
     log.info("scene %s: %d refined, %d flagged, %d skipped in %.0f s (%.1f s per frame)", scene, (table.status == "refined").sum(), (table.status == "flagged").sum(),
              (table.status == "skipped").sum(), time.perf_counter() - t_scene, secs.mean() if len(secs) else 0.0)
     return table
-
-
-def kernel_at(scene: FrozenScene, blurry: torch.Tensor, rot: torch.Tensor, t: torch.Tensor, settings: BPRSettings) -> dict:
-    """BPR's centroid term at one pose, no optimisation: ``{"centroid": offset (px), "kernel": (k, k)}``."""
-    with torch.no_grad():
-        zero = torch.zeros(3, device=scene.device)
-        out = FrameObjective(scene, blurry, rot, t, settings)(zero, zero)
-    return {"centroid": float(out["centroid"]), "kernel": out["kernel"]}
 
 
 def scene_scale_from_poses(sharp_poses: pd.DataFrame) -> float:

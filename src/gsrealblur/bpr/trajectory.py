@@ -22,7 +22,7 @@ returned. Cost: ``trajectory_samples`` full renders (forward and backward) per i
 
 Recorded as BPR's rows (``bpr.refine``): ``loss_initial`` / ``loss_final`` are this model's loss of the start
 and the fitted path (not comparable with BPR's values); the centroid offsets and kernel statistics are BPR's
-kernel measured once at the initial and at the mean pose; a frame is ``low_coverage`` when the pixels every
+kernel (``bpr.objective.kernel_at``) at the initial pose (the one the start path is read from) and at the mean pose; a frame is ``low_coverage`` when the pixels every
 sample's render covers fall under ``min_coverage``.
 """
 
@@ -36,8 +36,9 @@ import torch
 from ..geometry import image_displacement_px, mean_pose
 from ..geometry.lie import so3_exp_torch, viewmat
 from ..photometric import apply_colour, fit_lowpassed, linear_to_srgb_torch, lowpass, srgb_to_linear_torch
-from .kernel import estimate_kernel, kernel_stats
-from .objective import pixel_steps
+from .kernel import kernel_stats
+from .objective import kernel_at, pixel_steps
+from .optimise import minimise, step_units
 from .scene import FrozenScene
 from .settings import BPRSettings
 
@@ -79,21 +80,17 @@ class TrajectoryObjective:
         self.basis = bernstein(int(s.trajectory_order), self.ts).to(self.device)
         self.colour_factor = max(1, int(s.colour_fit_downsample))
 
-    def start(self) -> torch.Tensor:
-        """Control points of the straight starting path along the kernel estimated at the initial pose."""
+    def start(self) -> tuple[torch.Tensor, dict]:
+        """Control points of the straight starting path along BPR's kernel at the initial pose, and that
+        kernel (``kernel_at``: ``centroid``, ``kernel``)."""
         cam, s = self.scene.camera, self.s
-        with torch.no_grad():
-            render, alpha = self.scene.render(viewmat(self.rot0, self.t0))
-            if s.colour_model != "none":
-                coeffs = fit_lowpassed(render, self.blurry, s.colour_model, self.colour_factor * s.downsample, alpha)
-                render = apply_colour(render, coeffs)
-            factor = max(1, int(round(1.0 / s.kernel_render_scale)))
-            size = int(round(s.kernel_size / factor))
-            kernel = estimate_kernel(lowpass(render, factor), lowpass(self.blurry, factor), size + 1 - size % 2, s.kernel_lambda, s.kernel_threshold)
-        stats = kernel_stats(kernel)
-        # a uniform straight motion of length L has a 2-sigma-extent (kernel_stats' magnitude) of 4 L / sqrt(12)
+        initial = kernel_at(self.scene, self.blurry, self.rot0, self.t0, s)
+        stats = kernel_stats(initial["kernel"])
+        # the kernel is estimated at 1 / factor resolution; a uniform straight motion of length L has a
+        # 2-sigma extent (kernel_stats' magnitude) of 4 L / sqrt(12)
+        factor = max(1, int(round(1.0 / s.kernel_render_scale)))
         length = stats["magnitude_px"] * factor * sqrt(12.0) / 4.0
-        return straight_path(length, stats["orientation_deg"], cam.fx, cam.fy, int(s.trajectory_order), self.t0).to(self.device)
+        return straight_path(length, stats["orientation_deg"], cam.fx, cam.fy, int(s.trajectory_order), self.t0).to(self.device), initial
 
     def poses(self, ctrl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Rotations (n, 3, 3) and translations (n, 3) of the path's samples."""
@@ -139,53 +136,15 @@ class TrajectoryObjective:
 
 
 def refine_path(objective: TrajectoryObjective, s: BPRSettings, scene_scale: float) -> dict:
-    """Fit one frame's path with Adam (exponential decay, best path kept, NaN / divergence flagged, as
-    ``bpr.optimise.refine_frame``); returns the control points, the mean and mid poses and diagnostics."""
-    start = objective.start()
-    # the optimised variable is the control points' change in units of each column's learning rate, so one
-    # Adam (steps ~lr = 1 in every coordinate) moves rotations by ~lr_rotation and translations by
-    # ~lr_translation x scene scale, as BPR's two parameter groups
-    lrs = torch.tensor([s.lr_rotation] * 3 + [s.lr_translation * scene_scale] * 3, device=start.device)
-    if s.step_px is not None:
-        unit = pixel_steps(objective.scene, objective.rot0, objective.t0).to(start.device) * s.step_px
-        lrs = unit if torch.isfinite(unit).all() else lrs
-    lrs = lrs * s.trajectory_lr_factor
-    step = torch.zeros_like(start, requires_grad=True)
-    opt = torch.optim.Adam([step], lr=1.0, eps=1e-15)
-    gamma = s.lr_final_factor ** (1.0 / max(1, s.trajectory_iterations))
-    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
-    flags: list[str] = []
-    trace: list[float] = []
-    with torch.no_grad():
-        first = objective(start)
-    init_loss = float(first["loss"])
-    best = (init_loss, start.detach().clone())
-    if first["coverage"] < s.min_coverage:
-        flags.append("low_coverage")
-    it = 0
-    if not flags:
-        for it in range(1, s.trajectory_iterations + 1):
-            opt.zero_grad(set_to_none=True)
-            ctrl = start + step * lrs
-            loss = objective(ctrl)["loss"]
-            if not torch.isfinite(loss):
-                flags.append("nan")
-                break
-            loss.backward()
-            if not torch.isfinite(step.grad).all():
-                flags.append("nan")
-                break
-            value = loss.item()
-            trace.append(value)
-            if value < best[0]:
-                best = (value, ctrl.detach().clone())
-            if value > s.divergence_factor * init_loss:
-                flags.append("diverged")
-                break
-            opt.step()
-            sched.step()
-    with torch.no_grad():
-        final = objective(best[1])
-    return {"ctrl": best[1], "start": start, "loss_initial": init_loss, "loss_final": float(final["loss"]), "coverage": first["coverage"],
-            "flags": flags, "iterations": it, "trace": trace, "colour": final.get("colour"),
-            "mean_pose": objective.mean_pose(best[1]), "mid_pose": objective.mid_pose(best[1]), "length_px": objective.length_px(best[1])}
+    """Fit one frame's path from its start (``TrajectoryObjective.start``) with BPR's loop
+    (``bpr.optimise.minimise``: Adam, best path kept, NaN / divergence / low coverage flagged); returns the
+    control points, the start and its kernel, the mean and mid poses and diagnostics."""
+    start, kernel_initial = objective.start()
+    # every control point's column moves by BPR's step of that pose parameter (step_px or the two learning
+    # rates) x trajectory_lr_factor per Adam step
+    units = step_units(lambda: pixel_steps(objective.scene, objective.rot0, objective.t0), s, scene_scale, start.device) * s.trajectory_lr_factor
+    out = minimise(objective, start, units, s.trajectory_iterations, s)
+    ctrl, first, final = out["x"], out["first"], out["final"]
+    return {"ctrl": ctrl, "start": start, "kernel_initial": kernel_initial, "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]),
+            "coverage": first["coverage"], "flags": out["flags"], "iterations": out["iterations"], "trace": out["trace"], "colour": final.get("colour"),
+            "mean_pose": objective.mean_pose(ctrl), "mid_pose": objective.mid_pose(ctrl), "length_px": objective.length_px(ctrl)}
