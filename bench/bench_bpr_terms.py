@@ -31,14 +31,14 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import OUT_DIR, build_arguments, stage_settings, start_on_build, write_results  # noqa: E402
+from output import OUT_DIR, build_arguments, registered_frames, stage_settings, start_on_build, write_results  # noqa: E402
 
 from gsrealblur.analysis.pose_accuracy import blurry_references_in_model  # noqa: E402
 from gsrealblur.bpr.objective import FrameObjective  # noqa: E402
 from gsrealblur.bpr.scene import Camera, FrozenScene  # noqa: E402
 from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
 from gsrealblur.geometry import camera_center, image_displacement_px, quat_to_rotmat, so3_exp, so3_log  # noqa: E402
-from gsrealblur.io import (CAMERAS_SCHEMA, FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_image_uint8,  # noqa: E402
+from gsrealblur.io import (CAMERAS_SCHEMA, FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, SHARP_POSES_SCHEMA, read_image_uint8,  # noqa: E402
                            read_table, uint8_to_float)
 
 AXES = ("rx", "ry", "rz", "cx", "cy", "cz")
@@ -78,21 +78,18 @@ def parabola_min(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 def main() -> None:
-    ap = build_arguments(__doc__)
-    ap.add_argument("--frames", type=int, default=8)
+    ap = build_arguments(__doc__, frames=8)
     args = ap.parse_args()
     scene_dir, cfg = start_on_build(args)
     s = BPRSettings.from_config(stage_settings(cfg, "refine_bpr"))
     frames = read_table(scene_dir / "frames.parquet", FRAMES_SCHEMA)
     sharp = read_table(scene_dir / "sharp_poses.parquet", SHARP_POSES_SCHEMA)
-    initial = read_table(scene_dir / "poses_initial.parquet", POSES_INITIAL_SCHEMA)
     gt = read_table(Path("results") / "demo" / args.scene / "ground_truth.parquet", GROUND_TRUTH_SCHEMA)
     cam = read_table(scene_dir / "cameras.parquet", CAMERAS_SCHEMA).iloc[0]
     camera = Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy))
     scene = FrozenScene(scene_dir / "3dgs" / "scene.ply", camera, "torch", "cpu")
     points = scene.params["means"].double().numpy()
-    reg = initial[initial.status == "registered"].sort_values("index")
-    reg = reg.iloc[np.unique(np.linspace(0, len(reg) - 1, args.frames).round().astype(int))]
+    reg = registered_frames(scene_dir, args.frames)
     refs = blurry_references_in_model(gt, frames, sharp, reg)
     t_start = time.perf_counter()
     per_frame = []

@@ -16,7 +16,6 @@ and .md.
 
 from __future__ import annotations
 
-import json
 import sys
 import tempfile
 import time
@@ -28,12 +27,12 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import build_arguments, stage_settings, start_on_build, write_results  # noqa: E402
+from output import build_arguments, built_scene, registered_frames, stage_settings, start_on_build, write_results  # noqa: E402
 
-from gsrealblur.bpr.refine import refine_scene, scene_scale_from_poses  # noqa: E402
+from gsrealblur.bpr.refine import refine_scene  # noqa: E402
 from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
 from gsrealblur.geometry import image_displacement_px, quat_to_rotmat, rotation_error_deg  # noqa: E402
-from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, linear_to_srgb, read_image, read_table, srgb_to_linear, write_image  # noqa: E402
+from gsrealblur.io import linear_to_srgb, read_image, srgb_to_linear, write_image  # noqa: E402
 from gsrealblur.splat.ply import load_ply  # noqa: E402
 
 GAIN = np.array([1.3 * 1.1, 1.3, 1.3 * 0.88])  # linear-light gain per channel: exposure x1.3 and a white-balance shift
@@ -51,21 +50,14 @@ def displacement_px(means: np.ndarray, cam: pd.Series, pose_a: np.ndarray, pose_
 
 
 def main() -> None:
-    ap = build_arguments(__doc__)
-    ap.add_argument("--frames", type=int, default=0, help="refine only this many registered frames, evenly spread (0: all)")
+    ap = build_arguments(__doc__, frames=0)
     args = ap.parse_args()
     scene_dir, cfg = start_on_build(args)
     base = BPRSettings.from_config(stage_settings(cfg, "refine_bpr"))
-    poses = read_table(scene_dir / "poses_initial.parquet", POSES_INITIAL_SCHEMA)
-    reg = poses[poses.status == "registered"].sort_values("index")
-    if args.frames:
-        reg = reg.iloc[np.unique(np.linspace(0, len(reg) - 1, args.frames).round().astype(int))]
-    cameras = read_table(scene_dir / "cameras.parquet", CAMERAS_SCHEMA)
-    ply = scene_dir / "3dgs" / "scene.ply"
-    gate = json.loads((scene_dir / "3dgs" / "gate.json").read_text())
-    scale = scene_scale_from_poses(read_table(scene_dir / "sharp_poses.parquet", SHARP_POSES_SCHEMA))
-    means = load_ply(ply)["means"].double().numpy()
-    cam = cameras.iloc[0]
+    reg = registered_frames(scene_dir, args.frames)
+    built = built_scene(scene_dir)
+    means = load_ply(built.ply)["means"].double().numpy()
+    cam = built.cameras.iloc[0]
     cols = ["qw", "qx", "qy", "qz", "tx", "ty", "tz"]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -79,7 +71,7 @@ def main() -> None:
             s = replace(base, colour_model=model)
             for name, table in (("original", reg), ("shifted", shifted)):
                 t0 = time.perf_counter()
-                runs[model, name] = refine_scene(args.scene, table, cameras, ply, gate, scale, s, tmp / f"{model}_{name}.parquet", num_threads=args.threads).set_index("index")
+                runs[model, name] = refine_scene(args.scene, table, built.cameras, built.ply, built.gate, built.scene_scale, s, tmp / f"{model}_{name}.parquet", num_threads=args.threads).set_index("index")
                 seconds[model, name] = time.perf_counter() - t0
                 print(f"{model} / {name}: {seconds[model, name]:.0f} s", flush=True)
     result = {"scene": args.scene, "work": str(args.work), "frames": int(len(reg)), "gain_linear": GAIN.tolist(), "models": {}}

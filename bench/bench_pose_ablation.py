@@ -10,6 +10,7 @@ reference and variant in the table: misalignment in pixels, pose errors, seconds
 
     python bench/bench_pose_ablation.py                  # the demo build in results/ (snakemake --cores 2 first)
     python bench/bench_pose_ablation.py --offset-spacing 0.3 --offset-deg 0.4 --views 8 --blurs 3
+    python bench/bench_pose_ablation.py --trajectory-iterations 30    # also trajectory@30: the model with 30 iterations
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 from output import build_arguments, stage_settings, start_on_build, write_results  # noqa: E402
 
-from gsrealblur.analysis.pose_benchmark import BenchmarkSettings, frame_counts, run_pose_benchmark, summary_markdown, summary_table  # noqa: E402
+from gsrealblur.analysis.pose_benchmark import VARIANTS, BenchmarkSettings, frame_counts, run_pose_benchmark, summary_markdown, summary_table  # noqa: E402
 from gsrealblur.bpr.refine import scene_scale_from_poses  # noqa: E402
 from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
 from gsrealblur.io import CAMERAS_SCHEMA, SHARP_POSES_SCHEMA, read_table  # noqa: E402
@@ -37,7 +38,9 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=64, help="renders averaged per synthetic frame")
     ap.add_argument("--offset-spacing", type=float, default=0.3, help="worse start: camera-centre offset, x mean camera spacing")
     ap.add_argument("--offset-deg", type=float, default=0.4, help="worse start: rotation offset (degrees)")
+    ap.add_argument("--trajectory-iterations", type=int, nargs="*", default=[], help="extra variants trajectory@N: the trajectory model with N iterations")
     args = ap.parse_args()
+    variants = {**VARIANTS, **{f"trajectory@{n}": {"model": "trajectory", "trajectory_iterations": n} for n in args.trajectory_iterations}}
     scene_dir, cfg = start_on_build(args)
     bench_cfg = stage_settings(cfg, "pose_benchmark")
     bench_cfg.update(views=args.views, blurs_per_view=args.blurs, samples=args.samples, initial_offset_spacing=args.offset_spacing, initial_offset_deg=args.offset_deg)
@@ -47,7 +50,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as work:
         errors, frames = run_pose_benchmark(args.scene, scene_dir / "sfm", sharp, read_table(scene_dir / "cameras.parquet", CAMERAS_SCHEMA), scene_dir / "3dgs" / "scene.ply",
                                             BPRSettings.from_config(stage_settings(cfg, "refine_bpr")), RegisterSettings.from_config(stage_settings(cfg, "estimate_pose")), settings, work,
-                                            scene_scale_from_poses(sharp), num_threads=args.threads)
+                                            scene_scale_from_poses(sharp), num_threads=args.threads, variants=variants)
     summary = summary_table(errors)
     counts = frame_counts(frames, errors, settings)
     ran_on = f"{errors.device.iloc[0]}, rasterizer {errors.backend.iloc[0]}" if len(errors) else ""

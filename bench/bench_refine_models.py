@@ -9,58 +9,92 @@ frame's mean and mid exposure pose, on the pair's undistorted grid; PSNR / SSIM 
 Writes results/bench/refine_models.{json,md}: per model and reference, the median over pairs, and the
 seconds per frame of the refinement on this machine. Work files go to a temporary folder.
 
-    python bench/bench_refine_models.py                    # all 40 demo frames, bpr and trajectory
-    python bench/bench_refine_models.py --frames 10 --models trajectory
+The ``truth`` row renders every target at the frame's ground-truth mean exposure pose, carried into the
+model's frame by the similarity of the sharp cameras to their truth (``analysis.pose_accuracy``): the
+floor any pose estimate meets on this measure, set by the 3DGS model and the SfM frame.
+
+    python bench/bench_refine_models.py                    # all 40 demo frames, bpr, trajectory and truth
+    python bench/bench_refine_models.py --frames 10 --models trajectory trajectory@30
 """
 
 from __future__ import annotations
 
-import json
+import argparse
 import sys
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
+import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from output import build_arguments, stage_settings, start_on_build, write_results  # noqa: E402
+from output import build_arguments, built_scene, registered_frames, stage_settings, start_on_build, write_results  # noqa: E402
 
 from gsrealblur.analysis.alignment import AlignmentSettings, alignment_summary, scene_alignment  # noqa: E402
-from gsrealblur.bpr.refine import refine_scene, scene_scale_from_poses  # noqa: E402
+from gsrealblur.analysis.pose_accuracy import blurry_references_in_model  # noqa: E402
+from gsrealblur.bpr.refine import refine_scene  # noqa: E402
 from gsrealblur.bpr.render import render_scene  # noqa: E402
 from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
 from gsrealblur.capture.demo import scene_seed  # noqa: E402
-from gsrealblur.io import (CAMERAS_SCHEMA, FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_table)  # noqa: E402
+from gsrealblur.geometry import rotmat_to_quat  # noqa: E402
+from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSE_COLUMNS, read_table  # noqa: E402
+
+
+def model_name(name: str) -> str:
+    """``--models`` entry: bpr, trajectory, trajectory@N or truth."""
+    kind, _, iterations = name.partition("@")
+    if kind not in ("bpr", "trajectory", "truth") or (iterations and (kind != "trajectory" or not iterations.isdigit() or int(iterations) < 1)):
+        raise argparse.ArgumentTypeError(f"'{name}': expected bpr, trajectory, trajectory@N (N iterations, N >= 1) or truth")
+    return name
+
+
+def model_settings(name: str, base: BPRSettings) -> BPRSettings:
+    """The refinement settings of a ``--models`` entry (truth: the config's, unused)."""
+    kind, _, iterations = name.partition("@")
+    if kind == "truth":
+        return base
+    s = replace(base, model=kind)
+    return replace(s, trajectory_iterations=int(iterations)) if iterations else s
+
+
+def truth_poses(todo: pd.DataFrame, references: dict[int, dict]) -> pd.DataFrame:
+    """``todo``'s frames as refined rows at their ground-truth mean exposure pose (``references``, in the model's frame)."""
+    rows = []
+    for _, fr in todo.iterrows():
+        rot, t = references[int(fr["index"])]["mean"]
+        rows.append({**fr.to_dict(), "status": "refined", "flags": "", "seconds": 0.0, **dict(zip(POSE_COLUMNS, [*rotmat_to_quat(rot), *t]))})
+    return pd.DataFrame(rows)
 
 
 def main() -> None:
-    ap = build_arguments(__doc__)
-    ap.add_argument("--models", nargs="+", default=["bpr", "trajectory"], choices=["bpr", "trajectory"])
-    ap.add_argument("--frames", type=int, default=0, help="only this many registered frames, evenly spread (0: all)")
+    ap = build_arguments(__doc__, frames=0)
+    ap.add_argument("--models", nargs="+", default=["bpr", "trajectory", "truth"], type=model_name,
+                    help="bpr, trajectory (the config's settings), trajectory@N (N iterations) or truth")
     args = ap.parse_args()
     scene_dir, cfg = start_on_build(args)
     base = BPRSettings.from_config(stage_settings(cfg, "refine_bpr"))
-    initial = read_table(scene_dir / "poses_initial.parquet", POSES_INITIAL_SCHEMA)
-    todo = initial[initial.status == "registered"].sort_values("index")
-    if args.frames:
-        todo = todo.iloc[np.unique(np.linspace(0, len(todo) - 1, args.frames).round().astype(int))]
-    cameras = read_table(scene_dir / "cameras.parquet", CAMERAS_SCHEMA)
+    todo = registered_frames(scene_dir, args.frames)
+    built = built_scene(scene_dir)
+    cameras, ply = built.cameras, built.ply
     frames = read_table(scene_dir / "frames.parquet", FRAMES_SCHEMA)
     gt = read_table(Path("results") / "demo" / args.scene / "ground_truth.parquet", GROUND_TRUTH_SCHEMA)
-    ply = scene_dir / "3dgs" / "scene.ply"
-    gate = json.loads((scene_dir / "3dgs" / "gate.json").read_text())
-    scale = scene_scale_from_poses(read_table(scene_dir / "sharp_poses.parquet", SHARP_POSES_SCHEMA))
     demo = {**cfg["demo"], "seed": scene_seed(cfg["demo"]["seed"], args.scene)}
     result, rows = {"scene": args.scene, "frames": int(len(todo)), "models": {}}, []
+    notes = [f"Scene {args.scene}: {len(todo)} registered blurry frames, refined from their registered poses; CPU, {args.threads} threads. "
+             "Medians over pairs of the per-pair median DIS flow magnitude (covered, textured pixels) against the exact sharp image at the mean / mid "
+             "exposure pose (the alignment rule's measure). The trajectory model's target is rendered at its fitted path's mean pose; truth's at the "
+             "ground-truth mean exposure pose in the model's frame (the floor set by the 3DGS model and the SfM frame)."]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for model in args.models:
-            s = replace(base, model=model)
+            s = model_settings(model, base)
             t0 = time.perf_counter()
-            refined = refine_scene(args.scene, todo, cameras, ply, gate, scale, s, tmp / f"{model}_refined.parquet", num_threads=args.threads)
+            if model == "truth":
+                refined = truth_poses(todo, blurry_references_in_model(gt, frames, built.sharp_poses, todo))
+            else:
+                refined = refine_scene(args.scene, todo, cameras, ply, built.gate, built.scene_scale, s, tmp / f"{model}_refined.parquet", num_threads=args.threads)
             seconds = time.perf_counter() - t0
             renders = render_scene(args.scene, refined, todo, cameras, ply, tmp / f"{model}_render", tmp / f"{model}_renders.parquet", num_threads=args.threads)
             table = scene_alignment(args.scene, gt, frames, todo, refined, renders, cameras, ply, scene_dir / "sfm", demo,
@@ -76,11 +110,10 @@ def main() -> None:
                     e = summary[ref][pose]
                     rows.append(f"| {model} | {ref} | {pose} | {e['pairs']} | {e['flow_median_px']:.3f} | {e['flow_p90_px']:.3f} | {e['psnr']:.2f} | {e['ssim']:.4f} | "
                                 f"{per_frame.mean():.1f} |")
-    header = ["model", "ground truth at", "target at", "pairs", "flow median (px)", "flow p90 (px)", "PSNR (dB)", "SSIM", "s per frame (refinement)"]
-    notes = [f"Scene {args.scene}: {len(todo)} registered blurry frames, refined from their registered poses; CPU, {args.threads} threads. "
-             "Medians over pairs of the per-pair median DIS flow magnitude (covered, textured pixels) against the exact sharp image at the mean / mid "
-             "exposure pose (the alignment rule's measure). The trajectory model's target is rendered at its fitted path's mean pose."]
-    write_results("refine_models", result, header, rows, notes)
+            write_results("refine_models", result, HEADER, rows, notes)  # after every model: a long run keeps what it measured
+
+
+HEADER = ["model", "ground truth at", "target at", "pairs", "flow median (px)", "flow p90 (px)", "PSNR (dB)", "SSIM", "s per frame (refinement)"]
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Where every benchmark writes: results/bench/<name>.json (the raw result) and <name>.md (a table)."""
+"""What the benchmarks share: where every one writes (results/bench/<name>.json, the raw result, and
+<name>.md, a table), their common arguments, and how they open a built workflow folder and its scene."""
 
 from __future__ import annotations
 
@@ -6,7 +7,10 @@ import argparse
 import json
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
+
+import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT_DIR = ROOT / "results" / "bench"
@@ -26,14 +30,17 @@ def write_results(name: str, result: dict, header: list[str], rows: list[str], n
     return path
 
 
-def build_arguments(description: str | None) -> argparse.ArgumentParser:
+def build_arguments(description: str | None, frames: int | None = None) -> argparse.ArgumentParser:
     """A parser with the arguments of every benchmark over a built workflow folder: ``--work`` (the folder,
-    default this clone), ``--scene`` (demo), ``--config`` (config/config.yaml) and ``--threads`` (2)."""
+    default this clone), ``--scene`` (demo), ``--config`` (config/config.yaml), ``--threads`` (2) and, with
+    ``frames`` given, ``--frames`` (that default; how many registered blurry frames, see ``registered_frames``)."""
     ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", type=Path, default=ROOT, help="a built workflow folder (results/scenes/SCENE, and results/demo/SCENE for ground truth)")
     ap.add_argument("--scene", default="demo")
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "config.yaml")
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    if frames is not None:
+        ap.add_argument("--frames", type=int, default=frames, help="only this many registered blurry frames, evenly spread (0: all)")
     return ap
 
 
@@ -54,6 +61,42 @@ def open_build(work: Path, config: Path, scene: str) -> tuple[Path, dict]:
     config = Path(config).resolve()
     os.chdir(work)
     return Path("results") / "scenes" / scene, yaml.safe_load(config.read_text())
+
+
+@dataclass
+class BuiltScene:
+    """What refinement needs of a built scene besides its blurry frames (``bpr.refine.refine_scene``'s inputs)."""
+
+    cameras: pd.DataFrame
+    ply: Path
+    gate: dict
+    sharp_poses: pd.DataFrame
+    scene_scale: float
+
+
+def built_scene(scene_dir: Path) -> BuiltScene:
+    """The scene's cameras, 3DGS model and gate, sharp poses and scene scale, as the workflow built them."""
+    from gsrealblur.bpr.refine import scene_scale_from_poses
+    from gsrealblur.io import CAMERAS_SCHEMA, SHARP_POSES_SCHEMA, read_table
+
+    scene_dir = Path(scene_dir)
+    sharp = read_table(scene_dir / "sharp_poses.parquet", SHARP_POSES_SCHEMA)
+    return BuiltScene(read_table(scene_dir / "cameras.parquet", CAMERAS_SCHEMA), scene_dir / "3dgs" / "scene.ply",
+                      json.loads((scene_dir / "3dgs" / "gate.json").read_text()), sharp, scene_scale_from_poses(sharp))
+
+
+def registered_frames(scene_dir: Path, count: int = 0):
+    """The scene's registered blurry frames (``poses_initial`` rows, by index); ``count`` > 0: that many,
+    evenly spread."""
+    import numpy as np
+
+    from gsrealblur.io import POSES_INITIAL_SCHEMA, read_table
+
+    poses = read_table(Path(scene_dir) / "poses_initial.parquet", POSES_INITIAL_SCHEMA)
+    registered = poses[poses.status == "registered"].sort_values("index")
+    if count:
+        registered = registered.iloc[np.unique(np.linspace(0, len(registered) - 1, count).round().astype(int))]
+    return registered
 
 
 def stage_settings(cfg: dict, section: str) -> dict:

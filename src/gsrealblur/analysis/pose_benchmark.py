@@ -179,9 +179,12 @@ def misalignment_px(points: np.ndarray, pose: tuple[np.ndarray, np.ndarray], ref
 
 
 def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, bpr: BPRSettings,
-                       register: RegisterSettings, settings: BenchmarkSettings, work_dir: str | Path, scene_scale: float, num_threads: int = 2) -> pd.DataFrame:
+                       register: RegisterSettings, settings: BenchmarkSettings, work_dir: str | Path, scene_scale: float, num_threads: int = 2,
+                       variants: dict[str, dict | None] | None = None) -> pd.DataFrame:
     """Synthesise, register and refine the benchmark frames (see the module notes); ``num_threads``: COLMAP's
-    threads for the registration (torch's are set by the caller)."""
+    threads for the registration (torch's are set by the caller); ``variants``: name -> ``BPRSettings``
+    changes (None: no refinement), default ``VARIANTS``."""
+    variants = VARIANTS if variants is None else variants
     work_dir = Path(work_dir)
     (work_dir / "frames").mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(settings.seed)
@@ -251,7 +254,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
             starts["offset"] = offset_pose(rot_r, t_r, off)
         blurry = torch.from_numpy(read_image(work_dir / "frames" / name)).to(device)
         for start, (rot_i, t_i) in starts.items():
-            for variant, switch in VARIANTS.items():
+            for variant, switch in variants.items():
                 t_run = time.perf_counter()
                 if switch is None:
                     rot, t = rot_i, t_i
@@ -312,7 +315,7 @@ def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkS
     return {
         "size_by": settings.size_by, "blur_px_range": list(settings.blur_px) if settings.size_by == "pixels" else None,
         "total": int(len(frames)), "registered": int(len(registered)),
-        "per_variant": {variant: int((scored.variant == variant).sum()) for variant in VARIANTS},
+        "per_variant": {variant: int((scored.variant == variant).sum()) for variant in (dict.fromkeys(bench.variant) or VARIANTS)},
         "blur_px": px(frames.blur_px), "blur_px_registered": px(registered.blur_px), "blur_px_failed": px(frames.blur_px[~frames.registered]),
     }
 

@@ -22,8 +22,8 @@ returned. Cost: ``trajectory_samples`` full renders (forward and backward) per i
 
 Recorded as BPR's rows (``bpr.refine``): ``loss_initial`` / ``loss_final`` are this model's loss of the start
 and the fitted path (not comparable with BPR's values); the centroid offsets and kernel statistics are BPR's
-kernel (``bpr.objective.kernel_at``) at the initial pose (the one the start path is read from) and at the mean pose; a frame is ``low_coverage`` when the pixels every
-sample's render covers fall under ``min_coverage``.
+kernel (``bpr.objective.kernel_at``) at the initial pose (the one the start path is read from) and at the
+mean pose; a frame is ``low_coverage`` when the pixels every sample's render covers fall under ``min_coverage``.
 """
 
 from __future__ import annotations
