@@ -15,6 +15,7 @@ reference and variant in the table: misalignment in pixels, pose errors, seconds
 
 from __future__ import annotations
 
+import argparse
 import sys
 import tempfile
 import time
@@ -31,6 +32,12 @@ from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
 from gsrealblur.io import CAMERAS_SCHEMA, SHARP_POSES_SCHEMA, read_table  # noqa: E402
 from gsrealblur.sfm.register import RegisterSettings  # noqa: E402
 
+def positive_int(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"'{text}': expected a whole number of iterations >= 1")
+    return int(text)
+
+
 def main() -> None:
     ap = build_arguments(__doc__)
     ap.add_argument("--views", type=int, default=8)
@@ -38,7 +45,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=64, help="renders averaged per synthetic frame")
     ap.add_argument("--offset-spacing", type=float, default=0.3, help="worse start: camera-centre offset, x mean camera spacing")
     ap.add_argument("--offset-deg", type=float, default=0.4, help="worse start: rotation offset (degrees)")
-    ap.add_argument("--trajectory-iterations", type=int, nargs="*", default=[], help="extra variants trajectory@N: the trajectory model with N iterations")
+    ap.add_argument("--trajectory-iterations", type=positive_int, nargs="*", default=[], help="extra variants trajectory@N: the trajectory model with N iterations")
     args = ap.parse_args()
     variants = {**VARIANTS, **{f"trajectory@{n}": {"model": "trajectory", "trajectory_iterations": n} for n in args.trajectory_iterations}}
     scene_dir, cfg = start_on_build(args)
@@ -52,7 +59,7 @@ def main() -> None:
                                             BPRSettings.from_config(stage_settings(cfg, "refine_bpr")), RegisterSettings.from_config(stage_settings(cfg, "estimate_pose")), settings, work,
                                             scene_scale_from_poses(sharp), num_threads=args.threads, variants=variants)
     summary = summary_table(errors)
-    counts = frame_counts(frames, errors, settings)
+    counts = frame_counts(frames, errors, settings, variants)
     ran_on = f"{errors.device.iloc[0]}, rasterizer {errors.backend.iloc[0]}" if len(errors) else ""
     header = ["start", "reference", "variant", "frames", "misalignment median (px)", "misalignment mean (px)", "translation mean (spacings)", "rotation mean (deg)",
               "reduction transl. / rot. vs none", "s per frame"]

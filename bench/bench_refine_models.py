@@ -103,8 +103,9 @@ def main() -> None:
             per_frame = refined.loc[refined.status != "skipped", "seconds"]
             result["models"][model] = {"summary": summary, "seconds_total": seconds, "seconds_per_frame_mean": float(per_frame.mean()),
                                        "refined": int((refined.status == "refined").sum()), "flagged": int((refined.status == "flagged").sum()),
-                                       "settings": {k: getattr(s, k) for k in ("model", "iterations", "trajectory_samples", "trajectory_iterations", "trajectory_downsample",
-                                                                               "trajectory_lr_factor", "trajectory_order")}}
+                                       "settings": {"model": "truth"} if model == "truth" else
+                                       {k: getattr(s, k) for k in ("model", "iterations", "trajectory_samples", "trajectory_iterations", "trajectory_downsample",
+                                                                   "trajectory_lr_factor", "trajectory_order")}}
             for ref in ("mean", "mid"):
                 for pose in ("initial", "refined"):
                     e = summary[ref][pose]

@@ -158,7 +158,7 @@ refine_bpr:
   colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
   # bpr: the paper's two terms at one pose | trajectory (beyond the paper): the blurry frame as the mean, in linear RGB,
   # of renders along a fitted exposure path (start and end pose), the target rendered at the path's mean pose.
-  # Demo setting below: ~7 s per frame on 2 cores (bpr ~4.5 s); README "Blur-aware pose refinement".
+  # Demo setting below: ~7.7 s per frame on 2 cores (bpr ~5.2 s); 30 iterations: 18 s, 0.20 px (README, BPR section).
   model: bpr
   trajectory_samples: 4         # full-resolution renders along the path per iteration
   trajectory_order: 1           # Bezier order of the path (1: start and end pose)

@@ -303,8 +303,9 @@ def summary_table(bench: pd.DataFrame) -> pd.DataFrame:
     return out.astype({"frames": "int64"})
 
 
-def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkSettings) -> dict:
-    """How many synthetic frames there were, registered, and each variant scored, with their blur lengths (the summary JSON)."""
+def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkSettings, variants: dict | None = None) -> dict:
+    """How many synthetic frames there were, registered, and each variant scored (``variants``: the ones
+    ``run_pose_benchmark`` ran, default ``VARIANTS``), with their blur lengths (the summary JSON)."""
     registered = frames[frames.registered]
     scored = bench[(bench.reference == "midpoint") & (bench.start == "registered") & np.isfinite(bench.rotation_error_deg) & np.isfinite(bench.translation_error)]
 
@@ -315,7 +316,7 @@ def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkS
     return {
         "size_by": settings.size_by, "blur_px_range": list(settings.blur_px) if settings.size_by == "pixels" else None,
         "total": int(len(frames)), "registered": int(len(registered)),
-        "per_variant": {variant: int((scored.variant == variant).sum()) for variant in (dict.fromkeys(bench.variant) or VARIANTS)},
+        "per_variant": {variant: int((scored.variant == variant).sum()) for variant in (VARIANTS if variants is None else variants)},
         "blur_px": px(frames.blur_px), "blur_px_registered": px(registered.blur_px), "blur_px_failed": px(frames.blur_px[~frames.registered]),
     }
 

@@ -12,9 +12,10 @@ colour model (``refine_bpr.colour_model``, refitted every iteration, no gradient
 downsampled (a direct low-resolution splat is biased, see ``bpr.refine``).
 
 Start: the path is centred on the initial pose, straight, along the blur kernel estimated between the
-render at that pose and the blurry frame (``bpr.kernel``: its major axis and length, as a rotation about
-the camera's x and y axes), so the optimiser starts from a path of the right length and direction (a
-path of zero length is a saddle: the mean of renders at +/- a small offset does not change to first order).
+render at that pose and the blurry frame (``bpr.objective.kernel_at``, so from the full render when
+``kernel_from_full_render``, as BPR's kernel: its major axis and length, as a rotation about the camera's x
+and y axes), so the optimiser starts from a path of the right length and direction (a path of zero length
+is a saddle: the mean of renders at +/- a small offset does not change to first order).
 
 The pose the sharp target is rendered at is the path's *mean pose* (chordal mean rotation and mean camera
 centre of the samples), the pose a blurry frame's content is centred on; its mid pose (tau = 0.5) is also
