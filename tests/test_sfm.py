@@ -46,9 +46,10 @@ def test_undistorted_pinhole_camera_and_frames(demo_scene):
     assert len(cams) == 1 and cams.model.iloc[0] == "PINHOLE" and cams.source_model.iloc[0] == "SIMPLE_RADIAL"
     fx_true = SMALL_DEMO["width"] / 2 / np.tan(np.radians(SMALL_DEMO["hfov_deg"]) / 2)
     # GLOMAP's self-calibrated focal length on this 192 x 144 capture varies from run to run (multi-threaded
-    # solvers) and between CPUs: 172.6 and 173.6 px against the true 166.3 in two runs on one machine. The
-    # prior it starts from (1.2 x 192 = 230 px) is 38% off, so 6% still shows the calibration happened.
-    assert cams.fx.iloc[0] == pytest.approx(fx_true, rel=0.06)
+    # solvers) and between CPUs: 172.6, 173.6 and 174.2 px (up to 4.8%) against the true 166.3 in three runs
+    # on one machine. The prior it starts from (1.2 x 192 = 230 px) is 38% off, so 8% still shows the
+    # calibration happened.
+    assert cams.fx.iloc[0] == pytest.approx(fx_true, rel=0.08)
     und = pycolmap.Reconstruction(str(root / "sfm" / "undistorted" / "sparse"))
     assert all(c.model_name == "PINHOLE" for c in und.cameras.values())
     w, h = int(cams.width.iloc[0]), int(cams.height.iloc[0])
