@@ -37,7 +37,7 @@ from gsrealblur.analysis.pose_accuracy import blurry_references_in_model  # noqa
 from gsrealblur.bpr.refine import refine_scene  # noqa: E402
 from gsrealblur.bpr.render import render_scene  # noqa: E402
 from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
-from gsrealblur.capture.demo import scene_seed  # noqa: E402
+from gsrealblur.config import scene_seed  # noqa: E402
 from gsrealblur.geometry import rotmat_to_quat  # noqa: E402
 from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSE_COLUMNS, read_table  # noqa: E402
 

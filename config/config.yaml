@@ -49,6 +49,9 @@ check_capture:
   min_sharpness_ratio: 1.25     # warn: sharp pass's median sharpness below this x the blurry pass's
   min_sharpness: 10.0           # warn: sharp pass's median sharpness below this (at analysis_side)
   max_scale_jitter: 0.004       # warn of stabilisation cropping: frame-to-frame scale steps jitter more
+  min_sharp_frames: 20          # warn: fewer sharp frames to train 3DGS on (after extract's selection and held-out split)
+  min_overlap_matches: 40       # warn: neighbouring sharp frames share fewer verified matches (short passes)
+  min_parallax_px: 2.0          # warn: no pair of sampled sharp frames departs this far from a homography (a pan, a wall)
 
 # Frame extraction (rule extract).
 extract:
@@ -239,11 +242,24 @@ dynamic_bank:
   architecture: yolov8n.yaml    # the network the weights belong to: ultralytics' bundled yolov8{n,s,m,l,x}.yaml or a local yaml
   min_score: 0.5
   min_size: 16                  # px; smaller boxes are not banked
-  extra: []                     # paired datasets: [{name: N, blurry: DIR, sharp: DIR}] (same relative file names) or
+  extra:                        # not the default ([]): the demo's own set of people (rule demo_dynamic, below), so the demo banks
+                                # patches. Paired datasets: [{name: N, blurry: DIR, sharp: DIR}] (same relative file names) or
                                 # [{name: N, layout: gopro, root: DIR}] (DIR/<sequence>/blur/ and sharp/)
+    - {name: demo-people, blurry: results/demo/dynamic/blurry, sharp: results/demo/dynamic/sharp}
   own_dataset: false            # also mine our own train split (sharp side = a static render): a detection is kept
   own_min_iou: 0.5              # only if the render shows the same class at the same place (box IoU) and
   own_min_lowfreq_psnr: 25.0    # the patch pair agrees at low frequency (dB, x4-downsampled)
+
+# The demo's paired dynamic set (rule demo_dynamic), read by dynamic_bank.extra above: every person the HOG detector
+# finds in these photos (the clone's Lund street photos, BSD-2: tests/data/lund/SOURCE.md) is motion-blurred inside a
+# feathered box, the rest of the photo left sharp; one pair per photo, length and angle (8 pairs, ~2 s).
+demo_dynamic:
+  photos: [tests/data/lund/people/01.jpg, tests/data/lund/images/24.jpg]  # not the default ([]): the demo's people
+  blur_px: [5.0, 9.0]           # lengths of the object's motion (px)
+  angles_deg: [0.0, 60.0]       # directions of the motion (degrees from the x axis)
+  min_score: 0.5                # HOG detections below this are not blurred
+  margin: 0.15                  # the blurred box widens the detection by this share of its size on each side
+  feather_px: 8                 # the blurred box fades into the sharp photo over this many pixels
 
 # NAFNet (rule train_deblur). The demo trains a tiny one for a few hundred iterations; paper.yaml: width 32, 200k.
 train_deblur:

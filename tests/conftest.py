@@ -44,6 +44,7 @@ FAST_WORKFLOW = {
     "filter.patches.size": 64, "filter.patches.stride": 64,
     "train_deblur.iterations": 6, "train_deblur.batch_size": 2, "train_deblur.crop_size": 32, "train_deblur.val_every": 3,
     "train_deblur.checkpoint_every": 2, "train_deblur.log_every": 2, "train_deblur.val_images": 1,
+    "demo_dynamic.blur_px": [5.0], "demo_dynamic.angles_deg": [0.0],  # the demo's dynamic set: one pair per photo
     # more threads than --cores 2: Snakemake grants 2 and the jobs must use what it granted (test_workflow)
     **{f"{section}.num_threads": 16 for section in THREADED_SECTIONS},
 }
@@ -140,6 +141,8 @@ def make_workdir(tmp: Path, config_overrides: dict | None = None, scenes: list[t
     shutil.copy(ROOT / "Snakefile", work / "Snakefile")
     shutil.copytree(ROOT / "workflow", work / "workflow", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "config", work / "config")
+    (work / "tests").mkdir()
+    (work / "tests" / "data").symlink_to(DATA)  # the demo's photos of people (demo_dynamic.photos)
     config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     config["demo"] = dict(SMALL_DEMO)
     for key, value in {**FAST_WORKFLOW, **(config_overrides or {})}.items():
@@ -198,6 +201,47 @@ def kill_build_when(work: Path, condition, *args: str, timeout: float = 600.0) -
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
+
+
+def shared_dir(tmp_path_factory, name: str) -> Path:
+    """A folder shared by the whole test session: with pytest-xdist, by every worker (the parent of the workers'
+    base folders), so that an expensive artefact is made once, under :func:`build_once`'s lock."""
+    base = tmp_path_factory.getbasetemp()
+    return (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / name
+
+
+def build_once(folder: Path, build) -> Path:
+    """``build(folder)`` unless an earlier call (this process or another xdist worker) finished it; a build that
+    failed is made again from scratch by the next caller (and fails there too, with its own message)."""
+    from filelock import FileLock
+
+    done = folder.parent / f"{folder.name}.done"
+    with FileLock(str(folder.parent / f"{folder.name}.lock")):
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir(parents=True)
+            build(folder)
+            done.touch()
+    return folder
+
+
+@pytest.fixture(scope="session")
+def fast_build(tmp_path_factory) -> Path:
+    """The whole fast workflow (SMALL_DEMO under FAST_WORKFLOW, every target of ``rule all``), built once per test
+    session (with pytest-xdist: once for all workers) and shared by every test that reads a finished build.
+    Never change it: a test that edits its config, sheet or outputs works on ``copy_build(fast_build, tmp_path)``."""
+    def build(folder: Path) -> None:
+        run_snakemake(make_workdir(folder))
+
+    return build_once(shared_dir(tmp_path_factory, "fast_build"), build) / "work"
+
+
+def copy_build(built: Path, tmp_path: Path) -> Path:
+    """A copy of a finished build (outputs, their times and Snakemake's records) to change without touching it."""
+    work = tmp_path / "work"
+    shutil.copytree(built, work, symlinks=True)
+    assert planned_jobs(work) == {}
+    return work
 
 
 def planned_jobs(work: Path, *args: str) -> dict[str, int]:

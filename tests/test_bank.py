@@ -159,7 +159,8 @@ def test_box_iou_and_lowfreq_psnr():
 
 def test_cutmix_dynamic_pastes_the_bank_patches_and_the_log_counts_them(tmp_path):
     from gsrealblur.deblur.nafnet import NAFNetConfig
-    from gsrealblur.deblur.train import CutMixSettings, DeblurTrainer, TrainDeblurSettings
+    from gsrealblur.deblur.settings import CutMixSettings, TrainDeblurSettings
+    from gsrealblur.deblur.train import DeblurTrainer
 
     root = write_gopro_tree(tmp_path / "gopro", photos())
     bank = tmp_path / "bank"
@@ -182,3 +183,46 @@ def test_cutmix_dynamic_pastes_the_bank_patches_and_the_log_counts_them(tmp_path
     none = DeblurTrainer(pairs, [], bank, TrainDeblurSettings(**{**s.__dict__, "cutmix": CutMixSettings(mode="none")}))
     none.train()
     assert sum(r["pasted"] for r in none.log_rows) == 0
+
+
+def test_a_line_kernel_has_the_length_and_direction_asked():
+    """The demo set's motion kernel: unit sum, and the second moments of a line of length L (variance L^2/12 along
+    it, to the width of one anti-aliased pixel across it) at the angle asked (y down, so 60 degrees rises)."""
+    from gsrealblur.deblur.demo_pairs import line_kernel
+
+    for length, angle in ((9.0, 0.0), (9.0, 60.0), (5.0, 90.0)):
+        k = line_kernel(length, angle)
+        assert k.shape[0] % 2 == 1 and k.sum() == pytest.approx(1.0, abs=1e-6)
+        ys, xs = np.mgrid[: k.shape[0], : k.shape[1]] - (k.shape[0] - 1) / 2
+        direction = np.array([np.cos(np.radians(angle)), -np.sin(np.radians(angle))])
+        along = xs * direction[0] + ys * direction[1]
+        across = -xs * direction[1] + ys * direction[0]
+        assert (k * along).sum() == pytest.approx(0.0, abs=1e-3) and (k * across).sum() == pytest.approx(0.0, abs=1e-3)
+        assert (k * along**2).sum() == pytest.approx((length**2 - 1) / 12, rel=0.2)
+        assert (k * across**2).sum() < 0.25
+
+
+def test_the_demo_dynamic_set_blurs_the_people_only_and_the_bank_finds_them(tmp_path):
+    """Rule demo_dynamic on the walker and the group photos: one pair per photo, length and angle; the blurry image
+    equals the photo away from the people and is smoother on them; the bank (HOG, no weights) banks patches from
+    every pair, each within the blurred box. A photo with nobody in it gives no pair."""
+    from gsrealblur.deblur.bank import build_bank, source_pairs
+    from gsrealblur.deblur.demo_pairs import DemoDynamicSettings, make_demo_pairs
+
+    lund = repo_data("lund")
+    photos = [lund / "people" / "01.jpg", lund / "images" / "24.jpg", lund / "images" / "16.jpg"]
+    summary = make_demo_pairs(photos, DemoDynamicSettings(blur_px=[5.0, 9.0], angles_deg=[0.0]), tmp_path / "pairs")
+    assert [p["name"] for p in summary["pairs"]] == ["01_l5_a0.png", "01_l9_a0.png", "24_l5_a0.png", "24_l9_a0.png"]
+    assert summary["photos_without_people"] == ["16.jpg"]
+    walker = summary["pairs"][1]
+    assert any(contains(b, WALKER) for b in walker["boxes"])
+    blurry, sharp = (read_image(tmp_path / "pairs" / role / "01_l9_a0.png") for role in ("blurry", "sharp"))
+    x, y, w, h = next(b for b in walker["boxes"] if contains(b, WALKER))
+    far = np.ones(sharp.shape[:2], bool)
+    far[max(0, y - h) : y + 2 * h, max(0, x - w) : x + 2 * w] = False
+    assert np.abs(blurry - sharp)[far].max() <= 1 / 255  # untouched away from the person (8-bit rounding)
+    grad = lambda im: np.abs(np.diff(cv2.cvtColor(im, cv2.COLOR_RGB2GRAY)[y : y + h, x : x + w], axis=1)).mean()  # noqa: E731
+    assert grad(blurry) < 0.7 * grad(sharp)  # horizontal motion smooths the person along x
+    table = build_bank([source_pairs({"name": "demo-people", "blurry": str(tmp_path / "pairs" / "blurry"), "sharp": str(tmp_path / "pairs" / "sharp")})],
+                       HogPeopleDetector(0.5), tmp_path / "bank")
+    assert {"01_l5_a0.png", "24_l5_a0.png"} <= set(table.source) and (table.dataset == "demo-people").all()

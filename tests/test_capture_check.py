@@ -15,7 +15,9 @@ from gsrealblur.cli import main as cli
 from gsrealblur.io import linear_to_srgb, srgb_to_linear
 from test_frames import set_mp4_rotation
 
-FAST = CheckSettings(sample_points=6, run_length=3)
+# The pans are 2D warps of one photo, without parallax by construction: the parallax check is off for them and
+# has tests of its own (test_a_pan_without_parallax_..., test_a_sharp_pass_too_short_...).
+FAST = CheckSettings(sample_points=6, run_length=3, min_parallax_px=0.0)
 
 
 def pan_frames(n=30, size=(320, 240), scale_jitter=0.0, seed=0, blur=0.0, gain=(1.0, 1.0, 1.0)):
@@ -80,17 +82,22 @@ def test_demo_capture_report_and_cli(tiny_demo, tmp_path, capsys):
     assert sharp["codec"] == "h264" and sharp["bit_depth"] == 8 and sharp["rotation_deg"] == 0
     assert sharp["sampled_frames"] == TINY_DEMO["sharp_frames"]  # a short video: every frame
     assert report["comparison"]["sharpness_ratio"] > 2 and abs(report["comparison"]["exposure_stops"]) < 0.2
-    assert report["warnings"] == []  # the demo is filmed as the README asks
+    # filmed as the README asks, but only 10 frames: 8 to train on once every 8th is held out (extract's defaults)
+    assert (sharp["kept_frames"], sharp["training_frames"]) == (10, 8)
+    assert codes(report) == ["few_sharp_frames"] and "gives 8 frames to train 3DGS on" in report["warnings"][0]["message"]
+    assert report["warnings"][0]["message"].endswith("raise extract.sharp.max_frames)")
+    assert check_capture(tiny_demo / "sharp.mp4", tiny_demo / "blurry.mp4", CheckSettings(min_sharp_frames=8))["warnings"] == []
     text = to_text(report)
-    assert "capture check of scene demo" in text and "96x72 upright" in text and "warnings: none" in text
-    assert "| sharpness |" in to_markdown(report)
+    assert "capture check of scene demo" in text and "96x72 upright" in text and "WARNING [few_sharp_frames]" in text
+    assert "| sharpness |" in to_markdown(report) and "| frames for 3DGS | 10 kept by extract, 8 to train on | n/a |" in to_markdown(report)
 
     out = tmp_path / "report"
     rc = cli(["check-capture", str(tiny_demo / "sharp.mp4"), str(tiny_demo / "blurry.mp4"), "--json", f"{out}.json", "--markdown", f"{out}.md", "--strict"])
-    assert rc == 0 and "blurry / sharp:" in capsys.readouterr().out
+    assert rc == 1 and "blurry / sharp:" in capsys.readouterr().out  # --strict: a warning fails
     saved = json.loads((tmp_path / "report.json").read_text())
-    assert saved["sharp"]["frames"] == TINY_DEMO["sharp_frames"] and saved["warnings"] == []
+    assert saved["sharp"]["frames"] == TINY_DEMO["sharp_frames"] and codes(saved) == ["few_sharp_frames"]
     assert (tmp_path / "report.md").read_text().startswith("# Capture check")
+    assert cli(["check-capture", str(tiny_demo / "sharp.mp4"), str(tiny_demo / "blurry.mp4"), "--strict"]) == 1
 
 
 def test_matched_capture_has_no_warning(pans):
@@ -114,7 +121,8 @@ def test_exposure_and_white_balance_are_measured_and_warned(pans, tmp_path, caps
     assert "stops darker" in messages and "lock exposure" in messages and "lock white balance" in messages
     # --strict: warnings give exit status 1, and each warning is printed
     assert cli(["check-capture", str(pans["sharp"]), str(darker), "--strict"]) == 1
-    assert capsys.readouterr().out.count("WARNING") == 2
+    printed = capsys.readouterr().out  # the command's settings are the config's: the pan's missing parallax is a third warning
+    assert printed.count("WARNING") == 3 and "WARNING [little_parallax]" in printed
 
 
 def test_sharp_pass_that_is_not_sharp(pans, tmp_path):
@@ -190,7 +198,49 @@ def test_rule_runs_first_and_feeds_no_stage(tmp_path):
     log = proc.stdout + proc.stderr
     assert log.index("rule check_capture") < log.index("rule extract")  # priority: it runs as soon as its inputs exist
     report = json.loads((work / "results/scenes/demo/capture_check.json").read_text())
-    assert report["scene"] == "demo" and report["warnings"] == []
+    assert report["scene"] == "demo" and codes(report) == ["few_sharp_frames"]  # the tiny demo's 10 frames (8 to train on)
+    assert "gives 8 frames to train 3DGS on" in report["warnings"][0]["message"] and "8 frames to train" in log
     assert (work / "results/scenes/demo/capture_check.md").exists() and (work / "results/logs/check_capture/demo.log").exists()
     # rerunning it (e.g. a threshold changed) reruns nothing else
     assert planned_jobs(work, "results/scenes/demo/frames.parquet", "results/scenes/demo/capture_check.json", "--forcerun", "check_capture") == {"check_capture": 1}
+
+
+def test_a_pan_without_parallax_is_warned_and_the_demo_is_not(pans, tiny_demo, tmp_path):
+    """A pan over a photo is a homography between any two frames (no parallax: a camera turning on the spot, or a
+    wall); the demo's sweep through a 3D scene is not. Measured at 320x240: the pan's largest departure from a
+    homography is under 1 px, the demo's several px."""
+    from gsrealblur.capture.demo import DemoSettings, make_demo_capture
+
+    settings = CheckSettings(sample_points=6, run_length=3)
+    pan = check_capture(pans["sharp"], pans["blurry"], settings)
+    geo = pan["sharp"]["view_geometry"]
+    assert geo["measured"] and geo["min_matches"] >= 100 and geo["max_parallax_px"] < 1.0
+    assert codes(pan) == ["little_parallax"] and "move the camera, don't only turn it" in pan["warnings"][0]["message"]
+    demo = tmp_path / "demo"
+    make_demo_capture(demo, DemoSettings.from_config({**TINY_DEMO, "width": 320, "height": 240, "sharp_frames": 24, "blurry_frames": 2}), progress=False)
+    report = check_capture(demo / "sharp.mp4", demo / "blurry.mp4", settings)
+    assert report["sharp"]["view_geometry"]["max_parallax_px"] > 2 * settings.min_parallax_px
+    assert "little_parallax" not in codes(report) and "little_overlap" not in codes(report)
+
+
+def test_a_sharp_pass_too_short_and_too_sparse_for_a_model(tmp_path):
+    """Four photos of a street taken metres apart (Lund) as the sharp pass: three to train on once one is held out,
+    and neighbours that share too little for SfM to chain them. Each warning says what to film instead."""
+    from conftest import LUND, repo_data
+
+    folder = tmp_path / "sharp"
+    folder.mkdir()
+    files = sorted(repo_data(LUND).glob("*.jpg"))
+    for i, f in enumerate(files[::6][:4]):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), cv2.resize(cv2.imread(str(f)), (400, 300), interpolation=cv2.INTER_AREA))
+    report = check_capture(folder, folder, CheckSettings(min_sharpness_ratio=0.0))
+    sharp = report["sharp"]
+    assert (sharp["frames"], sharp["kept_frames"], sharp["training_frames"]) == (4, 4, 3)
+    geo = sharp["view_geometry"]
+    assert geo["measured"] and geo["judged_overlap"] and geo["pairs"] == 3
+    assert codes(report) == ["few_sharp_frames", "little_overlap"]
+    assert "Film a longer, slower gimbal pass" in report["warnings"][0]["message"]
+    assert "Move the gimbal slower" in report["warnings"][1]["message"] and f"< {CheckSettings().min_overlap_matches}" in report["warnings"][1]["message"]
+    # the same street, every photo (19, one step apart): enough overlap, and parallax
+    whole = check_capture(repo_data(LUND), repo_data(LUND), CheckSettings(min_sharpness_ratio=0.0, min_sharp_frames=16))
+    assert whole["sharp"]["view_geometry"]["min_matches"] >= CheckSettings().min_overlap_matches and codes(whole) == []

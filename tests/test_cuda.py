@@ -232,7 +232,8 @@ def test_nafnet_trains_and_evaluates_on_cuda(tmp_path):
     from gsrealblur.deblur.data import PairRecord
     from gsrealblur.deblur.evaluate import EvaluateSettings, evaluate
     from gsrealblur.deblur.nafnet import NAFNetConfig
-    from gsrealblur.deblur.train import CutMixSettings, TrainDeblurSettings, train_deblur
+    from gsrealblur.deblur.settings import CutMixSettings, TrainDeblurSettings
+    from gsrealblur.deblur.train_rule import train_deblur
     from gsrealblur.io import write_image
 
     pairs = []

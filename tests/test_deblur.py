@@ -15,7 +15,8 @@ from gsrealblur.deblur.data import PairRecord, augment, folder_pairs
 from gsrealblur.metrics import full_reference
 from gsrealblur.deblur.nafnet import NAFNet, NAFNetConfig, count_parameters
 from gsrealblur.deblur.inference import deblur_image
-from gsrealblur.deblur.train import CutMixSettings, DeblurTrainer, TrainDeblurSettings, cosine_lr, psnr_loss
+from gsrealblur.deblur.settings import CutMixSettings, TrainDeblurSettings
+from gsrealblur.deblur.train import DeblurTrainer, cosine_lr, psnr_loss
 from gsrealblur.io import write_image
 
 # COCO's 80 detection classes in their index order (as YOLOv8 and the COCO API number them)
@@ -229,10 +230,10 @@ def test_blur_stats_recovers_a_known_motion_blur(tmp_path):
 def test_train_evaluate_and_blur_stats_take_snakemakes_threads_and_record_their_device(tmp_path, monkeypatch):
     import pandas as pd
 
-    from gsrealblur.deblur import blur_stats as blur_stats_module, evaluate as evaluate_module, train as train_module
+    from gsrealblur.deblur import blur_stats as blur_stats_module, evaluate as evaluate_module, train_rule as train_module
     from gsrealblur.deblur.blur_stats import blur_stats
     from gsrealblur.deblur.evaluate import EvaluateSettings, evaluate
-    from gsrealblur.deblur.train import train_deblur
+    from gsrealblur.deblur.train_rule import train_deblur
 
     for cls in (TrainDeblurSettings, EvaluateSettings, BlurStatsSettings):
         with pytest.raises(KeyError, match="num_threads"):  # threads reach a stage through its rule's threads:, not its settings
@@ -294,7 +295,7 @@ def test_an_empty_test_split_is_marked_no_images_and_the_other_benchmarks_are_sc
     import pandas as pd
 
     from gsrealblur.deblur.evaluate import EvaluateSettings, evaluate
-    from gsrealblur.deblur.train import train_deblur
+    from gsrealblur.deblur.train_rule import train_deblur
 
     pairs = make_pairs(tmp_path / "pairs", n=4)
     s = TrainDeblurSettings(model=TINY, iterations=1, batch_size=2, crop_size=32, val_every=0, checkpoint_every=0, log_every=1, device="cpu")

@@ -22,7 +22,9 @@ import torch
 from gsrealblur.deblur.data import PairCache, PairRecord, cached_image
 from gsrealblur.deblur.distributed import start, write_args
 from gsrealblur.deblur.nafnet import NAFNetConfig
-from gsrealblur.deblur.train import CutMixSettings, DeblurTrainer, TrainDeblurSettings, check_settings, train_deblur
+from gsrealblur.deblur.settings import CutMixSettings, TrainDeblurSettings, check_settings
+from gsrealblur.deblur.train import DeblurTrainer
+from gsrealblur.deblur.train_rule import train_deblur
 from gsrealblur.io import read_image, uint8_to_float, write_image
 
 TINY = NAFNetConfig(width=8, enc_blocks=[1, 1], middle_blocks=1, dec_blocks=[1, 1])

@@ -22,12 +22,13 @@ from gsrealblur.capture.check import CheckSettings
 from gsrealblur.capture.demo import DemoSettings
 from gsrealblur.capture.frames import ExtractSettings
 from gsrealblur.curate.filter import FilterSettings
-from gsrealblur.curate.pack import PackSettings
+from gsrealblur.curate.splits import PackSettings
 from gsrealblur.curate.score import ScoreSettings
 from gsrealblur.deblur.bank_rule import DynamicBankSettings
 from gsrealblur.deblur.blur_stats import BlurStatsSettings
+from gsrealblur.deblur.demo_pairs import DemoDynamicSettings
 from gsrealblur.deblur.evaluate import EvaluateSettings
-from gsrealblur.deblur.train import TrainDeblurSettings
+from gsrealblur.deblur.settings import TrainDeblurSettings
 from gsrealblur.sfm.reconstruct import SfMSettings
 from gsrealblur.sfm.register import RegisterSettings
 from gsrealblur.splat.trainer import TrainSettings
@@ -35,7 +36,7 @@ from gsrealblur.splat.trainer import TrainSettings
 SECTIONS = {
     "demo": DemoSettings, "extract": ExtractSettings, "check_capture": CheckSettings, "reconstruct": SfMSettings,
     "estimate_pose": RegisterSettings, "train_3dgs": TrainSettings, "refine_bpr": BPRSettings, "score": ScoreSettings,
-    "filter": FilterSettings, "pack": PackSettings, "dynamic_bank": DynamicBankSettings, "train_deblur": TrainDeblurSettings,
+    "filter": FilterSettings, "pack": PackSettings, "dynamic_bank": DynamicBankSettings, "demo_dynamic": DemoDynamicSettings, "train_deblur": TrainDeblurSettings,
     "evaluate": EvaluateSettings, "blur_stats": BlurStatsSettings, "blur_kernel": BlurMeasureSettings, "pose_benchmark": BenchmarkSettings,
 }
 WORKFLOW_ONLY = {"num_threads"}  # read by the rules (threads:), not by the stage's settings

@@ -9,7 +9,8 @@ import torch
 from conftest import bundled_photo
 from gsrealblur.deblur.data import PairCache, PairRecord, manifest_pairs
 from gsrealblur.deblur.nafnet import NAFNetConfig
-from gsrealblur.deblur.train import CutMixSettings, DeblurTrainer, TrainDeblurSettings, psnr_loss
+from gsrealblur.deblur.settings import CutMixSettings, TrainDeblurSettings
+from gsrealblur.deblur.train import DeblurTrainer, psnr_loss
 from gsrealblur.io import write_image
 from gsrealblur.metrics import full_reference
 

@@ -109,6 +109,42 @@ def violations(src: Path = SRC) -> list[str]:
     return problems
 
 
+def import_cycles(src: Path = SRC) -> list[list[str]]:
+    """Every circle of imports between the package's modules (module- or function-level): the strongly
+    connected components of the import graph with more than one module, each sorted, sorted."""
+    graph = {module_name(path, src): {t for _, t in imported_modules(path, src)} for path in sorted(src.rglob("*.py"))}
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def visit(node: str) -> None:  # Tarjan's algorithm
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for other in sorted(graph.get(node, ())):
+            if other not in graph:
+                continue
+            if other not in index:
+                visit(other)
+                low[node] = min(low[node], low[other])
+            elif other in stack:
+                low[node] = min(low[node], index[other])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return sorted(cycles)
+
+
 def schema_definitions(src: Path = SRC) -> list[str]:
     """``file:line`` of every ``pa.schema(...)`` / ``pyarrow.schema(...)`` call outside io.py."""
     found = []
@@ -150,6 +186,37 @@ def test_the_walk_sees_every_kind_of_import(tmp_path):
     ]
     (src / "extra.py").write_text("")
     assert "gsrealblur/extra.py: gsrealblur.extra belongs to no layer: give 'extra' a rank in LAYERS (and in the README)" in violations(src)
+
+
+def test_no_import_circles():
+    cycles = import_cycles()
+    assert not cycles, "modules that import each other (directly or around a circle; a function-level import counts too):\n" + \
+        "\n".join(" <-> ".join(c) for c in cycles)
+
+
+def test_the_circle_check_finds_a_circle_through_a_function_level_import(tmp_path):
+    src = tmp_path / PACKAGE
+    (src / "sfm").mkdir(parents=True)
+    (src / "__init__.py").write_text("")
+    (src / "sfm" / "__init__.py").write_text("")
+    (src / "sfm" / "register.py").write_text("def f():\n    from .joint import g\n")
+    (src / "sfm" / "joint.py").write_text("from .matching import h\nfrom .register import f\n")
+    (src / "sfm" / "matching.py").write_text("import numpy\n")
+    assert import_cycles(src) == [["gsrealblur.sfm.joint", "gsrealblur.sfm.register"]]
+    (src / "sfm" / "joint.py").write_text("from .matching import h\n")
+    assert import_cycles(src) == []
+
+
+def test_the_workflow_start_up_imports_no_torch():
+    """Every ``gsrealblur`` import of the Snakefile and the rule files, run together, leaves torch unimported: each
+    ``snakemake`` call (a dry run included) parses them, and torch alone costs it seconds."""
+    root = SRC.parents[1]
+    lines = [line.strip() for path in [root / "Snakefile", *sorted((root / "workflow" / "rules").glob("*.smk"))]
+             for line in path.read_text().splitlines() if line.strip().startswith(("from gsrealblur", "import gsrealblur"))]
+    assert any("deblur" in line for line in lines) and any("curate" in line for line in lines), lines
+    code = "\n".join(lines + ["import sys", "print(sorted(m for m in ('torch', 'kornia', 'pycolmap', 'skimage') if m in sys.modules))"])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[]", f"the workflow's start-up imports {out}: python -X importtime -c '<the imports of workflow/rules/*.smk>' shows through what"
 
 
 def test_every_module_imports():

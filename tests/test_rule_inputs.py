@@ -81,7 +81,8 @@ def test_present_files_are_the_jobs_inputs_and_unset_ones_add_none(tmp_path):
 
 def test_own_dataset_mining_makes_the_bank_read_our_dataset(tmp_path):
     work = make_workdir(tmp_path, {"dynamic_bank.own_dataset": True})
-    assert job_inputs(run_snakemake(work, "-n").stdout, "dynamic_bank") == ["results/dataset"]
+    # our dataset, beside the demo's own paired dynamic set (config.yaml's dynamic_bank.extra, rule demo_dynamic)
+    assert job_inputs(run_snakemake(work, "-n").stdout, "dynamic_bank") == ["results/dataset", "results/demo/dynamic"]
 
 
 def test_a_newer_weights_file_or_folder_reruns_its_rule_and_what_follows_only(tmp_path):
@@ -92,7 +93,8 @@ def test_a_newer_weights_file_or_folder_reruns_its_rule_and_what_follows_only(tm
     out = run_snakemake(work, "-n").stdout
     # with the default config the other rules list no extra input
     assert job_inputs(out, "evaluate") == ["results/deblur/nafnet.pt", "results/dataset"]
-    assert job_inputs(out, "dynamic_bank") == []  # no paired dataset configured; our own split only with own_dataset
+    # the demo's paired set only (rule demo_dynamic, named by dynamic_bank.extra); our own split only with own_dataset
+    assert job_inputs(out, "dynamic_bank") == ["results/demo/dynamic"]
     outputs = {p for line in re.findall(r"^    output: (.*)$", out, re.M) for p in line.split(", ")}
     for p in sorted(outputs):
         target = work / p

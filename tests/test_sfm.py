@@ -16,7 +16,8 @@ from gsrealblur.capture.frames import ExtractSettings, extract_scene
 from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_table
 from gsrealblur.sfm import reconstruct as recon
 from gsrealblur.sfm.reconstruct import SfMError, SfMSettings, covisibility_components, keep_largest_component, reconstruct_scene
-from gsrealblur.sfm.register import RegisterSettings, RegistrationError, estimate_scene_poses
+from gsrealblur.sfm.register import RegisterSettings, estimate_scene_poses
+from gsrealblur.shards import RegistrationError
 
 pytestmark = pytest.mark.slow
 

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from gsrealblur.io import POSES_INITIAL_SCHEMA, read_table, write_table
-from gsrealblur.sfm.register import RegistrationError
+from gsrealblur.shards import RegistrationError
 from gsrealblur.shards import Shard, ShardError, merge_scene_shards, merge_shard_tables, shard_names
 
 

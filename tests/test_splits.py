@@ -8,8 +8,9 @@ import pandas as pd
 import pytest
 import yaml
 
-from conftest import ROOT, make_workdir, run_snakemake
-from gsrealblur.curate.pack import PackSettings, SceneInputs, check_split_settings, frame_splits, pack_dataset, scene_splits, share_count
+from conftest import ROOT, copy_build, make_workdir, run_snakemake
+from gsrealblur.curate.pack import SceneInputs, pack_dataset
+from gsrealblur.curate.splits import PackSettings, check_split_settings, frame_splits, scene_splits, share_count
 from test_curate import GATE, run_filter
 
 SCENES = ["alley", "bridge", "courtyard", "dock", "east-gate", "fountain"]
@@ -114,10 +115,11 @@ def test_a_two_scene_dataset_has_disjoint_train_and_test_scenes(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_one_scene_build_whose_test_pairs_are_all_rejected_finishes_with_a_no_images_row(tmp_path):
+def test_a_one_scene_build_whose_test_pairs_are_all_rejected_finishes_with_a_no_images_row(fast_build, tmp_path):
     """The demo's 8 blurry frames: 5 train, 1 val, 2 test (pack defaults); the review file rejects both test
-    frames. The build finishes; evaluate marks demo-test 'no images' with the reason; NAFNet validated on val."""
-    work = make_workdir(tmp_path)
+    frames (in a copy of the session's fast build). The build finishes; evaluate marks demo-test 'no images' with
+    the reason; NAFNet validated on val."""
+    work = copy_build(fast_build, tmp_path)
     (work / "config" / "reviews").mkdir(exist_ok=True)
     (work / "config" / "reviews" / "demo.tsv").write_text("name\tdecision\tnote\ttime\n000006.png\treject\t\t\n000007.png\treject\t\t\n")
     run_snakemake(work, "results/evaluate/summary.parquet")  # the dataset, the model and its evaluation (not the side reports)

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import THREADED_SECTIONS, edit_config, kill_build_when, make_workdir, planned_jobs, run_snakemake, write_sheet
+from conftest import THREADED_SECTIONS, copy_build, edit_config, kill_build_when, make_workdir, planned_jobs, run_snakemake, write_sheet
 
 pytestmark = pytest.mark.slow
 
@@ -23,6 +23,7 @@ PARAM_CHANGES = [
     ("evaluate.tile", 256, {"evaluate", "all"}),
     ("train_deblur.lr", 2e-3, {"train_deblur", "evaluate", "all"}),
     ("dynamic_bank.min_score", 0.7, {"dynamic_bank", "train_deblur", "evaluate", "all"}),
+    ("demo_dynamic.blur_px", [7.0], {"demo_dynamic", "dynamic_bank", "train_deblur", "evaluate", "all"}),
     ("pack.test_share", 0.5, AFTER_PACK),
     ("filter.max_hole_share", 0.5, {"filter"} | AFTER_PACK),
     ("filter.patches.size", 48, {"filter"} | AFTER_PACK),
@@ -36,17 +37,17 @@ PARAM_CHANGES = [
     ("train_3dgs.max_steps", 31, AFTER_3DGS),
     ("estimate_pose.ratio", 0.8, AFTER_POSE),
     ("reconstruct.sequential_overlap", 5, AFTER_SFM),
-    ("extract.held_out_every", 4, {"extract"} | AFTER_SFM),
+    ("extract.held_out_every", 4, {"extract", "check_capture"} | AFTER_SFM),  # the check counts the frames 3DGS trains on
     ("demo.blur_max_px", 7.0, {"demo_capture", "check_capture", "extract"} | AFTER_SFM),
     ("check_capture.min_sharpness", 5.0, {"check_capture", "all"}),  # the capture check feeds no stage
 ]
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    work = make_workdir(tmp_path_factory.mktemp("wf"))
-    run_snakemake(work)
-    return work
+def built(fast_build, tmp_path_factory):
+    """This module's copy of the session's fast build: its tests change a setting, a review file or the sheet
+    in place and put it back."""
+    return copy_build(fast_build, tmp_path_factory.mktemp("wf"))
 
 
 def test_demo_build_outputs(built):
@@ -99,8 +100,19 @@ def test_demo_build_outputs(built):
     assert len(pairs) == len(refined) and ((pairs.reasons != "") | pairs.kept).all()
     assert (built / "results/dataset/README.md").read_text().startswith("# gs-realblur dataset")
     assert (built / "results/report/contact_sheet.png").exists()
+    # the demo's dynamic set (people of the clone's photos, motion-blurred) fills the bank; NAFNet pastes from it
+    demo_pairs = json.loads((built / "results/demo/dynamic/pairs.json").read_text())
+    assert [p["photo"] for p in demo_pairs["pairs"]] == ["01.jpg", "24.jpg"]  # FAST_WORKFLOW: one length, one angle
+    bank = json.loads((built / "results/deblur/bank/summary.json").read_text())
+    assert bank["by_dataset"]["demo-people"] == bank["patches"] >= 2 and bank["by_class"] == {"person": bank["patches"]}
+    train_log = (built / "results/logs/train_deblur/train_deblur.log").read_text()
+    assert "bank is empty" not in train_log and f"(bank: {bank['patches']})" in train_log
     # the model and its evaluation
     assert (built / "results/deblur/nafnet.pt").exists()
+    import torch
+
+    pasted = json.loads(torch.load(built / "results/deblur/nafnet.pt", weights_only=True)["info"])["pasted_patches"]
+    assert 0 < pasted < 12  # of 6 iterations x 2 samples, each pasted with probability 0.5 (seeded)
     summary = pd.read_parquet(built / "results/evaluate/summary.parquet")
     assert set(summary.method) == {"input", "nafnet"} and (summary.protocol == "realblur").all()
     assert (built / "results/evaluate/summary.md").read_text().startswith("# Deblurring evaluation")
@@ -125,7 +137,7 @@ def test_the_ground_truth_image_lands_on_the_pipeline_pixel_grid_and_alignment_i
     import yaml
 
     demo = yaml.safe_load((built / "config/config.yaml").read_text())["demo"]
-    from gsrealblur.capture.demo import scene_seed
+    from gsrealblur.config import scene_seed
 
     settings = DemoSettings.from_config({**demo, "seed": scene_seed(demo["seed"], "demo")})
     sharp = frames[frames.role == "sharp"].iloc[0]
@@ -273,7 +285,7 @@ def test_dry_run_and_rulegraph(tmp_path):
     work = make_workdir(tmp_path)
     assert planned_jobs(work) == {"demo_capture": 1, "extract": 1, "reconstruct": 1, "estimate_pose": 1, "pose_accuracy": 1, "train_3dgs": 1, "refine_bpr": 1,
                                   "render": 1, "bpr_accuracy": 1, "pose_benchmark": 1, "alignment": 1, "score": 1, "merge_shards": 4, "filter": 1, "pack": 1,
-                                  "dynamic_bank": 1, "train_deblur": 1, "evaluate": 1, "blur_stats": 1, "check_capture": 1, "all": 1}
+                                  "demo_dynamic": 1, "dynamic_bank": 1, "train_deblur": 1, "evaluate": 1, "blur_stats": 1, "check_capture": 1, "all": 1}
     graph = run_snakemake(work, "--rulegraph").stdout
     assert graph.lstrip().startswith("digraph") and "demo_capture" in graph and "extract" in graph
 
@@ -297,14 +309,6 @@ def test_a_broken_scene_does_not_stop_the_others(built, tmp_path):
     finally:
         sheet.write_text(original)
         bad.unlink()
-
-
-def copy_build(built: Path, tmp_path: Path) -> Path:
-    """A copy of a finished build (outputs, their times and Snakemake's records) to change without touching it."""
-    work = tmp_path / "work"
-    shutil.copytree(built, work, symlinks=True)
-    assert planned_jobs(work) == {}
-    return work
 
 
 def assert_same_dataset(a: Path, b: Path, rtol: float = 1e-3, max_pixel_step: int = 2) -> None:
@@ -380,20 +384,17 @@ def test_a_sheet_column_shards_one_scene(built, tmp_path):
     assert proc.returncode != 0 and "row 2 (scene 'demo'): key 'frame_shards': '0' is not valid; expected jobs for this scene" in proc.stdout + proc.stderr
 
 
-def test_a_build_killed_in_train_3dgs_and_in_refine_bpr_resumes_and_matches(tmp_path):
-    """kill -9 a first build (Snakemake and its job) mid-training, unlock and rerun; kill it again mid-BPR,
-    unlock and rerun: the training resumes from its checkpoint, BPR from its per-frame progress, and the
-    dataset matches an uninterrupted build from the same reconstruction."""
-    reference = make_workdir(tmp_path / "reference")
-    run_snakemake(reference, "results/scenes/demo/sharp_poses.parquet")  # SfM is not bit-reproducible: share its result
-    work = tmp_path / "killed"
-    shutil.copytree(reference, work, symlinks=True)
-    run_snakemake(reference, "results/dataset")
-
+def test_a_build_killed_in_train_3dgs_and_in_refine_bpr_resumes_and_matches(fast_build, tmp_path):
+    """kill -9 a build (Snakemake and its job) mid-training, unlock and rerun; kill it again mid-BPR, unlock and
+    rerun: the training resumes from its checkpoint, BPR from its per-frame progress, and the dataset matches
+    the uninterrupted build from the same reconstruction (the session's fast build: SfM is not bit-reproducible,
+    so the killed build starts from a copy of it and is made to train 3DGS again)."""
+    reference = fast_build
+    work = copy_build(fast_build, tmp_path)
     scene = work / "results/scenes/demo"
     checkpoint = scene / "3dgs_checkpoint.pt"
     progress = scene / "shards/1of1/poses_refined.progress.parquet"
-    kill_build_when(work, checkpoint.exists, "results/dataset")
+    kill_build_when(work, checkpoint.exists, "results/dataset", "--forcerun", "train_3dgs")  # Snakemake removes the outputs first
     assert checkpoint.exists() and not (scene / "3dgs/scene.ply").exists()
     assert "cannot be locked" in run_snakemake(work, "results/dataset", check=False).stderr  # what a user sees first
     run_snakemake(work, "--unlock")
@@ -432,11 +433,19 @@ def running_scenes_at_once(log_text: str) -> int:
     return most
 
 
-def test_three_scenes_build_in_parallel_and_a_fourth_adds_only_its_jobs(tmp_path):
+def test_three_scenes_build_in_parallel_and_a_fourth_adds_only_its_jobs(fast_build, tmp_path):
+    """Two scenes join the built 'demo' (a copy of the session's fast build): they build side by side, one
+    thread a job, and the dataset holds all three, split by whole scenes; a fourth plans only its own jobs."""
     single_thread = {f"{k}.num_threads": 1 for k in ("reconstruct", "estimate_pose", "train_3dgs", "refine_bpr", "render", "score")}
     scenes = [(name, f"results/demo/{name}/sharp.mp4", f"results/demo/{name}/blurry.mp4") for name in ("demo", "demo2", "demo3")]
-    work = make_workdir(tmp_path, single_thread, scenes=scenes)
+    work = copy_build(fast_build, tmp_path)
+    for key, value in single_thread.items():
+        edit_config(work, key, value)  # threads rerun nothing
+    write_sheet(work, scenes)
     proc = run_snakemake(work, "results/dataset")
+    import re
+
+    assert not re.search(r"wildcards: .*\bscene=demo\b", proc.stdout + proc.stderr)  # 'demo' was built: none of its jobs ran again
     assert running_scenes_at_once(proc.stdout + proc.stderr) >= 2  # two cores, two scenes at a time
     manifest = pd.read_parquet(work / "results/dataset/manifest.parquet")
     assert sorted(manifest.scene.unique()) == ["demo", "demo2", "demo3"]

@@ -28,7 +28,7 @@ def _check_capture(args: argparse.Namespace) -> int:
 
     # the default config file is optional here: the check is also for captures not yet in a project
     config = _load_config(args.config) if Path(args.config).exists() or args.config != "config/config.yaml" else {}
-    report = check_capture(args.sharp, args.blurry, CheckSettings.from_config(config.get("check_capture")), scene=args.scene)
+    report = check_capture(args.sharp, args.blurry, CheckSettings.from_config(config.get("check_capture")), scene=args.scene, extract=config.get("extract"))
     sys.stdout.write(to_text(report))
     write_report(report, args.json, args.markdown)
     return 1 if args.strict and report["warnings"] else 0
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
                        description="Frames, fps, resolution, rotation, codec/bit depth and sharpness of each capture, and the "
                        "brightness and colour ratio between them; warns (saying what to do) about mismatched resolution or "
                        "orientation, exposure or white-balance differences, a sharp pass that is not sharp, stabilisation "
-                       "cropping and HDR video. Settings: config section check_capture (defaults without a config file).")
+                       "cropping, HDR video, and a sharp pass that cannot give a model (too few frames, too little overlap or parallax). Settings: config section check_capture (defaults without a config file).")
     p.add_argument("sharp", help="sharp (gimbal) capture: video file or image folder")
     p.add_argument("blurry", help="blurry (handheld) capture: video file or image folder")
     p.add_argument("--scene", help="scene name for the report's title")

@@ -9,11 +9,18 @@ per-scene settings files (``<scene_overrides>/<scene>.yaml``, a subset of the co
 from __future__ import annotations
 
 import re
+import zlib
 from pathlib import Path
 
 import pandas as pd
 
 DEMO_PATH = re.compile(r"^results/demo/(?P<name>[A-Za-z0-9][A-Za-z0-9_-]*)/(?P<role>sharp|blurry)\.mp4$")
+
+
+def scene_seed(base_seed: int, name: str) -> int:
+    """Seed of the demo variant ``name`` (``results/demo/<name>/``): ``base_seed`` for the default ``demo``, else a
+    stable mix (CRC-32 of the name: the same on every machine and Python)."""
+    return int(base_seed) if name == "demo" else (int(base_seed) + zlib.crc32(name.encode())) % (2**31)
 
 
 class ConfigError(ValueError):

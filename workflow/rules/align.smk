@@ -25,6 +25,8 @@ rule refine_bpr:
         mem_mb=frame_stage_mem_mb("refine_bpr"),
         runtime=240,
         gpu=1,
+    conda:
+        "../../envs/gsrealblur-gsplat.yaml"
     script:
         "../scripts/refine_bpr.py"
 
@@ -51,6 +53,8 @@ rule render:
         mem_mb=frame_stage_mem_mb("render"),
         runtime=60,
         gpu=1,
+    conda:
+        "../../envs/gsrealblur-gsplat.yaml"
     script:
         "../scripts/render.py"
 
@@ -83,5 +87,7 @@ rule pose_benchmark:
         mem_mb=frame_stage_mem_mb("pose_benchmark"),
         runtime=240,
         gpu=1,
+    conda:
+        "../../envs/gsrealblur-gsplat.yaml"
     script:
         "../scripts/pose_benchmark.py"

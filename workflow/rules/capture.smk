@@ -17,6 +17,8 @@ rule demo_capture:
     resources:
         mem_mb=2000,
         runtime=30,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/demo_capture.py"
 
@@ -40,6 +42,8 @@ rule extract:
     resources:
         mem_mb=4000,
         runtime=60,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/extract.py"
 
@@ -57,6 +61,7 @@ rule check_capture:
     params:
         scene="{scene}",
         settings=stable(config.get("check_capture", {})),
+        extract=lambda w: stable({k: v for k, v in scene_config(w.scene, "extract").items() if k in ("sharp", "held_out_every")}),  # frames kept for 3DGS
     log:
         "results/logs/check_capture/{scene}.log",
     benchmark:
@@ -66,5 +71,7 @@ rule check_capture:
     resources:
         mem_mb=2000,
         runtime=10,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/check_capture.py"

@@ -7,11 +7,11 @@ from snakemake.logging import logger
 
 from gsrealblur import memory
 
-from gsrealblur.capture.demo import scene_seed
-from gsrealblur.config import DEFAULT_SCENE_OVERRIDES, DEMO_PATH, ConfigError, load_scene_overrides, load_scene_sheet, scene_section, validate_config
+
+from gsrealblur.config import DEFAULT_SCENE_OVERRIDES, DEMO_PATH, ConfigError, load_scene_overrides, load_scene_sheet, scene_section, scene_seed, validate_config
 from gsrealblur.curate.filter import HOLE_ALPHA
-from gsrealblur.curate.pack import check_split_settings
-from gsrealblur.deblur.train import check_settings as check_deblur_settings
+from gsrealblur.curate.splits import check_split_settings
+from gsrealblur.deblur.settings import check_settings as check_deblur_settings
 from gsrealblur.shards import shard_names
 
 _CONFIG_FILES = [str(f) for f in workflow.configfiles] or ["config/config.yaml"]
@@ -57,8 +57,10 @@ def stage_settings(section):
 # The manual review decisions, <REVIEWS>/<scene>.tsv: written by rule review (and `gsrealblur review`, whose
 # --reviews default is the same folder), read by rule filter (curate.smk's review_file).
 REVIEWS = "config/reviews"
+# The demo's paired dynamic set (rule demo_dynamic), which dynamic_bank.extra may name like any paired dataset.
+DEMO_DYNAMIC = "results/demo/dynamic"
 # What the workflow itself builds and other rules take as input: never an external file (no existence check).
-_BUILT = {os.path.abspath("results/dataset")}
+_BUILT = {os.path.abspath("results/dataset"), *(os.path.abspath(f"{DEMO_DYNAMIC}/{role}") for role in ("blurry", "sharp"))}
 
 
 def _unique(paths):
@@ -86,6 +88,12 @@ def external_folders(entries, roles=("blurry", "sharp")):
     other rules, listed as those rules' inputs already)."""
     return _unique(str(e[r]) for e in entries or [] for r in roles
                    if e.get(r) and os.path.abspath(str(e[r])) not in _BUILT)
+
+
+def demo_dynamic_pairs(entries):
+    """Input: rule demo_dynamic's folder when a ``dynamic_bank.extra`` entry reads from it, else none."""
+    inside = lambda p: os.path.abspath(str(p)).startswith(os.path.abspath(DEMO_DYNAMIC) + os.sep)  # noqa: E731
+    return [DEMO_DYNAMIC] if any(inside(e[r]) for e in entries or [] for r in ("blurry", "sharp", "root") if e.get(r)) else []
 
 
 def scene_config(scene, section):

@@ -37,6 +37,8 @@ rule score:
     resources:
         mem_mb=frame_stage_mem_mb("score", with_gaussians=False),
         runtime=60,
+    conda:
+        "../../envs/gsrealblur-learned.yaml"
     script:
         "../scripts/score.py"
 
@@ -63,6 +65,8 @@ rule filter:
     resources:
         mem_mb=2000,
         runtime=30,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/filter.py"
 
@@ -103,6 +107,8 @@ rule pack:
     resources:
         mem_mb=4000,
         runtime=60,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/pack.py"
 
@@ -116,5 +122,7 @@ rule review:
         port=config["review"]["port"],
         results="results",
         reviews=REVIEWS,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/review.py"

@@ -7,6 +7,28 @@ def deblur_gpus():
     return 0 if section.get("device", "auto") == "cpu" else section.get("processes", 1)
 
 
+rule demo_dynamic:
+    """The demo's paired dynamic set (dynamic_bank.extra names it): photos of people the clone ships, each person
+    motion-blurred in a feathered box, the rest of the photo sharp; blurry/ and sharp/ with the same names."""
+    input:
+        photos=config.get("demo_dynamic", {}).get("photos", []),
+    output:
+        pairs=directory(DEMO_DYNAMIC),
+    params:
+        settings=stable({k: v for k, v in config.get("demo_dynamic", {}).items() if k != "photos"}),
+    log:
+        "results/logs/demo_dynamic/demo_dynamic.log",
+    benchmark:
+        "results/benchmarks/demo_dynamic/demo_dynamic.tsv"
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    conda:
+        "../../envs/gsrealblur.yaml"
+    script:
+        "../scripts/demo_dynamic.py"
+
+
 rule dynamic_bank:
     """Detect dynamic objects (9 COCO classes) in the blurry frames of paired datasets (dynamic_bank.extra, and our
     train split with dynamic_bank.own_dataset, verified against the render); bank aligned patch pairs."""
@@ -15,6 +37,7 @@ rule dynamic_bank:
         weights=optional_file("dynamic_bank", "weights"),  # YOLOv8 weights (a plain state dict)
         architecture=local_yaml("dynamic_bank", "architecture"),  # a local model yaml (a bundled name is none)
         extra=external_folders(config["dynamic_bank"].get("extra"), roles=("blurry", "sharp", "root")),  # the paired datasets
+        demo_pairs=demo_dynamic_pairs(config["dynamic_bank"].get("extra")),  # the demo's own (rule demo_dynamic), when named
     output:
         bank=directory("results/deblur/bank"),
     params:
@@ -26,6 +49,8 @@ rule dynamic_bank:
     resources:
         mem_mb=4000,
         runtime=60,
+    conda:
+        "../../envs/gsrealblur-learned.yaml"
     script:
         "../scripts/dynamic_bank.py"
 
@@ -53,6 +78,8 @@ rule train_deblur:
         mem_mb=train_deblur_mem_mb,
         runtime=1440,
         gpu=deblur_gpus(),
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/train_deblur.py"
 
@@ -81,6 +108,8 @@ rule evaluate:
         mem_mb=8000,
         runtime=240,
         gpu=1,
+    conda:
+        "../../envs/gsrealblur-learned.yaml"
     script:
         "../scripts/evaluate.py"
 
@@ -105,5 +134,7 @@ rule blur_stats:
     resources:
         mem_mb=4000,
         runtime=60,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/blur_stats.py"

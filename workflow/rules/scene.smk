@@ -20,6 +20,8 @@ rule reconstruct:
     resources:
         mem_mb=8000,
         runtime=120,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/reconstruct.py"
 
@@ -46,6 +48,8 @@ rule estimate_pose:
     resources:
         mem_mb=8000,
         runtime=120,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/estimate_pose.py"
 
@@ -71,6 +75,8 @@ rule pose_accuracy:
     resources:
         mem_mb=1000,
         runtime=10,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/pose_accuracy.py"
 
@@ -100,6 +106,8 @@ rule train_3dgs:
         mem_mb=train_3dgs_mem_mb,
         runtime=720,
         gpu=1,
+    conda:
+        "../../envs/gsrealblur-gsplat.yaml"
     script:
         "../scripts/train_3dgs.py"
 
@@ -125,6 +133,8 @@ rule bpr_accuracy:
     resources:
         mem_mb=1000,
         runtime=10,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/bpr_accuracy.py"
 
@@ -159,5 +169,7 @@ rule alignment:
     resources:
         mem_mb=2000,
         runtime=30,
+    conda:
+        "../../envs/gsrealblur-gsplat.yaml"
     script:
         "../scripts/alignment.py"

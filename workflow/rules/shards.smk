@@ -24,5 +24,7 @@ rule merge_shards:
     resources:
         mem_mb=1000,
         runtime=10,
+    conda:
+        "../../envs/gsrealblur.yaml"
     script:
         "../scripts/merge_shards.py"

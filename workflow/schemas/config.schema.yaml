@@ -64,6 +64,9 @@ properties:
       min_sharpness_ratio: {type: number, minimum: 0, default: 1.25, description: "warn when the sharp pass's median sharpness is below this times the blurry pass's"}
       min_sharpness: {type: number, minimum: 0, default: 10.0, description: "warn when the sharp pass's median sharpness (variance of the Laplacian at the analysis size) is below this"}
       max_scale_jitter: {type: number, exclusiveMinimum: 0, default: 0.004, description: "warn of stabilisation cropping when the frame-to-frame scale steps differ by more than this (median |delta log scale|)"}
+      min_sharp_frames: {type: integer, minimum: 0, default: 20, description: "warn when the sharp pass gives fewer frames to train 3DGS on (after extract.sharp's stride and max_frames, less the held-out frames)"}
+      min_overlap_matches: {type: integer, minimum: 0, default: 40, description: "warn when neighbouring sampled sharp frames share fewer verified SIFT matches (judged where the samples are at most two kept frames apart)"}
+      min_parallax_px: {type: number, minimum: 0, default: 2.0, description: "warn when no pair of sampled sharp frames departs from a homography by this many pixels (90th percentile, analysis size; 0: off)"}
   reconstruct:
     type: object
     additionalProperties: false
@@ -232,6 +235,17 @@ properties:
     additionalProperties: false
     properties:
       port: {type: integer, minimum: 0, maximum: 65535}
+  demo_dynamic:
+    type: object
+    additionalProperties: false
+    description: "rule demo_dynamic: the demo's paired dynamic set for dynamic_bank.extra (people in the clone's photos, motion-blurred)"
+    properties:
+      photos: {type: array, items: {type: string}, default: [], description: "photos of people (8-bit sRGB image files); each person found is blurred"}
+      blur_px: {type: array, items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [5.0, 9.0], description: "lengths of the object's motion (px); one pair per length and angle"}
+      angles_deg: {type: array, items: {type: number}, minItems: 1, default: [0.0, 60.0], description: "directions of the motion (degrees from the x axis)"}
+      min_score: {type: number, minimum: 0, default: 0.5, description: "HOG people detections below this score are not blurred"}
+      margin: {type: number, minimum: 0, default: 0.15, description: "the blurred box widens the detection by this share of its size on each side"}
+      feather_px: {type: integer, minimum: 0, default: 8, description: "the blurred box fades into the sharp photo over this many pixels"}
   dynamic_bank:
     type: object
     additionalProperties: false

@@ -1,6 +1,7 @@
 """Rule train_deblur: NAFNet on the packed dataset's train split, validated on its val split (on train_deblur.processes ranks when > 1)."""
 from gsrealblur.deblur.data import manifest_pairs
-from gsrealblur.deblur.train import TrainDeblurSettings, train_deblur
+from gsrealblur.deblur.settings import TrainDeblurSettings
+from gsrealblur.deblur.train_rule import train_deblur
 from gsrealblur.logs import script_logging
 
 with script_logging(snakemake.log[0], "train_deblur"):

@@ -45,7 +45,8 @@ from ..geometry import camera_center, camera_centers, image_displacement_px, mea
 from ..geometry import mean_pose as geometry_mean_pose
 from ..geometry.lie import viewmat
 from ..io import POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA, linear_to_srgb, read_image, srgb_to_linear, write_image
-from ..sfm.register import ObservationBank, RegisterSettings, register_frames
+from ..sfm.matching import ObservationBank, RegisterSettings
+from ..sfm.register import register_frames
 from ..tensors import describe_device, pick_backend, pick_device
 
 log = logging.getLogger(__name__)

@@ -20,7 +20,14 @@ each warning saying what to do, when (thresholds in :class:`CheckSettings`, conf
   re-crops each frame does not. It is a heuristic: it cannot prove stabilisation, nor rule it out. A
   smooth 30 fps pan measures about 0.02%, the demo's sparse sweep 0.05%, a re-crop of +-1% about 0.9%.
   Not measured on frames under 320 px (too few features) nor on image folders;
-* HDR video (PQ/HLG), which is converted to 8 bits without tone mapping.
+* HDR video (PQ/HLG), which is converted to 8 bits without tone mapping;
+* a sharp pass that cannot give a model (:func:`view_geometry`): fewer than ``min_sharp_frames`` frames to train
+  3DGS on once ``extract`` has selected its frames and held some out; neighbouring sampled sharp frames that share
+  fewer than ``min_overlap_matches`` verified SIFT matches (judged only where the samples are at most two kept
+  frames apart, i.e. on short passes: farther apart, frames in between may still chain); or too little parallax:
+  no pair of sampled sharp frames whose matches depart from the best homography by ``min_parallax_px`` (90th
+  percentile, at the analysis size). A homography maps all matches of a camera that only turns, or of a flat or
+  distant scene, so SfM cannot triangulate it. Pure pans, tripod sweeps and views of a wall trip it.
 
 Nothing here changes what the build does: the report is for the person who filmed the scene.
 """
@@ -66,6 +73,9 @@ class CheckSettings:
     min_sharpness_ratio: float = 1.25  # warn when sharp median sharpness < this x blurry median
     min_sharpness: float = 10.0  # warn when the sharp pass's median sharpness (analysis size) is below this
     max_scale_jitter: float = 0.004  # warn when consecutive scale steps differ by more (median |Δ log scale|)
+    min_sharp_frames: int = 20  # warn when the sharp pass gives fewer frames to train 3DGS on (after extract's selection and held-out split)
+    min_overlap_matches: int = 40  # warn when neighbouring sharp frames share fewer geometrically verified matches
+    min_parallax_px: float = 2.0  # warn when no pair of sampled sharp frames departs from a homography by this much (p90, analysis size)
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "CheckSettings":
@@ -312,8 +322,9 @@ def _measure(runs: list[list[np.ndarray]], stabilisation: bool) -> dict:
     return out
 
 
-def describe_capture(path: str | Path, settings: CheckSettings | None = None) -> dict:
-    """Metadata and measures of one capture (video file or image folder)."""
+def describe_capture(path: str | Path, settings: CheckSettings | None = None, geometry: bool = False) -> dict:
+    """Metadata and measures of one capture (video file or image folder); ``geometry``: also its overlap and
+    parallax between sampled places (:func:`view_geometry`)."""
     settings = settings or CheckSettings()
     path = Path(path)
     if not path.exists():
@@ -321,8 +332,97 @@ def describe_capture(path: str | Path, settings: CheckSettings | None = None) ->
     t0 = time.perf_counter()
     info, runs = _folder_info(path, settings) if path.is_dir() else _video_info(path, settings)
     info = {"path": str(path), **info, **_measure(runs, info["kind"] == "video")}
+    if geometry:
+        info["view_geometry"] = view_geometry(runs)
     info["seconds"] = round(time.perf_counter() - t0, 3)
     return info
+
+
+# --------------------------------------------------------------------------------------------------
+# Can the sharp pass give a model? Frames, overlap and parallax
+# --------------------------------------------------------------------------------------------------
+
+GEOMETRY_MIN_SIDE = 160  # below this, SIFT finds too few features to judge overlap or parallax
+
+
+def kept_sharp_frames(frames: int, extract: dict | None) -> tuple[int, int]:
+    """(frames extract keeps of a sharp capture of ``frames`` frames, of which 3DGS trains on) under config
+    section ``extract`` (its ``sharp`` stride/max_frames and ``held_out_every``; defaults without one)."""
+    from .frames import ExtractSettings, select_indices
+
+    s = ExtractSettings.from_config(dict(extract or {}))
+    kept = len(select_indices(frames, s.sharp.stride, s.sharp.max_frames))
+    held = len(range(0, kept, s.held_out_every)) if s.held_out_every > 0 else 0
+    return kept, kept - held
+
+
+def _pair_geometry(a: tuple, b: tuple, ratio: float = 0.8) -> dict:
+    """Verified matches and parallax between two frames' SIFT (keypoints, descriptors)."""
+    (ka, da), (kb, db) = a, b
+    if da is None or db is None or len(ka) < 8 or len(kb) < 8:
+        return {"matches": 0, "parallax_px": None}
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    good = [m for m, n in (p for p in pairs if len(p) == 2) if m.distance < ratio * n.distance]
+    if len(good) < 8:
+        return {"matches": 0, "parallax_px": None}
+    pa = np.float32([ka[m.queryIdx].pt for m in good])
+    pb = np.float32([kb[m.trainIdx].pt for m in good])
+    cv2.setRNGSeed(0)
+    _, inliers = cv2.findFundamentalMat(pa, pb, cv2.FM_RANSAC, 1.0, 0.999, 5000)
+    if inliers is None:
+        return {"matches": 0, "parallax_px": None}
+    keep = inliers[:, 0].astype(bool)
+    pa, pb = pa[keep], pb[keep]
+    if len(pa) < 8:
+        return {"matches": int(len(pa)), "parallax_px": None}
+    homography, _ = cv2.findHomography(pa, pb, cv2.RANSAC, 1.0, maxIters=5000, confidence=0.999)
+    if homography is None:
+        return {"matches": int(len(pa)), "parallax_px": None}
+    mapped = cv2.perspectiveTransform(pa[:, None], homography)[:, 0]
+    return {"matches": int(len(pa)), "parallax_px": float(np.percentile(np.linalg.norm(mapped - pb, axis=1), 90))}
+
+
+def view_geometry(runs: list[list[np.ndarray]]) -> dict:
+    """Overlap and parallax between neighbouring sampled places of a capture (the first frame of each run, in
+    capture order; every frame of a short video read as one run): SIFT on the grey frame, ratio-tested matches verified by a fundamental matrix (RANSAC, 1 px,
+    seeded), and the 90th percentile of their distance to the best homography (RANSAC, 1 px): the parallax."""
+    frames = runs[0] if len(runs) == 1 else [run[0] for run in runs]  # one run: a short video read whole
+    if len(frames) < 2:
+        return {"measured": False, "reason": "fewer than two sampled frames"}
+    if max(frames[0].shape[:2]) < GEOMETRY_MIN_SIDE:
+        return {"measured": False, "reason": f"frames smaller than {GEOMETRY_MIN_SIDE} px"}
+    sift = cv2.SIFT_create(nfeatures=2000)
+    features = [sift.detectAndCompute(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY), None) for f in frames]
+    pairs = [_pair_geometry(a, b) for a, b in zip(features, features[1:])]
+    parallax = [p["parallax_px"] for p in pairs if p["parallax_px"] is not None]
+    return {"measured": True, "pairs": len(pairs), "matches": [p["matches"] for p in pairs],
+            "min_matches": int(min(p["matches"] for p in pairs)),
+            "parallax_px": [None if p["parallax_px"] is None else round(p["parallax_px"], 3) for p in pairs],
+            "max_parallax_px": float(max(parallax)) if parallax else None}
+
+
+def _geometry_warnings(sharp: dict, s: CheckSettings, warn) -> None:
+    kept, trained = sharp["kept_frames"], sharp["training_frames"]
+    if trained < s.min_sharp_frames:
+        warn("few_sharp_frames", f"the sharp pass gives {trained} frames to train 3DGS on ({sharp['frames']} in the capture, {kept} kept by "
+             f"extract.sharp's stride and max_frames, the rest held out for its quality gate): fewer than {s.min_sharp_frames}, too few views "
+             "for a model whose renders cover the blurry frames. Film a longer, slower gimbal pass over the whole scene (30 s or more, "
+             "walking along it), or keep more frames (lower extract.sharp.stride, raise extract.sharp.max_frames)")
+    geo = sharp.get("view_geometry") or {}
+    if not geo.get("measured"):
+        return
+    if geo["judged_overlap"] and geo["min_matches"] < s.min_overlap_matches:
+        worst = int(np.argmin(geo["matches"]))
+        warn("little_overlap", f"neighbouring sharp frames share too little of the scene (sampled frames {worst + 1} and {worst + 2} of "
+             f"{geo['pairs'] + 1}: {geo['min_matches']} verified matches < {s.min_overlap_matches}): SfM cannot chain them into one model. "
+             "Move the gimbal slower and keep the scene in view between frames (each frame should share most of its view with the next), "
+             "or keep more frames (lower extract.sharp.stride)")
+    top = geo["max_parallax_px"]
+    if top is not None and top < s.min_parallax_px:
+        warn("little_parallax", f"the sharp pass shows almost no parallax (largest {top:.2f} px from a homography between sampled frames "
+             f"< {s.min_parallax_px} px at {sharp['analysis_size'][0]}x{sharp['analysis_size'][1]}): the camera turned on the spot, or the "
+             "scene is flat or far away, so SfM cannot triangulate it. Walk the gimbal sideways along or around the scene (move the "
+             "camera, don't only turn it), with near and far things in view")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -379,6 +479,8 @@ def _warnings(sharp: dict, blurry: dict, cmp: dict, s: CheckSettings) -> list[di
         if info.get("hdr"):
             warn(f"hdr_{role}", f"the {role} pass is HDR video ({info['hdr']}): it is converted to 8-bit RGB without tone mapping, "
                  "so highlights and colours are off; film with HDR video off (iPhone: Settings > Camera > Formats / Record Video > HDR Video)")
+    if "kept_frames" in sharp:
+        _geometry_warnings(sharp, s, warn)
     return out
 
 
@@ -400,10 +502,16 @@ def compare(sharp: dict, blurry: dict, settings: CheckSettings) -> dict:
     return cmp
 
 
-def check_capture(sharp: str | Path, blurry: str | Path, settings: CheckSettings | None = None, scene: str | None = None) -> dict:
-    """The whole report of one scene's captures (see the module docstring)."""
+def check_capture(sharp: str | Path, blurry: str | Path, settings: CheckSettings | None = None, scene: str | None = None,
+                  extract: dict | None = None) -> dict:
+    """The whole report of one scene's captures (see the module docstring); ``extract``: the scene's config section
+    ``extract`` (defaults without one), for how many sharp frames the build keeps."""
     settings = settings or CheckSettings()
-    s, b = describe_capture(sharp, settings), describe_capture(blurry, settings)
+    s, b = describe_capture(sharp, settings, geometry=True), describe_capture(blurry, settings)
+    s["kept_frames"], s["training_frames"] = kept_sharp_frames(int(s["frames"]), extract)
+    geo = s["view_geometry"]
+    if geo.get("measured"):  # samples at most two kept frames apart: neighbouring samples must overlap for SfM
+        geo["judged_overlap"] = s["kept_frames"] <= 2 * (geo["pairs"] + 1)
     cmp = compare(s, b, settings)
     return {"scene": scene, "sharp": s, "blurry": b, "comparison": {k: v for k, v in cmp.items() if k != "warnings"},
             "warnings": cmp["warnings"], "settings": asdict(settings)}
@@ -420,6 +528,17 @@ def _fmt(value, spec: str = ".3g") -> str:
     if isinstance(value, float):
         return format(value, spec)
     return str(value)
+
+
+def _geometry_row(geo: dict | None) -> str:
+    if not geo:
+        return "n/a"
+    if not geo.get("measured"):
+        return f"not measured: {geo.get('reason')}"
+    top = geo["max_parallax_px"]
+    return (f"{geo['min_matches']} verified matches at least between neighbouring samples ({geo['pairs']} pairs"
+            f"{'' if geo.get('judged_overlap') else ', too far apart to judge overlap'}), largest parallax "
+            f"{'n/a' if top is None else f'{top:.2f} px'}")
 
 
 def _rows(info: dict) -> list[tuple[str, str]]:
@@ -442,6 +561,8 @@ def _rows(info: dict) -> list[tuple[str, str]]:
                       f"{info['analysis_size'][0]}x{info['analysis_size'][1]} ({info['sampling']})"),
         ("linear RGB mean", ", ".join(f"{x:.4f}" for x in info["linear_rgb_mean"]) + f" (brightness {info['linear_brightness']:.4f})"),
         ("stabilisation", stab),
+        ("frames for 3DGS", f"{info['kept_frames']} kept by extract, {info['training_frames']} to train on" if "kept_frames" in info else "n/a"),
+        ("overlap, parallax", _geometry_row(info.get("view_geometry"))),
         ("read in", f"{info['seconds']:.2f} s"),
     ]
 

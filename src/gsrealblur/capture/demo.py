@@ -18,7 +18,6 @@ pixel centres at (j + 0.5, i + 0.5).
 from __future__ import annotations
 
 import logging
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,11 +67,6 @@ class DemoSettings:
     def from_config(cls, cfg: dict) -> "DemoSettings":
         known = set(cls.__dataclass_fields__)
         return cls(**{k: v for k, v in cfg.items() if k in known})
-
-
-def scene_seed(base_seed: int, name: str) -> int:
-    """Seed of the demo variant ``name``: ``base_seed`` for the default ``demo``, else a stable mix."""
-    return int(base_seed) if name == "demo" else (int(base_seed) + zlib.crc32(name.encode())) % (2**31)
 
 
 # --------------------------------------------------------------------------------------------------

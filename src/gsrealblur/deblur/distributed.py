@@ -1,6 +1,6 @@
 """``train_deblur`` on several processes (``train_deblur.processes`` > 1): torchrun starts one rank each.
 
-The parent (:func:`launch`, called by :func:`gsrealblur.deblur.train.train_deblur`) writes the job's
+The parent (:func:`launch`, called by :func:`gsrealblur.deblur.train_rule.train_deblur`) writes the job's
 arguments to a JSON file and runs::
 
     python -m torch.distributed.run --standalone --nproc_per_node=N -m gsrealblur.deblur.distributed ARGS.json
@@ -38,7 +38,8 @@ import torch.distributed as dist
 from ..io import atomic_path
 from ..tensors import DeviceError, describe_device, pick_device, set_torch_threads
 from .data import PairCache, PairRecord
-from .train import TrainDeblurSettings, run_training, split_error
+from .settings import TrainDeblurSettings, split_error
+from .train import run_training
 
 log = logging.getLogger(__name__)
 

@@ -12,11 +12,11 @@ Images: (B, 3, H, W) sRGB in [0, 1].
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from .settings import NAFNetConfig
 
 
 class LayerNorm2d(nn.Module):
@@ -63,16 +63,6 @@ class NAFBlock(nn.Module):
         x = x + y * self.beta
         y = self.conv5(self.gate(self.conv4(self.norm2(x))))
         return x + y * self.gamma
-
-
-@dataclass(frozen=True)
-class NAFNetConfig:
-    """Config key ``train_deblur.model``: width and blocks per level (paper-like: 32, [1,1,1,28], 1, [1,1,1,1])."""
-
-    width: int = 32
-    enc_blocks: list[int] = field(default_factory=lambda: [1, 1, 1, 28])
-    middle_blocks: int = 1
-    dec_blocks: list[int] = field(default_factory=lambda: [1, 1, 1, 1])
 
 
 class NAFNet(nn.Module):

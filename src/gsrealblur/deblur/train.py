@@ -16,7 +16,8 @@ logged interval, the samples drawn, the CutMix pastes among them, and the crops 
 ``processes`` > 1 trains with DistributedDataParallel, one process per GPU (or CPU share): every rank
 draws the same global batch from the seeded RNG and trains on its ``batch_size / processes`` slice, the
 gradients are averaged, so the run takes the steps one process takes on the whole batch (to float
-rounding). Launching is :mod:`gsrealblur.deblur.distributed`'s job; only rank 0 writes files.
+rounding). Launching is :mod:`gsrealblur.deblur.distributed`'s job, choosing between the two
+:mod:`gsrealblur.deblur.train_rule`'s; only rank 0 writes files.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -35,78 +36,14 @@ import torch.distributed as dist
 
 from ..io import DEBLUR_TRAIN_LOG_SCHEMA, atomic_path, read_image, write_table
 from ..metrics import full_reference
-from ..tensors import describe_device, pick_device, set_torch_threads
+from ..tensors import describe_device, pick_device
 from .cutmix import PatchBank, paste, plain_cutmix_box
 from .data import PairCache, PairRecord, augment, read_coverage
 from .inference import deblur_image, save_model
-from .nafnet import NAFNet, NAFNetConfig, count_parameters
+from .nafnet import NAFNet, count_parameters
+from .settings import TrainDeblurSettings, split_error
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class CutMixSettings:
-    mode: str = "dynamic"  # dynamic | plain | none
-    prob: float = 0.5
-    soft_border: int = 4
-
-
-@dataclass(frozen=True)
-class TrainDeblurSettings:
-    """Config key ``train_deblur``."""
-
-    model: NAFNetConfig = field(default_factory=lambda: NAFNetConfig(width=8, enc_blocks=[1, 1], middle_blocks=1, dec_blocks=[1, 1]))  # the demo's tiny NAFNet
-    iterations: int = 1000
-    batch_size: int = 4
-    crop_size: int = 96
-    lr: float = 1e-3
-    lr_min: float = 1e-6
-    betas: tuple[float, float] = (0.9, 0.999)
-    weight_decay: float = 0.0  # unconfirmed for the paper
-    loss: str = "psnr"  # psnr | l1
-    cutmix: CutMixSettings = field(default_factory=CutMixSettings)
-    val_every: int = 500
-    val_images: int = 4  # val-split images used for validation during training (the first, by scene and frame)
-    checkpoint_every: int = 250
-    log_every: int = 100
-    seed: int = 0
-    device: str = "auto"  # auto | cpu | cuda
-    processes: int = 1  # DDP ranks (one GPU each on CUDA); batch_size must be a multiple
-    cache: str = "memory"  # decoded training pairs: memory | disk (uint8 .npy, memory-mapped)
-
-    @classmethod
-    def from_config(cls, cfg: dict) -> "TrainDeblurSettings":
-        from ..config import settings_from_config
-
-        cfg = dict(cfg)
-        model = settings_from_config(NAFNetConfig, cfg.pop("model", {}), "train_deblur.model")
-        cutmix = settings_from_config(CutMixSettings, cfg.pop("cutmix", {}), "train_deblur.cutmix")
-        if "betas" in cfg:
-            cfg["betas"] = tuple(cfg["betas"])
-        return settings_from_config(cls, cfg, "train_deblur", model=model, cutmix=cutmix)
-
-    def digest(self) -> str:
-        """What a checkpoint must match to be resumed. ``cache`` and ``processes`` are left out: where the pairs
-        are stored changes nothing, and a global batch split over ranks is the same batch."""
-        from ..config import settings_digest
-
-        return settings_digest(replace(self, cache="memory", processes=1))
-
-
-def split_error(batch_size: int, processes: int) -> str | None:
-    """The message for a global batch that ``processes`` ranks cannot share equally, else None."""
-    if processes > 1 and batch_size % processes:
-        return (f"train_deblur.batch_size ({batch_size}) must be a multiple of train_deblur.processes ({processes}): "
-                "each process trains on an equal slice of the global batch")
-    return None
-
-
-def check_settings(config: dict) -> list[str]:
-    """Start-up checks of the workflow config's ``train_deblur`` section that its schema cannot express;
-    one message per problem (empty: fine)."""
-    section = config.get("train_deblur") or {}
-    error = split_error(int(section.get("batch_size", TrainDeblurSettings.batch_size)), int(section.get("processes", 1)))
-    return [error] if error else []
 
 
 def _masked_mean(err: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -351,27 +288,10 @@ def _plot(log_table: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def train_deblur(train_pairs: list[PairRecord], val_pairs: list[PairRecord], bank_dir: str | Path | None, settings: TrainDeblurSettings,
-                 model_path: str | Path, log_path: str | Path, plot_path: str | Path, checkpoint: str | Path, *,
-                 num_threads: int = 1, cache_dir: str | Path | None = None) -> dict:
-    """Rule ``train_deblur``: train (resuming from ``checkpoint``), write the model, the log table and the plot.
-
-    ``num_threads``: torch's CPU threads (the job's; with ``processes`` > 1, ``num_threads // processes``
-    per rank, at least 1). ``cache_dir``: the folder of ``cache: disk`` (default: ``pair_cache`` beside the
-    checkpoint). Returns the info stored in the model file."""
-    set_torch_threads(num_threads)
-    cache_dir = Path(checkpoint).parent / "pair_cache" if cache_dir is None else Path(cache_dir)
-    if settings.processes > 1:
-        from .distributed import launch
-
-        return launch(train_pairs, val_pairs, bank_dir, settings, model_path, log_path, plot_path, checkpoint, num_threads=num_threads, cache_dir=cache_dir)
-    return run_training(train_pairs, val_pairs, bank_dir, settings, model_path, log_path, plot_path, checkpoint, cache_dir=cache_dir)
-
-
 def run_training(train_pairs: list[PairRecord], val_pairs: list[PairRecord], bank_dir: str | Path | None, settings: TrainDeblurSettings,
                  model_path: str | Path, log_path: str | Path, plot_path: str | Path, checkpoint: str | Path, *,
                  device: torch.device | None = None, cache_dir: str | Path | None = None, rank: int = 0, world: int = 1) -> dict:
-    """The training of :func:`train_deblur` in this process: alone, or as rank ``rank`` of ``world``. Every
+    """The training of :func:`gsrealblur.deblur.train_rule.train_deblur` in this process: alone, or as rank ``rank`` of ``world``. Every
     rank resumes from the same checkpoint; rank 0 alone writes checkpoints and outputs."""
     trainer = DeblurTrainer(train_pairs, val_pairs, bank_dir, settings, device=device, cache_dir=cache_dir, rank=rank, world=world)
     where = describe_device(trainer.device)

@@ -40,7 +40,7 @@ from ..geometry import align_trajectory, mean_spacing, rotation_error_deg
 from ..io import NAN_POSE
 from .model import cam_from_world, image_reprojection_errors, pose_of
 from .reconstruct import SfMSettings, extract_sift, keep_largest_component, run_mapper
-from .register import ObservationBank, RegisterSettings, _normalised, retrieve_images
+from .matching import ObservationBank, RegisterSettings, _normalised, retrieve_images
 
 log = logging.getLogger(__name__)
 
