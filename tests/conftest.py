@@ -135,12 +135,14 @@ def tiny_demo(tmp_path_factory) -> Path:
 
 
 def make_workdir(tmp: Path, config_overrides: dict | None = None, scenes: list[tuple[str, str, str]] | None = None) -> Path:
-    """A scratch copy of the workflow (Snakefile, workflow/, config/) with a tiny demo config."""
+    """A scratch copy of the workflow (Snakefile, workflow/, config/, envs/, and tests/data as a link: the demo's
+    photos of people) with a tiny demo config."""
     work = tmp / "work"
     work.mkdir(parents=True)
     shutil.copy(ROOT / "Snakefile", work / "Snakefile")
     shutil.copytree(ROOT / "workflow", work / "workflow", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "config", work / "config")
+    shutil.copytree(ROOT / "envs", work / "envs")  # each rule's conda: file (Snakemake records it with the job)
     (work / "tests").mkdir()
     (work / "tests" / "data").symlink_to(DATA)  # the demo's photos of people (demo_dynamic.photos)
     config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
