@@ -5,6 +5,9 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed.stamp
 CORES  ?= 2
+# The suite runs on this many pytest-xdist workers, one test file per worker at a time (--dist loadfile), heavy files
+# first (tests/conftest.py HEAVY_FIRST); TEST_WORKERS=0 runs it in one process.
+TEST_WORKERS ?= 2
 
 # The optional extras (pyiqa, lpips, ultralytics, gsplat) need torchvision, which does not install beside the
 # CPU torch wheel: `make test-extras` tests them in a second environment (requirements-extras.txt).
@@ -32,7 +35,7 @@ demo: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -rs -m "not extras"
+	$(BIN)/python -m pytest -q -rs -m "not extras" -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 $(XBIN)/python $(XSTAMP): SHELL := /bin/bash
 $(XBIN)/python:

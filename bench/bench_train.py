@@ -31,12 +31,13 @@ def main() -> None:
     out_dir = scene_dir / "3dgs"
     if args.rerun:
         sys.path.insert(0, str(ROOT / "src"))
+        from gsrealblur.config import stage_section
         from gsrealblur.splat.trainer import TrainSettings, train_scene
 
         config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
         out_dir = ROOT / "results" / "bench" / "train_rerun"
         train_scene(args.scene, scene_dir / "sfm", pd.read_parquet(scene_dir / "sharp_poses.parquet"), out_dir, out_dir / "ckpt.pt",
-                    TrainSettings.from_config({k: v for k, v in config["train_3dgs"].items() if k != "num_threads"}), num_threads=config["train_3dgs"]["num_threads"])
+                    TrainSettings.from_config(stage_section(config, "train_3dgs")), num_threads=config["train_3dgs"]["num_threads"])
     log = pd.read_parquet(out_dir / "train_log.parquet")
     gate = json.loads((out_dir / "gate.json").read_text())
     evals = log.dropna(subset=["holdout_psnr"])

@@ -101,4 +101,6 @@ def registered_frames(scene_dir: Path, count: int = 0):
 
 def stage_settings(cfg: dict, section: str) -> dict:
     """A config section without the job-only keys (``num_threads``), as a stage's settings dataclass takes it."""
-    return {k: v for k, v in cfg[section].items() if k != "num_threads"}
+    from gsrealblur.config import stage_section
+
+    return stage_section(cfg, section)

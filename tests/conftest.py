@@ -107,6 +107,18 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
                           "outside -m extras; tests/conftest.py ALLOWED_SKIPS): the run fails", red=True, bold=True)
 
 
+# Under pytest-xdist (`make test`: 2 workers, one file at a time) the files that take longest start first, so that
+# no long file is left to run alone at the end; the first two also overlap the session's one fast build (made by
+# the first file that needs it) with the default demo's SfM. Measured on 2 cores (closing note of issue 22).
+HEAVY_FIRST = ("test_workflow_resume.py", "test_sfm.py", "test_workflow_scenes.py", "test_workflow.py", "test_scene_overrides.py",
+               "test_splits.py", "test_capture_check.py", "test_deblur_ddp.py", "test_deblur.py", "test_rule_inputs.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
+
+
 def bundled_photo(name: str = "chelsea", size: tuple[int, int] = (640, 480)) -> np.ndarray:
     """A photograph bundled with scikit-image (in the installed package, nothing outside the clone), resized
     to ``size`` (w, h), as float32 sRGB (H, W, 3) in [0, 1]."""

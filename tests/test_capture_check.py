@@ -190,7 +190,7 @@ def test_settings_defaults_have_one_home():
 
 @pytest.mark.slow
 def test_rule_runs_first_and_feeds_no_stage(tmp_path):
-    work = make_workdir(tmp_path, {f"demo.{k}": v for k, v in TINY_DEMO.items()})  # the tiny demo: seconds
+    work = make_workdir(tmp_path, {**{f"demo.{k}": v for k, v in TINY_DEMO.items()}, "extract.held_out_every": 2})  # the tiny demo: seconds
     # no stage needs it: the scene's heavy outputs do not plan it
     assert "check_capture" not in planned_jobs(work, "results/scenes/demo/poses_initial.parquet")
     assert planned_jobs(work)["check_capture"] == 1  # rule all asks for it
@@ -198,8 +198,9 @@ def test_rule_runs_first_and_feeds_no_stage(tmp_path):
     log = proc.stdout + proc.stderr
     assert log.index("rule check_capture") < log.index("rule extract")  # priority: it runs as soon as its inputs exist
     report = json.loads((work / "results/scenes/demo/capture_check.json").read_text())
-    assert report["scene"] == "demo" and codes(report) == ["few_sharp_frames"]  # the tiny demo's 10 frames (8 to train on)
-    assert "gives 8 frames to train 3DGS on" in report["warnings"][0]["message"] and "8 frames to train" in log
+    assert report["scene"] == "demo" and codes(report) == ["few_sharp_frames"]  # the tiny demo's 10 frames, every 2nd held out
+    assert "gives 5 frames to train 3DGS on" in report["warnings"][0]["message"]  # the scene's extract settings reached the job
+    assert "WARNING" in (work / "results/logs/check_capture/demo.log").read_text()  # and the warning its log
     assert (work / "results/scenes/demo/capture_check.md").exists() and (work / "results/logs/check_capture/demo.log").exists()
     # rerunning it (e.g. a threshold changed) reruns nothing else
     assert planned_jobs(work, "results/scenes/demo/frames.parquet", "results/scenes/demo/capture_check.json", "--forcerun", "check_capture") == {"check_capture": 1}

@@ -13,6 +13,7 @@ from conftest import LUND, SMALL_DEMO, repo_data
 from gsrealblur.analysis.pose_accuracy import pose_accuracy
 from gsrealblur.capture.demo import DemoSettings, make_demo_capture
 from gsrealblur.capture.frames import ExtractSettings, extract_scene
+from gsrealblur.config import stage_section
 from gsrealblur.io import CAMERAS_SCHEMA, POSES_INITIAL_SCHEMA, SHARP_POSES_SCHEMA, read_table
 from gsrealblur.sfm import reconstruct as recon
 from gsrealblur.sfm.reconstruct import SfMError, SfMSettings, covisibility_components, keep_largest_component, reconstruct_scene
@@ -174,11 +175,6 @@ def test_covisibility_components(lund):
     assert len(dropped) == n - 1 and rec.num_reg_images() == 1
 
 
-def stage(config: dict, section: str) -> dict:
-    """A config section as the workflow hands it to a stage: without num_threads (that is the job's threads)."""
-    return {k: v for k, v in config[section].items() if k != "num_threads"}
-
-
 def test_default_demo_meets_the_accuracy_targets(tmp_path):
     """The shipped demo config: every sharp frame registered, median rotation error < 0.1 deg, >= 95% blurry."""
     import yaml
@@ -188,9 +184,9 @@ def test_default_demo_meets_the_accuracy_targets(tmp_path):
     config = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     gt = make_demo_capture(tmp_path / "capture", DemoSettings.from_config(config["demo"]), progress=False)
     frames = extract_scene("demo", tmp_path / "capture/sharp.mp4", tmp_path / "capture/blurry.mp4", tmp_path / "frames", tmp_path / "frames.parquet", ExtractSettings.from_config(config["extract"]), progress=False)
-    reconstruct_scene("demo", frames, tmp_path / "sfm", tmp_path / "cameras.parquet", tmp_path / "sharp_poses.parquet", SfMSettings.from_config(stage(config, "reconstruct")),
+    reconstruct_scene("demo", frames, tmp_path / "sfm", tmp_path / "cameras.parquet", tmp_path / "sharp_poses.parquet", SfMSettings.from_config(stage_section(config, "reconstruct")),
                       num_threads=config["reconstruct"]["num_threads"])
-    poses = estimate_scene_poses("demo", frames, tmp_path / "sfm", tmp_path / "poses_initial.parquet", tmp_path / "bu", RegisterSettings.from_config(stage(config, "estimate_pose")),
+    poses = estimate_scene_poses("demo", frames, tmp_path / "sfm", tmp_path / "poses_initial.parquet", tmp_path / "bu", RegisterSettings.from_config(stage_section(config, "estimate_pose")),
                                  num_threads=config["estimate_pose"]["num_threads"])
     metrics, _ = pose_accuracy(gt, frames, read_table(tmp_path / "sharp_poses.parquet", SHARP_POSES_SCHEMA), poses)
     assert metrics["sharp"]["registered"] == metrics["sharp"]["total"] == config["demo"]["sharp_frames"]

@@ -23,6 +23,16 @@ def scene_seed(base_seed: int, name: str) -> int:
     return int(base_seed) if name == "demo" else (int(base_seed) + zlib.crc32(name.encode())) % (2**31)
 
 
+JOB_ONLY_KEYS = ("num_threads",)  # a section's keys a rule reads for its job (threads:), not part of the stage's settings
+
+
+def stage_section(config: dict, section: str) -> dict:
+    """Config section ``section`` as its stage's settings take it: without the job-only keys (``num_threads``
+    reaches a job through its rule's ``threads:``, so a thread change reruns nothing). The workflow's
+    ``stage_settings``, the benches and the tests all hand a stage its settings through this."""
+    return {k: v for k, v in (config.get(section) or {}).items() if k not in JOB_ONLY_KEYS}
+
+
 class ConfigError(ValueError):
     """The configuration or the scene sheet is invalid; the message names the file and the key/row."""
 

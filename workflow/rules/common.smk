@@ -8,7 +8,7 @@ from snakemake.logging import logger
 from gsrealblur import memory
 
 
-from gsrealblur.config import DEFAULT_SCENE_OVERRIDES, DEMO_PATH, ConfigError, load_scene_overrides, load_scene_sheet, scene_section, scene_seed, validate_config
+from gsrealblur.config import DEFAULT_SCENE_OVERRIDES, DEMO_PATH, ConfigError, load_scene_overrides, load_scene_sheet, scene_section, scene_seed, stage_section, validate_config
 from gsrealblur.curate.filter import HOLE_ALPHA
 from gsrealblur.curate.splits import check_split_settings
 from gsrealblur.deblur.settings import check_settings as check_deblur_settings
@@ -48,10 +48,10 @@ def stable(value):
 
 
 def stage_settings(section):
-    """A stage's config section as its ``settings`` param, without ``num_threads``: thread counts reach a
-    job through ``threads:`` and its script reads ``snakemake.threads`` (the threads Snakemake granted, at
-    most ``--cores``), so changing one reruns nothing."""
-    return stable({k: v for k, v in config[section].items() if k != "num_threads"})
+    """A stage's config section as its ``settings`` param (``gsrealblur.config.stage_section``: without
+    ``num_threads``): thread counts reach a job through ``threads:`` and its script reads ``snakemake.threads``
+    (the threads Snakemake granted, at most ``--cores``), so changing one reruns nothing."""
+    return stable(stage_section(config, section))
 
 
 # The manual review decisions, <REVIEWS>/<scene>.tsv: written by rule review (and `gsrealblur review`, whose
@@ -105,7 +105,7 @@ def scene_config(scene, section):
 def scene_settings(section):
     """Params function: ``stage_settings(section)`` for the job's scene (its override merged), so editing one
     scene's override file reruns only that scene's jobs."""
-    return lambda wildcards: stable({k: v for k, v in scene_config(wildcards.scene, section).items() if k != "num_threads"})
+    return lambda wildcards: stable(stage_section({section: scene_config(wildcards.scene, section)}, section))
 
 
 def _scene_table(scene, name):
