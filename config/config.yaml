@@ -161,7 +161,7 @@ refine_bpr:
   colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
   # bpr: the paper's two terms at one pose | trajectory (beyond the paper): the blurry frame as the mean, in linear RGB,
   # of renders along a fitted exposure path (start and end pose), the target rendered at the path's mean pose.
-  # Demo setting below: ~7.7 s per frame on 2 cores (bpr ~5.2 s); 30 iterations: 18 s, 0.20 px (README, BPR section).
+  # Demo setting below: ~7.7 s per frame on 2 cores (bpr ~5.2 s); 30 iterations: 18 s, 0.20 px (docs/method.md, BPR).
   model: bpr
   trajectory_samples: 4         # full-resolution renders along the path per iteration
   trajectory_order: 1           # Bezier order of the path (1: start and end pose)
@@ -212,7 +212,7 @@ filter:
                                 # median 4.8; paper.yaml: 3.0)
   max_centroid_offset_px: 2.0   # residual blur-kernel centroid offset after BPR
   min_lowfreq_psnr: null        # PSNR (dB) of the x4-downsampled render vs blurry frame
-  max_flow_px: null             # score's flow_lowfreq_px (px): reject as flow_misaligned above it (null: off; README "Score")
+  max_flow_px: null             # score's flow_lowfreq_px (px): reject as flow_misaligned above it (null: off; docs/method.md "flow_lowfreq_px")
   patches:
     size: 128                   # paper trains on 256 crops; the demo frames are 320x240
     stride: 96
@@ -236,9 +236,9 @@ review:
   port: 8765
 
 # CutMix-Dynamic patch bank (rule dynamic_bank): aligned patches of moving objects (9 COCO classes) from paired
-# datasets whose sharp frames contain them too (GoPro/REDS/HIDE-style; README "CutMix-Dynamic"). No source: an empty bank.
+# datasets whose sharp frames contain them too (GoPro/REDS/HIDE-style; docs/deblurring.md). No source: an empty bank.
 dynamic_bank:
-  weights: null                 # local YOLOv8 state-dict file (never downloaded; README "Checkpoints"); null: OpenCV HOG people detector
+  weights: null                 # local YOLOv8 state-dict file (never downloaded; docs/extras.md); null: OpenCV HOG people detector
   architecture: yolov8n.yaml    # the network the weights belong to: ultralytics' bundled yolov8{n,s,m,l,x}.yaml or a local yaml
   min_score: 0.5
   min_size: 16                  # px; smaller boxes are not banked

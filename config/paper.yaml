@@ -54,7 +54,7 @@ reconstruct:
   num_threads: 16
 
 estimate_pose:
-  mode: register                # joint: the blurry frames in one GLOMAP model with the sharp ones (README, Estimate pose)
+  mode: register                # joint: the blurry frames in one GLOMAP model with the sharp ones (docs/method.md, Estimate pose)
   max_num_features: 8192
   retrieval_top_k: 8
   ratio: 0.85
@@ -118,7 +118,7 @@ refine_bpr:
   kernel_threshold: 0.05
   colour_model: gain_offset     # render -> blurry colour model (exposure, white balance): none | gain_offset | affine
   colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
-  model: bpr                    # the paper's; trajectory: the exposure-path model (README "Blur-aware pose refinement")
+  model: bpr                    # the paper's; trajectory: the exposure-path model (docs/method.md, BPR)
   trajectory_samples: 8
   trajectory_order: 1
   trajectory_iterations: 60
@@ -150,7 +150,7 @@ pose_benchmark:
 
 score:
   scorer: musiq
-  weights: models/musiq_koniq.pth   # pyiqa's KonIQ MUSIQ as a plain state dict (README "Checkpoints")
+  weights: models/musiq_koniq.pth   # pyiqa's KonIQ MUSIQ as a plain state dict (docs/extras.md)
   hole_alpha: 0.5
   colour_model: gain_offset     # render -> blurry colour model before lowfreq_psnr and the kernel (recorded per pair)
   colour_fit_downsample: 16     # full-resolution pixels per side averaged for the colour fit
@@ -184,7 +184,7 @@ review:
   port: 8765
 
 dynamic_bank:
-  weights: models/yolov8x.state_dict.pt   # ultralytics YOLOv8-x as a plain state dict (README "Checkpoints": convert yolov8x.pt once)
+  weights: models/yolov8x.state_dict.pt   # ultralytics YOLOv8-x as a plain state dict (docs/extras.md: convert yolov8x.pt once)
   architecture: yolov8x.yaml
   min_score: 0.5
   min_size: 32

@@ -66,7 +66,7 @@ def test_a_paired_dataset_with_people_fills_the_bank_with_their_boxes(tmp_path):
     root = write_gopro_tree(tmp_path / "GOPRO_Large" / "train", photos())
     settings = {"extra": [{"name": "gopro", "layout": "gopro", "root": str(root)}]}
     table = run_dynamic_bank(None, settings, tmp_path / "bank")
-    assert len(table) == 3 and set(table.class_name) == {"person"} and set(table.dataset) == {"gopro"}  # as the README says
+    assert len(table) == 3 and set(table.class_name) == {"person"} and set(table.dataset) == {"gopro"}  # as docs/deblurring.md says
     assert (table.detector == "opencv-hog-people").all() and not table.verified.any()
     by_file = {name: g for name, g in table.groupby("source")}
     assert set(by_file) == {"GOPR0001_00_00/01.png", "GOPR0002_00_00/24.png"}  # nobody in frame 16

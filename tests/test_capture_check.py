@@ -82,7 +82,7 @@ def test_demo_capture_report_and_cli(tiny_demo, tmp_path, capsys):
     assert sharp["codec"] == "h264" and sharp["bit_depth"] == 8 and sharp["rotation_deg"] == 0
     assert sharp["sampled_frames"] == TINY_DEMO["sharp_frames"]  # a short video: every frame
     assert report["comparison"]["sharpness_ratio"] > 2 and abs(report["comparison"]["exposure_stops"]) < 0.2
-    # filmed as the README asks, but only 10 frames: 8 to train on once every 8th is held out (extract's defaults)
+    # filmed as docs/capture.md asks, but only 10 frames: 8 to train on once every 8th is held out (extract's defaults)
     assert (sharp["kept_frames"], sharp["training_frames"]) == (10, 8)
     assert codes(report) == ["few_sharp_frames"] and "gives 8 frames to train 3DGS on" in report["warnings"][0]["message"]
     assert report["warnings"][0]["message"].endswith("raise extract.sharp.max_frames)")

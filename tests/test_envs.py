@@ -2,7 +2,7 @@
 one, and their pins agree with ``pyproject.toml`` and ``requirements-extras.txt``.
 
 Conda cannot be installed on the machines this suite runs on, so no environment is created here: these checks
-are what keeps the files true to the tested pins (README, "Running on a cluster").
+are what keeps the files true to the tested pins (docs/cluster.md, "Conda environments").
 """
 
 from __future__ import annotations

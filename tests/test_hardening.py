@@ -7,7 +7,7 @@ ultralytics build their networks without pretrained weights (a download) and ``g
 file into them. What is not: ``pickle``, a library's own loader that unpickles (pyiqa's ``pretrained_model_path``,
 ``weights_only=False``) or downloads (``torch.hub``). A full-pickle checkpoint such as ultralytics' ``yolov8n.pt``
 would run code on loading, so the project refuses it, naming the file and the one-time conversion the user runs
-on it outside the project (README, "Checkpoints (optional extras)"); tests/test_extras.py checks that refusal.
+on it outside the project (docs/extras.md); tests/test_extras.py checks that refusal.
 """
 
 import re

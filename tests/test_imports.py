@@ -1,6 +1,6 @@
 """One direction of imports: every module of ``src/gsrealblur`` imports only its own layer or lower ones.
 
-The layers (README, "Layout"), bottom first:
+The layers (docs/layout.md), bottom first:
 
     0  io, geometry, metrics, flow, tensors, photometric, config, logs, memory, shards (and the package itself)
     1  capture
@@ -94,7 +94,7 @@ def violations(src: Path = SRC) -> list[str]:
         own = component(name)
         rel = path.relative_to(src.parent)
         if own not in LAYERS:
-            problems.append(f"{rel}: {name} belongs to no layer: give '{own}' a rank in LAYERS (and in the README)")
+            problems.append(f"{rel}: {name} belongs to no layer: give '{own}' a rank in LAYERS (and in docs/layout.md)")
             continue
         for line, target in imported_modules(path, src):
             other = component(target)
@@ -160,7 +160,7 @@ def schema_definitions(src: Path = SRC) -> list[str]:
 
 def test_imports_go_downward_only():
     problems = violations()
-    assert not problems, "imports against the layer order (tests/test_imports.py, README 'Layout'):\n" + "\n".join(problems)
+    assert not problems, "imports against the layer order (tests/test_imports.py, docs/layout.md):\n" + "\n".join(problems)
 
 
 def test_the_walk_sees_every_kind_of_import(tmp_path):
@@ -185,7 +185,7 @@ def test_the_walk_sees_every_kind_of_import(tmp_path):
         "gsrealblur/io.py:1: gsrealblur.io (layer 0, io) imports gsrealblur.bpr.refine (layer 4, bpr): an upward import",
     ]
     (src / "extra.py").write_text("")
-    assert "gsrealblur/extra.py: gsrealblur.extra belongs to no layer: give 'extra' a rank in LAYERS (and in the README)" in violations(src)
+    assert "gsrealblur/extra.py: gsrealblur.extra belongs to no layer: give 'extra' a rank in LAYERS (and in docs/layout.md)" in violations(src)
 
 
 def test_no_import_circles():

@@ -17,7 +17,7 @@ scorer that produced it. LPIPS (the ``lpips`` package, AlexNet) for the evaluati
 Learned weights are only ever read from a local *state-dict* file with ``torch.load(weights_only=True)``
 (:func:`load_state_dict_file`): the network is built by its library without pretrained weights (which
 would be downloaded) and the file's tensors are loaded into it. A full pickle (an ultralytics ``.pt``, a
-whole saved model) is refused with a message naming the file and the one-time conversion (README,
+whole saved model) is refused with a message naming the file and the one-time conversion (docs/extras.md,
 "Checkpoints (optional extras)").
 """
 
@@ -225,7 +225,7 @@ def load_state_dict_file(path: str | Path, key: str, convert: str) -> dict:
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise ValueError(f"{key}: {path} is not a plain state-dict file and is not unpickled: torch.load(weights_only=True) "
                          f"refuses it ({reason}). A full pickle (an ultralytics .pt, a whole saved model) runs code when loaded; "
-                         f"convert it once where you trust it, {convert} (README, 'Checkpoints (optional extras)')") from exc
+                         f"convert it once where you trust it, {convert} (docs/extras.md)") from exc
     for wrapper in STATE_DICT_WRAPPERS:
         if isinstance(state, dict) and isinstance(state.get(wrapper), dict):
             state = state[wrapper]
@@ -257,7 +257,7 @@ class PyiqaScorer(Scorer):
     def __init__(self, metric: str, weights: str | Path, device: str = "cpu", key: str = "score.weights"):
         weights = Path(weights)
         if not weights.is_file():
-            how = MUSIQ_CONVERT if metric == "musiq" else 'see README "Checkpoints"'
+            how = MUSIQ_CONVERT if metric == "musiq" else "see docs/extras.md"
             raise FileNotFoundError(f"{key}: {metric} weights {weights} not found; make the local state-dict file once ({how}), or set the scorer to piqe")
         pyiqa = import_pyiqa(f"scoring with {metric} (or set the scorer to piqe)")
         import torch

@@ -42,7 +42,7 @@ class BPRSettings:
     # The refinement model: bpr (the paper's two terms at one pose) | trajectory (the blurry frame as the mean
     # of renders along a fitted exposure path, bpr.trajectory; the target at the path's mean pose).
     model: str = "bpr"
-    # Demo setting: 4 samples x 12 iterations, ~7.7 s per 320x240 frame on 2 cores (BPR ~5.2 s; README, BPR section).
+    # Demo setting: 4 samples x 12 iterations, ~7.7 s per 320x240 frame on 2 cores (BPR ~5.2 s; docs/method.md, BPR).
     trajectory_samples: int = 4  # renders along the path per iteration (full resolution, forward and backward)
     trajectory_order: int = 1  # Bézier order of the path: 1 start/end, 2 also a middle control
     trajectory_iterations: int = 12

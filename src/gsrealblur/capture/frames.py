@@ -232,7 +232,7 @@ class FrameSource:
                 if i == 0 and frame.color_trc in HDR_TRANSFERS:
                     self.hdr_transfer = HDR_TRANSFERS[frame.color_trc]
                     log.warning("%s: HDR video (%s) is converted to 8-bit RGB without tone mapping: highlights and colours are off; "
-                                "film with HDR video off (see README, Capture)", self.path, self.hdr_transfer)
+                                "film with HDR video off (see docs/capture.md)", self.path, self.hdr_transfer)
                 if last is not None and i > last:
                     break
                 if wanted_set is None or i in wanted_set:

@@ -1,7 +1,7 @@
 """Rule ``filter``: keep or reject every blurry frame of a scene with all the reasons that apply, apply
 the manual review decisions, and cut the kept pairs into patches.
 
-Reasons (``reasons`` column, space-separated; the README's "When something fails" explains each):
+Reasons (``reasons`` column, space-separated; docs/troubleshooting.md explains each):
 ``not_registered`` (estimate_pose could not place the frame), ``scene_gate_failed`` (3DGS held-out PSNR
 under the gate), ``pose_flagged`` (BPR flagged the frame: NaN, divergence, low coverage), ``low_quality``
 (render quality score past its threshold), ``holes`` (too much of the render uncovered),
@@ -52,7 +52,7 @@ class FilterSettings:
     max_camera_distance: float | None = 7.0
     max_centroid_offset_px: float | None = 2.0
     min_lowfreq_psnr: float | None = None
-    max_flow_px: float | None = None  # score's flow_lowfreq_px (px); off by default (README "Score, filter")
+    max_flow_px: float | None = None  # score's flow_lowfreq_px (px); off by default (docs/method.md)
     patches: PatchSettings = field(default_factory=PatchSettings)
 
     @classmethod

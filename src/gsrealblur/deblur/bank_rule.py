@@ -14,7 +14,7 @@ from .detect import make_detector
 class DynamicBankSettings:
     """Config key ``dynamic_bank``."""
 
-    weights: str | None = None  # local YOLOv8 state-dict file (README "Checkpoints"); None: OpenCV's HOG people detector
+    weights: str | None = None  # local YOLOv8 state-dict file (docs/extras.md); None: OpenCV's HOG people detector
     architecture: str = "yolov8n.yaml"  # the YOLOv8 network the weights belong to: ultralytics' bundled yaml or a local one
     min_score: float = 0.5
     min_size: int = 16
