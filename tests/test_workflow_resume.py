@@ -86,17 +86,39 @@ def test_a_sheet_column_shards_one_scene(fast_build, tmp_path):
     assert proc.returncode != 0 and "row 2 (scene 'demo'): key 'frame_shards': '0' is not valid; expected jobs for this scene" in proc.stdout + proc.stderr
 
 
+SFM_STAGE = ("frames", "frames.parquet", "sfm", "cameras.parquet", "sharp_poses.parquet")  # extract's and reconstruct's outputs
+
+
+def keep_only_the_sfm_stage(work: Path) -> None:
+    """Remove every output of a build but the captures and the scenes' extract and reconstruct outputs (and the logs):
+    the build then starts again from 3DGS, as a first build does once SfM is done. (Snakemake does not remake a
+    missing intermediate file whose consumers are up to date, so removing 3DGS's outputs alone would do nothing.)"""
+    import shutil
+
+    for path in sorted((work / "results").iterdir()):
+        if path.name in ("demo", "logs", "benchmarks"):
+            continue
+        if path.name == "scenes":
+            for scene in path.iterdir():
+                for out in scene.iterdir():
+                    if out.name not in SFM_STAGE:
+                        shutil.rmtree(out) if out.is_dir() else out.unlink()
+            continue
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+
 def test_a_build_killed_in_train_3dgs_and_in_refine_bpr_resumes_and_matches(fast_build, tmp_path):
     """kill -9 a build (Snakemake and its job) mid-training, unlock and rerun; kill it again mid-BPR, unlock and
     rerun: the training resumes from its checkpoint, BPR from its per-frame progress, and the dataset matches
     the uninterrupted build from the same reconstruction (the session's fast build: SfM is not bit-reproducible,
-    so the killed build starts from a copy of it and is made to train 3DGS again)."""
+    so the killed build starts from a copy of its SfM stage)."""
     reference = fast_build
     work = copy_build(fast_build, tmp_path)
+    keep_only_the_sfm_stage(work)
     scene = work / "results/scenes/demo"
     checkpoint = scene / "3dgs_checkpoint.pt"
     progress = scene / "shards/1of1/poses_refined.progress.parquet"
-    kill_build_when(work, checkpoint.exists, "results/dataset", "--forcerun", "train_3dgs")  # Snakemake removes the outputs first
+    kill_build_when(work, checkpoint.exists, "results/dataset")
     assert checkpoint.exists() and not (scene / "3dgs/scene.ply").exists()
     assert "cannot be locked" in run_snakemake(work, "results/dataset", check=False).stderr  # what a user sees first
     run_snakemake(work, "--unlock")
