@@ -9,9 +9,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-import pytest
-import yaml
+# Two pytest-xdist workers (`make test`) and the Snakemake jobs they start share 2 cores, each with its own OpenMP
+# pool (torch, OpenCV): with OpenMP's default spin-waiting, idle threads burn the cores the others need (measured:
+# the demo capture's renders 5x slower, a 3DGS job 0.85 instead of 17 steps/s). Waiting threads sleep instead.
+# Set before torch is imported (by the test modules), inherited by every subprocess.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import yaml  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 # Real photographs that travel with the clone (tests/data/README.md); no test reads outside the checkout.
