@@ -9,19 +9,14 @@ from __future__ import annotations
 
 import argparse
 import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from output import write_results
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "bench"))
-from output import write_results  # noqa: E402
-
-from gsrealblur.tensors import describe_device, gsplat_importable, pick_backend  # noqa: E402
+from gsrealblur.tensors import describe_device, gsplat_importable, pick_backend
 
 
 def sync(device: torch.device) -> None:
@@ -168,14 +163,14 @@ def report(result: dict) -> None:
     write_results("device", result, ["what", "speed", "peak GPU MB"], rows, notes)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--quick", action="store_true", help="small sizes (a check of the script on the CPU)")
-    args = parser.parse_args()
+    parser.add_argument("--quick", action="store_true", help="small sizes (a check of the script on the CPU, not a measurement)")
+    args = parser.parse_args(argv)
     device = torch.device(args.device)
     quick = args.quick
-    result = {"benchmark": "device", "device": describe_device(device), "torch": torch.__version__, "cuda": torch.version.cuda,
+    result = {"benchmark": "device", "quick": args.quick, "device": describe_device(device), "torch": torch.__version__, "cuda": torch.version.cuda,
               "python": platform.python_version(), "machine": platform.platform()}
     result["gsplat_compile"] = time_gsplat_compile(device)
     report(result)

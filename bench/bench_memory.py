@@ -13,7 +13,12 @@ units of its uint8 size (target <= 1.1). a grows with the pixels of one frame (t
 a = base + c x pixels. The extrapolation to paper.yaml is base + c x 4K pixels + 300 x 4K uint8 frames +
 the Gaussians of paper.yaml's densification cap held on the host (CPU training).
 
-Writes results/bench/memory.json and memory.md. ``--quick``: fewer, smaller points (a check of the script).
+Writes results/bench/memory.json and memory.md. ``--quick``: fewer, smaller points with 2,000 Gaussians (a
+check of the script, not a measurement: its extrapolation means nothing).
+
+    python bench/bench_memory.py
+    python bench/bench_memory.py --quick
+    python bench/bench_memory.py --summarise results/bench/memory_points.json   # the summary again from saved points
 """
 
 from __future__ import annotations
@@ -29,11 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "bench"))
-from output import write_results  # noqa: E402
+from output import ROOT, out_dir, write_results
 
 GAUSSIANS = 20_000
 STEPS = 3
@@ -115,12 +116,12 @@ def fit_line(x: list[float], y: list[float]) -> tuple[float, float]:
     return float(slope), float(intercept)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--child")
-    parser.add_argument("--quick", action="store_true")
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--quick", action="store_true", help="fewer, smaller points (a check of the script, not a measurement)")
     parser.add_argument("--summarise", metavar="JSON", help="recompute the summary from saved points (results/bench/memory_points.json)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.child:
         kind, *rest = json.loads(args.child)
         with tempfile.TemporaryDirectory() as tmp:
@@ -128,38 +129,38 @@ def main() -> None:
             print(json.dumps(fn(*rest[:3], Path(tmp), *rest[3:])))
         return
 
-    counts = [4, 8] if args.quick else [20, 40, 80]
-    sizes = [(320, 180), (640, 360)] if args.quick else [(960, 540), (1920, 1080)]
+    counts = [2, 4] if args.quick else [20, 40, 80]
+    sizes = [(160, 90), (320, 180)] if args.quick else [(960, 540), (1920, 1080)]
+    gaussians = 2_000 if args.quick else GAUSSIANS
     if args.summarise:  # recompute the fits and the extrapolation from a saved run's points
         saved = json.loads(Path(args.summarise).read_text())
-        summarise(saved["points_3dgs"], saved["gaussian_points"], saved["points_nafnet"])
+        summarise(saved["points_3dgs"], saved["gaussian_points"], saved["points_nafnet"], saved.get("quick", False))
         return
     points = []
     for w, h in sizes:
         for n in counts:
-            points.append(run_child("3dgs", n, w, h))
+            points.append(run_child("3dgs", n, w, h, gaussians))
             print(f"3DGS {n} frames {w}x{h}: peak RSS {points[-1]['peak_rss_mb']:.0f} MB", flush=True)
-            save_points(points_3dgs=points)
+            save_points(points_3dgs=points, quick=args.quick)
     # host bytes per Gaussian (CPU training: parameters, gradients, Adam moments, activations, projection)
-    gaussian_points = [run_child("3dgs", counts[0], *sizes[0], g) for g in (GAUSSIANS, 10 * GAUSSIANS)]
+    gaussian_points = [run_child("3dgs", counts[0], *sizes[0], g) for g in (gaussians, 10 * gaussians)]
     nafnet = []
     for cache in ("memory", "disk"):
         for n in counts:
             nafnet.append(run_child("nafnet", n, *sizes[0], cache))
             print(f"NAFNet loader ({cache}) {n} pairs {sizes[0][0]}x{sizes[0][1]}: peak RSS {nafnet[-1]['peak_rss_mb']:.0f} MB", flush=True)
-    save_points(points_3dgs=points, gaussian_points=gaussian_points, points_nafnet=nafnet)
-    summarise(points, gaussian_points, nafnet)
+    save_points(points_3dgs=points, gaussian_points=gaussian_points, points_nafnet=nafnet, quick=args.quick)
+    summarise(points, gaussian_points, nafnet, args.quick)
 
 
 def save_points(**points) -> None:
     """The measured points so far, in results/bench/memory_points.json (``--summarise`` reads them back)."""
-    from output import OUT_DIR
+    folder = out_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "memory_points.json").write_text(json.dumps(points, indent=1))
 
-    OUT_DIR.mkdir(parents=True, exist_ok=True)
-    (OUT_DIR / "memory_points.json").write_text(json.dumps(points, indent=1))
 
-
-def summarise(points: list[dict], gaussian_points: list[dict], nafnet: list[dict]) -> None:
+def summarise(points: list[dict], gaussian_points: list[dict], nafnet: list[dict], quick: bool = False) -> None:
     """Fits, the extrapolation to paper.yaml and the comparison with the declared mem_mb; writes the results."""
     from gsrealblur import memory
 
@@ -190,7 +191,7 @@ def summarise(points: list[dict], gaussian_points: list[dict], nafnet: list[dict
         slope, intercept = fit_line([p["frames"] * p["pair_bytes"] / 2**20 for p in pts], [p["peak_rss_mb"] for p in pts])
         loader_fits[cache] = {"per_pair_ratio": slope, "intercept_mb": intercept}
 
-    result = {"benchmark": "memory", "machine": os.uname().nodename, "gaussians": GAUSSIANS, "steps": STEPS, "points_3dgs": points, "fits_3dgs": fits,
+    result = {"benchmark": "memory", "quick": quick, "machine": os.uname().nodename, "gaussians": points[0]["gaussians"], "steps": STEPS, "points_3dgs": points, "fits_3dgs": fits,
               "base_mb": base_mb, "working_mb_per_megapixel": per_pixel_mb * 1e6, "host_bytes_per_gaussian": per_gaussian_bytes,
               "gaussian_points": gaussian_points,
               "paper": {"frames": frames_4k, "width": w4k, "height": h4k, "max_gaussians": max_gauss, "extrapolated_peak_mb": extrapolated,
@@ -200,7 +201,7 @@ def summarise(points: list[dict], gaussian_points: list[dict], nafnet: list[dict
     rows += [f"| NAFNet loader ({p['cache']}), {p['frames']} pairs x {p['width']}x{p['height']} | {p['frames'] * p['pair_bytes'] / 2**20:.0f} | {(p['host_bytes'] or 0) / 2**20:.0f} | {p['peak_rss_mb']:.0f} |" for p in nafnet]
     notes = ["Host memory per extra frame (3DGS), in units of its uint8 size: " + ", ".join(f"{k}: {v['per_frame_ratio']:.3f}" for k, v in fits.items()) + " (target <= 1.1).",
              f"NAFNet loader per extra pair, in units of its uint8 size: memory cache {loader_fits['memory']['per_pair_ratio']:.3f}, disk cache {loader_fits['disk']['per_pair_ratio']:.3f}.",
-             f"Step working memory {per_pixel_mb * 1e6:.0f} MB per megapixel, base {base_mb:.0f} MB ({GAUSSIANS} Gaussians, {STEPS} steps, CPU); "
+             f"Step working memory {per_pixel_mb * 1e6:.0f} MB per megapixel, base {base_mb:.0f} MB ({points[0]['gaussians']} Gaussians, {STEPS} steps, CPU); "
              f"{per_gaussian_bytes:.0f} host bytes per Gaussian (SH degree 3; gsrealblur.memory declares {memory.GAUSSIAN_HOST_BYTES}).",
              f"paper.yaml (300 x 3840x2160, up to {max_gauss} Gaussians on the host; frames counted at >= 1.0x their uint8 size): extrapolated peak "
              f"{extrapolated / 1024:.1f} GiB; train_3dgs declares {declared / 1024:.1f} GiB on the CPU ({'fits' if extrapolated <= declared else 'DOES NOT FIT'}), "

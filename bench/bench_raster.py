@@ -5,7 +5,8 @@ Gaussians and the resolution, with a straightforward tile-loop renderer as the r
 Writes results/bench/raster.json and raster.md. Each configuration runs in its own process so that the
 peak RSS is that configuration's.
 
-    python bench/bench_raster.py [--quick]
+    python bench/bench_raster.py
+    python bench/bench_raster.py --quick    # 1,000 Gaussians at 160x120, each implementation (a check of the script)
 """
 
 from __future__ import annotations
@@ -19,14 +20,9 @@ import resource
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import torch
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))
-from output import write_results  # noqa: E402
-sys.path.insert(0, str(ROOT / "src"))
+from output import write_results
 
 
 def scene(n: int, width: int, height: int, seed: int = 0):
@@ -100,11 +96,11 @@ def run_one(n: int, width: int, height: int, impl: str, repeats: int) -> dict:
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--quick", action="store_true")
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="1,000 Gaussians at 160x120 per implementation (a check of the script, not a measurement)")
     parser.add_argument("--one", nargs=5, help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.one:
         n, w, h, impl, rep = args.one
         print(json.dumps(run_one(int(n), int(w), int(h), impl, int(rep))))
@@ -114,7 +110,7 @@ def main() -> None:
                                                   (100000, 320, 240), (30000, 640, 480), (100000, 640, 480))]
     configs = small + [(3000, 160, 120, "autograd"), (30000, 320, 240, "fused"), (100000, 640, 480, "fused")] + sweep
     if args.quick:
-        configs = small
+        configs = [c for c in small if c[0] == 1000]
     rows = []
     for n, w, h, impl in configs:
         rep = 2 if impl == "naive" or n >= 100000 else 3
@@ -132,7 +128,7 @@ def main() -> None:
             new = next((r for r in rows if r["impl"] == impl and r["gaussians"] == n and r["width"] == 160), None)
             if ref and new:
                 ratios[f"{impl} {n}@160x120"] = (ref["forward_s"] + ref["backward_s"]) / (new["forward_s"] + new["backward_s"])
-    result = {"benchmark": "raster", "threads": int(os.environ.get("BENCH_THREADS", "2")), "machine": platform.platform(), "cpus": os.cpu_count(),
+    result = {"benchmark": "raster", "quick": args.quick, "threads": int(os.environ.get("BENCH_THREADS", "2")), "machine": platform.platform(), "cpus": os.cpu_count(),
               "rows": rows, "speedup_vs_naive_tile_loop": ratios}
     write_results("raster", result, ["impl", "Gaussians", "size", "forward (s)", "backward (s)", "peak RSS (MB)"],
                   [f"| {r['impl']} | {r['gaussians']} | {r['width']}x{r['height']} | {r['forward_s']:.3f} | {r['backward_s']:.3f} | {r['peak_rss_mb']:.0f} |" for r in rows],

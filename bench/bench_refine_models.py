@@ -15,31 +15,28 @@ floor any pose estimate meets on this measure, set by the 3DGS model and the SfM
 
     python bench/bench_refine_models.py                    # all 40 demo frames, bpr, trajectory and truth
     python bench/bench_refine_models.py --frames 10 --models trajectory trajectory@30
+    python bench/bench_refine_models.py --quick      # 2 frames, bpr and truth (a check of the script)
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
+from output import build_arguments, built_scene, registered_frames, start_on_build, write_results
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))
-from output import build_arguments, built_scene, registered_frames, stage_settings, start_on_build, write_results  # noqa: E402
-
-from gsrealblur.analysis.alignment import AlignmentSettings, alignment_summary, scene_alignment  # noqa: E402
-from gsrealblur.analysis.pose_accuracy import blurry_references_in_model  # noqa: E402
-from gsrealblur.bpr.refine import refine_scene  # noqa: E402
-from gsrealblur.bpr.render import render_scene  # noqa: E402
-from gsrealblur.bpr.settings import BPRSettings  # noqa: E402
-from gsrealblur.config import scene_seed  # noqa: E402
-from gsrealblur.geometry import rotmat_to_quat  # noqa: E402
-from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSE_COLUMNS, read_table  # noqa: E402
+from gsrealblur.analysis.alignment import AlignmentSettings, alignment_summary, scene_alignment
+from gsrealblur.analysis.pose_accuracy import blurry_references_in_model
+from gsrealblur.bpr.refine import refine_scene
+from gsrealblur.bpr.render import render_scene
+from gsrealblur.bpr.settings import BPRSettings
+from gsrealblur.config import scene_seed, stage_section
+from gsrealblur.geometry import rotmat_to_quat
+from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSE_COLUMNS, read_table
 
 
 def model_name(name: str) -> str:
@@ -68,20 +65,23 @@ def truth_poses(todo: pd.DataFrame, references: dict[int, dict]) -> pd.DataFrame
     return pd.DataFrame(rows)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = build_arguments(__doc__, frames=0)
     ap.add_argument("--models", nargs="+", default=["bpr", "trajectory", "truth"], type=model_name,
                     help="bpr, trajectory (the config's settings), trajectory@N (N iterations) or truth")
-    args = ap.parse_args()
+    ap.add_argument("--quick", action="store_true", help="2 frames, bpr and truth (a check of the script, not a measurement)")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.frames, args.models = 2, ["bpr", "truth"]
     scene_dir, cfg = start_on_build(args)
-    base = BPRSettings.from_config(stage_settings(cfg, "refine_bpr"))
+    base = BPRSettings.from_config(stage_section(cfg, "refine_bpr"))
     todo = registered_frames(scene_dir, args.frames)
     built = built_scene(scene_dir)
     cameras, ply = built.cameras, built.ply
     frames = read_table(scene_dir / "frames.parquet", FRAMES_SCHEMA)
     gt = read_table(Path("results") / "demo" / args.scene / "ground_truth.parquet", GROUND_TRUTH_SCHEMA)
     demo = {**cfg["demo"], "seed": scene_seed(cfg["demo"]["seed"], args.scene)}
-    result, rows = {"scene": args.scene, "frames": int(len(todo)), "models": {}}, []
+    result, rows = {"scene": args.scene, "quick": args.quick, "frames": int(len(todo)), "models": {}}, []
     notes = [f"Scene {args.scene}: {len(todo)} registered blurry frames, refined from their registered poses; CPU, {args.threads} threads. "
              "Medians over pairs of the per-pair median DIS flow magnitude (covered, textured pixels) against the exact sharp image at the mean / mid "
              "exposure pose (the alignment rule's measure). The trajectory model's target is rendered at its fitted path's mean pose; truth's at the "

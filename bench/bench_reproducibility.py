@@ -8,6 +8,7 @@ result other than the most common one.
 
     python bench/bench_reproducibility.py              # 200 processes per mode (about 5 minutes on 2 cores)
     python bench/bench_reproducibility.py --trials 40
+    python bench/bench_reproducibility.py --quick       # 4 processes per mode (a check of the script)
 """
 
 from __future__ import annotations
@@ -18,11 +19,8 @@ import subprocess
 import sys
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))
-from output import write_results  # noqa: E402
+from output import write_results
 
 TRIAL = """
 import hashlib, sys, torch
@@ -40,11 +38,14 @@ def trial(mode: str) -> str:
     return subprocess.run([sys.executable, "-c", TRIAL, mode], capture_output=True, text=True, check=True).stdout.strip()
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--trials", type=int, default=200)
-    args = parser.parse_args()
-    result = {"machine": platform.processor() or platform.machine(), "trials": args.trials, "modes": {}}
+    parser.add_argument("--quick", action="store_true", help="4 processes per mode (a check of the script, not a measurement)")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.trials = 4
+    result = {"machine": platform.processor() or platform.machine(), "trials": args.trials, "quick": args.quick, "modes": {}}
     rows = []
     for mode in ("cold", "warm"):
         with ThreadPoolExecutor(2) as pool:

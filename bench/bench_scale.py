@@ -2,11 +2,13 @@
 count, with `snakemake --cores 2` (scenes build in parallel where the DAG allows).
 
 Each point is a fresh scratch workdir (copy of Snakefile, workflow/, config/) built from nothing, with a
-CPU-small configuration (tests/conftest.py's fast workflow; --full uses config/config.yaml as is).
+CPU-small configuration (the test suite's fast workflow, ``make_workdir`` of tests/conftest.py: the builds
+the suite runs; --full uses config/config.yaml as is).
 Per-job wall time and peak RSS come from Snakemake's benchmark files. Writes results/bench/scale.json
 and scale.md.
 
     python bench/bench_scale.py [--scenes 1 2 4] [--frames 16 32] [--shards 1 4] [--full]
+    python bench/bench_scale.py --quick     # one fast build, no warm-up (a check of the script)
 
 The shard points build one scene of the largest --frames with sharding.frame_shards = N: on 2 cores
 they show the cost of splitting (more, smaller jobs), not the cluster speed-up.
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import os
 import platform
 import subprocess
@@ -25,15 +28,20 @@ import time
 from pathlib import Path
 
 import yaml
+from output import ROOT, write_results
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))
-from output import write_results  # noqa: E402
-sys.path.insert(0, str(ROOT / "tests"))
+
+def test_helpers():
+    """tests/conftest.py as a module (not imported by name: pytest owns that name): ``make_workdir``, ``set_key``."""
+    spec = importlib.util.spec_from_file_location("gsrealblur_test_conftest", ROOT / "tests" / "conftest.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def workdir(tmp: Path, scenes: int, blurry_frames: int | None, full: bool, shards: int = 1) -> Path:
-    from conftest import make_workdir, set_key  # the test suite's scratch workdir and CPU-small settings
+    helpers = test_helpers()  # the test suite's scratch workdir and CPU-small settings
+    make_workdir, set_key = helpers.make_workdir, helpers.set_key
 
     names = ["demo"] + [f"demo{i}" for i in range(2, scenes + 1)]
     frames = {} if blurry_frames is None else {"demo.blurry_frames": blurry_frames, "demo.sharp_frames": 3 * blurry_frames}
@@ -63,18 +71,22 @@ def build(work: Path) -> dict:
     return {"wall_s": wall, "peak_job_rss_mb": max(j["max_rss_mb"] for j in jobs), "job_seconds": sum(j["s"] for j in jobs), "jobs": jobs}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=int, nargs="+", default=[1, 2, 4])
     parser.add_argument("--frames", type=int, nargs="+", default=[16, 32], help="blurry frames per scene (sharp: 3x); the fast config has 8")
     parser.add_argument("--shards", type=int, nargs="+", default=[1, 4], help="frame shards for one scene of max(--frames) blurry frames")
     parser.add_argument("--full", action="store_true", help="the shipped demo config instead of the fast test config")
-    args = parser.parse_args()
+    parser.add_argument("--quick", action="store_true", help="one fast build of one scene, no warm-up (a check of the script, not a measurement)")
+    args = parser.parse_args(argv)
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:  # warm-up: the first build also pays for cold file caches
-        build(workdir(Path(tmp), 1, None, args.full))
-    points = [(n, None, 1) for n in args.scenes] + [(1, f, 1) for f in args.frames]
-    points += [(1, max(args.frames), k) for k in args.shards if (1, max(args.frames), k) not in points]
+    if args.quick:
+        points = [(1, None, 1)]
+    else:
+        with tempfile.TemporaryDirectory() as tmp:  # warm-up: the first build also pays for cold file caches
+            build(workdir(Path(tmp), 1, None, args.full))
+        points = [(n, None, 1) for n in args.scenes] + [(1, f, 1) for f in args.frames]
+        points += [(1, max(args.frames), k) for k in args.shards if (1, max(args.frames), k) not in points]
     for scenes, frames, shards in points:
         with tempfile.TemporaryDirectory() as tmp:
             res = build(workdir(Path(tmp), scenes, frames, args.full, shards))
@@ -89,7 +101,7 @@ def main() -> None:
     base = next(r for r in rows if r["scenes"] == 1 and r["blurry_frames"] is None and r["frame_shards"] == 1)
     for r in rows:
         r["wall_vs_one_scene"] = r["wall_s"] / base["wall_s"]
-    write_results("scale", {"benchmark": "scale", "machine": platform.platform(), "cpus": os.cpu_count(),
+    write_results("scale", {"benchmark": "scale", "quick": args.quick, "machine": platform.platform(), "cpus": os.cpu_count(),
                             "config": "shipped demo" if args.full else "fast test config", "rows": rows},
                   ["scenes", "blurry frames / scene", "frame shards", "wall (s)", "x one scene", "job-seconds", "peak job RSS (MB)"],
                   [f"| {r['scenes']} | {r['blurry_frames'] or 'default'} | {r['frame_shards']} | {r['wall_s']:.0f} | {r['wall_vs_one_scene']:.2f} | {r['job_seconds']:.0f} | {r['peak_job_rss_mb']:.0f} |" for r in rows])

@@ -4,13 +4,14 @@ Each configuration runs in its own process (demo capture, extract, then the two 
 peak RSS is that configuration's. Writes results/bench/sfm.json (and a Markdown table beside it).
 
     python bench/bench_sfm.py            # full sweep (about 10 minutes on 2 cores)
-    python bench/bench_sfm.py --quick    # two configurations
+    python bench/bench_sfm.py --quick    # one small configuration (a check of the script)
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import resource
 import subprocess
@@ -18,9 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))
-from output import write_results  # noqa: E402
+from output import write_results
 
 
 def one(width: int, height: int, sharp: int, blurry: int, work: Path) -> dict:
@@ -47,18 +46,18 @@ def one(width: int, height: int, sharp: int, blurry: int, work: Path) -> dict:
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--quick", action="store_true")
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="one small configuration (a check of the script, not a measurement)")
     parser.add_argument("--one", nargs=5, help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.one:
         w, h, s, b, work = args.one
         print(json.dumps(one(int(w), int(h), int(s), int(b), Path(work))))
         return
     configs = [(320, 240, 20, 10), (320, 240, 40, 10), (320, 240, 80, 10), (160, 120, 40, 10), (640, 480, 40, 10)]
     if args.quick:
-        configs = configs[:2]
+        configs = [(192, 144, 24, 4)]
     import tempfile
 
     rows = []
@@ -71,7 +70,7 @@ def main() -> None:
             row = json.loads(out.stdout.strip().splitlines()[-1])
             rows.append(row)
             print(f"{w}x{h} {s:3d} sharp: reconstruct {row['reconstruct_s']:6.1f} s ({row['matching']}), estimate_pose {row['estimate_pose_s']:5.1f} s, peak {row['peak_rss_mb']:.0f} MB", flush=True)
-    result = {"benchmark": "sfm", "machine": {"cpus": __import__("os").cpu_count(), "platform": platform.platform()}, "rows": rows}
+    result = {"benchmark": "sfm", "quick": args.quick, "machine": {"cpus": os.cpu_count(), "platform": platform.platform()}, "rows": rows}
     write_results("sfm", result, ["size", "sharp frames", "matching", "reconstruct (s)", "estimate_pose (s/frame)", "peak RSS (MB)"],
                   [f"| {r['width']}x{r['height']} | {r['sharp_frames']} | {r['matching']} | {r['reconstruct_s']:.1f} | {r['estimate_pose_s_per_frame']:.2f} | {r['peak_rss_mb']:.0f} |" for r in rows])
 

@@ -1,5 +1,11 @@
 """What the benchmarks share: where every one writes (results/bench/<name>.json, the raw result, and
-<name>.md, a table), their common arguments, and how they open a built workflow folder and its scene."""
+<name>.md, a table; the environment variable GSREALBLUR_BENCH_OUT names another folder), the code they
+ran (package version and git commit, in both files), their common arguments, and how they open a built
+workflow folder and its scene.
+
+Every bench is a script (``python bench/bench_<name>.py``: its folder is then on ``sys.path``, so
+``from output import ...`` needs no path set-up) with a ``main(argv)`` and a ``--quick`` mode that
+``tests/test_bench.py`` runs."""
 
 from __future__ import annotations
 
@@ -13,19 +19,27 @@ from pathlib import Path
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
-OUT_DIR = ROOT / "results" / "bench"
+
+
+def out_dir() -> Path:
+    """Where the benchmarks write: ``$GSREALBLUR_BENCH_OUT``, else results/bench in this clone."""
+    return Path(os.environ.get("GSREALBLUR_BENCH_OUT") or ROOT / "results" / "bench")
 
 
 def write_results(name: str, result: dict, header: list[str], rows: list[str], notes: list[str] = ()) -> Path:
     """Write ``result`` as JSON and a Markdown table (``header`` cells, ``rows`` already formatted as
-    ``| a | b |`` lines, then ``notes`` paragraphs); print the table. Returns the JSON path."""
-    OUT_DIR.mkdir(parents=True, exist_ok=True)
-    path = OUT_DIR / f"{name}.json"
-    path.write_text(json.dumps(result, indent=2))
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *rows]
-    if notes:
-        lines += ["", *notes]
-    (OUT_DIR / f"{name}.md").write_text("\n".join(lines) + "\n")
+    ``| a | b |`` lines, then ``notes`` paragraphs); print the table. Both name the code that ran
+    (``provenance``: version, commit, uncommitted changes). Returns the JSON path."""
+    from gsrealblur.provenance import provenance, provenance_line
+
+    folder = out_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    code = provenance(ROOT)
+    path = folder / f"{name}.json"
+    path.write_text(json.dumps({**result, "provenance": code}, indent=2))
+    quick = ["Quick mode (`--quick`): small sizes that check the script, not a measurement."] if result.get("quick") else []
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *rows, "", *notes, *quick, f"Measured with {provenance_line(code)}."]
+    (folder / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return path
 
@@ -97,10 +111,3 @@ def registered_frames(scene_dir: Path, count: int = 0):
     if count:
         registered = registered.iloc[np.unique(np.linspace(0, len(registered) - 1, count).round().astype(int))]
     return registered
-
-
-def stage_settings(cfg: dict, section: str) -> dict:
-    """A config section without the job-only keys (``num_threads``), as a stage's settings dataclass takes it."""
-    from gsrealblur.config import stage_section
-
-    return stage_section(cfg, section)

@@ -319,7 +319,8 @@ pose_benchmark:
   translation_factor: 0.5       # GS-Blur: x mean spacing of consecutive sharp cameras (with pixels: the path's shape only)
   rotation_range: 0.0094248     # GS-Blur: 0.003 pi rad per axis (likewise)
   initial_offset_spacing: 0.0   # a worse start: > 0 also refines each registered pose after this random offset (x mean camera spacing)
-  initial_offset_deg: 0.0       # and this random rotation (deg); bench/bench_pose_ablation.py runs 0.3 and 0.4 with 24 frames
+  initial_offset_deg: 0.0       # and this random rotation (deg); config/pose_ablation.yaml runs 0.3 and 0.4 with 24 frames
+  trajectory_iterations: []     # more variants: trajectory@N, the trajectory model with N iterations
   noise: 0.0
   seed: 0
   device: auto

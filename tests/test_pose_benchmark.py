@@ -8,10 +8,10 @@ import pytest
 import yaml
 
 from conftest import ROOT
-from gsrealblur.analysis.pose_benchmark import VARIANTS, BenchmarkSettings, blur_length_px, frame_counts, grid_points, offset_pose, random_path, size_path, summary_markdown, summary_table
+from gsrealblur.analysis.pose_benchmark import VARIANTS, BenchmarkSettings, frame_counts, grid_points, offset_pose, random_path, size_path, summary_markdown, summary_table
 from gsrealblur.io import POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA
 from gsrealblur.bpr.scene import Camera
-from gsrealblur.geometry import so3_exp
+from gsrealblur.geometry import blur_length_px, so3_exp
 
 CAMERA = Camera(320, 240, 277.0, 277.0, 160.0, 120.0)
 
@@ -33,17 +33,18 @@ def test_grid_points_keep_one_visible_point_per_cell():
     assert len(cells) == len(grid)
 
 
-def test_blur_length_is_the_demo_captures_measure():
-    from gsrealblur.capture.demo import _blur_length
-
+def test_blur_length_matches_the_analytic_path_of_a_yaw_and_a_sideways_step():
+    """blur_length_px (the demo capture's and the pose benchmark's measure): a pure yaw of a small angle moves
+    the points near the optical axis by about fx x angle pixels; a sideways step d moves a point at depth z by
+    exactly fx x d / z, whatever the principal point."""
     rng = np.random.default_rng(1)
     points = scene_points(rng, 48)
-    poses = [offset_pose(np.eye(3), np.zeros(3), o) for o in np.linspace(0, 1, 9)[:, None] * np.array([0.01, -0.02, 0.0, 0.05, 0.0, 0.01])]
-    K = np.array([[CAMERA.fx, 0, CAMERA.cx], [0, CAMERA.fy, CAMERA.cy], [0, 0, 1]])
-    assert blur_length_px(points, poses, CAMERA) == pytest.approx(_blur_length(points, poses, K), rel=1e-9)
-    # a pure yaw of a small angle moves every point by about fx * angle pixels
     yaw = [(so3_exp(np.array([0.0, a, 0.0])), np.zeros(3)) for a in np.linspace(0, 0.01, 11)]
-    assert blur_length_px(points[np.abs(points[:, 0] / points[:, 2]) < 0.1], yaw, CAMERA) == pytest.approx(277.0 * 0.01, rel=0.02)
+    near_axis = points[np.abs(points[:, 0] / points[:, 2]) < 0.1]
+    assert blur_length_px(near_axis, yaw, CAMERA.fx, CAMERA.fy) == pytest.approx(277.0 * 0.01, rel=0.02)
+    step = [(np.eye(3), np.array([-d, 0.0, 0.0])) for d in np.linspace(0, 0.05, 6)]  # the camera moves +x by 0.05
+    assert blur_length_px(points, step, CAMERA.fx, CAMERA.fy) == pytest.approx(np.mean(CAMERA.fx * 0.05 / points[:, 2]), rel=1e-12)
+    assert blur_length_px(points, step[:1], CAMERA.fx, CAMERA.fy) == 0.0  # one pose: no path
 
 
 @pytest.mark.parametrize("spacing", [0.05, 1.0, 20.0])
@@ -57,9 +58,9 @@ def test_paths_sized_in_pixels_land_on_their_target_whatever_the_camera_spacing(
         path = random_path(rng, spacing, s)
         sized, scale = size_path(path, np.eye(3), np.zeros(3), points, CAMERA, target)
         poses = [offset_pose(np.eye(3), np.zeros(3), o) for o in sized]
-        assert blur_length_px(points, poses, CAMERA) == pytest.approx(target, rel=0.01)
+        assert blur_length_px(points, poses, CAMERA.fx, CAMERA.fy) == pytest.approx(target, rel=0.01)
         assert np.allclose(sized, scale * path)
-    far = blur_length_px(points, [offset_pose(np.eye(3), np.zeros(3), o) for o in random_path(np.random.default_rng(3), 20.0, s)], CAMERA)
+    far = blur_length_px(points, [offset_pose(np.eye(3), np.zeros(3), o) for o in random_path(np.random.default_rng(3), 20.0, s)], CAMERA.fx, CAMERA.fy)
     assert far > 100  # what size_by spacing gives with cameras 20 units apart
 
 
@@ -136,3 +137,40 @@ def test_no_registered_frame_still_gives_a_summary():
     counts = frame_counts(frames, bench, BenchmarkSettings())
     assert summary.empty and (counts["total"], counts["registered"], counts["blur_px_registered"]) == (1, 0, None)
     assert "**0 of 1 synthetic frames registered**" in summary_markdown("s", summary, "", counts, frames)
+
+
+def test_trajectory_iterations_add_variants_and_the_offset_start_is_reported():
+    settings = BenchmarkSettings.from_config({"trajectory_iterations": [30, 5], "initial_offset_spacing": 0.3, "initial_offset_deg": 0.4})
+    variants = settings.variants()
+    assert list(variants) == [*VARIANTS, "trajectory@30", "trajectory@5"]
+    assert variants["trajectory@30"] == {"model": "trajectory", "trajectory_iterations": 30}
+    assert BenchmarkSettings().variants() == VARIANTS
+    with pytest.raises(ValueError, match=r"trajectory_iterations is \[0\]"):
+        BenchmarkSettings.from_config({"trajectory_iterations": [0]})
+    frames = pd.DataFrame([{"scene": "s", "view": "v0.png", "source_view": "a.png", "size_by": "pixels", "target_px": 5.0, "blur_px": 5.0,
+                            "motion_scale": 0.1, "registered": True, "reason": ""}], columns=POSE_BENCH_FRAMES_SCHEMA.names)
+    bench = pd.DataFrame([{"scene": "s", "view": "v0.png", "start": "registered", "variant": v, "reference": "midpoint", "rotation_error_deg": 0.1,
+                           "translation_error": 0.01, "translation_error_spacing": 0.02, "misalignment_px": 0.3, "seconds": 1.0, "blur_px": 5.0,
+                           "device": "cpu", "backend": "torch"} for v in variants], columns=POSE_BENCH_ERRORS_SCHEMA.names)
+    counts = frame_counts(frames, bench, settings)
+    assert counts["per_variant"]["trajectory@5"] == 1 and counts["offset_start"] == {"spacing": 0.3, "deg": 0.4}
+    assert frame_counts(frames, bench, BenchmarkSettings())["offset_start"] is None
+    md = summary_markdown("s", summary_table(bench), "", counts, frames)
+    assert "trajectory@30 1, trajectory@5 1" in md and "rotated by 0.4 deg and its centre moved by 0.3 mean camera spacings" in md
+
+
+def test_the_ablation_overlay_changes_only_the_pose_benchmark():
+    """config/pose_ablation.yaml laid over the shipped config: valid for the schema, and only pose_benchmark keys
+    that the settings know (the workflow test reruns just that rule with it)."""
+    import jsonschema
+
+    from gsrealblur.config import stage_section
+
+    base = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+    overlay = yaml.safe_load((ROOT / "config/pose_ablation.yaml").read_text())
+    assert list(overlay) == ["pose_benchmark"]
+    merged = {**base, "pose_benchmark": {**base["pose_benchmark"], **overlay["pose_benchmark"]}}
+    jsonschema.validate(merged, yaml.safe_load((ROOT / "workflow/schemas/config.schema.yaml").read_text()))
+    settings = BenchmarkSettings.from_config(stage_section(merged, "pose_benchmark"))
+    assert (settings.views, settings.blurs_per_view, settings.samples) == (8, 3, 64)
+    assert "trajectory@30" in settings.variants() and settings.initial_offset_deg == 0.4

@@ -202,6 +202,12 @@ def test_changing_one_setting_reruns_exactly_that_stage_and_downstream(built, ke
     assert planned_jobs(built) == {}
 
 
+def test_the_ablation_overlay_reruns_only_the_pose_benchmark(built):
+    """The refinement ablation (docs/benchmarks.md) is the pose_benchmark rule under config/pose_ablation.yaml."""
+    assert planned_jobs(built, "--configfile", "config/config.yaml", "config/pose_ablation.yaml") == {"pose_benchmark": 1, "all": 1}
+    assert planned_jobs(built) == {}
+
+
 def test_editing_a_review_file_reruns_only_filter_pack_and_the_model(built):
     path = built / "config" / "reviews" / "demo.tsv"
     try:

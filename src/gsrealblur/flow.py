@@ -13,7 +13,7 @@ colour). Two users:
   quarter of the resolution the smear is mostly averaged away in both images, so the flow that remains
   is the render's misalignment against the blurry frame's content. On the demo (blur 4-36 px) it reads the
   true misalignment against the mean-exposure ground truth with a median error under 0.1 px
-  (``bench/bench_flow_indicator.py``).
+  (docs/method.md, "Without ground truth").
 
 Layer 0 (numpy and OpenCV, no torch). Images are float32 sRGB (H, W, 3) in [0, 1] on the same grid.
 """

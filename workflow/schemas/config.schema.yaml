@@ -387,6 +387,11 @@ properties:
       noise: {type: number, minimum: 0}
       initial_offset_spacing: {type: number, minimum: 0}
       initial_offset_deg: {type: number, minimum: 0}
+      trajectory_iterations:
+        type: array
+        items: {type: integer, minimum: 1}
+        default: []
+        description: "more variants: trajectory@N, the trajectory model with N iterations, one per entry (config/pose_ablation.yaml: [30])"
       seed: {type: integer, minimum: 0}
       device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
 $defs:

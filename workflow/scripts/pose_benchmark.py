@@ -1,4 +1,4 @@
-"""Rule pose_benchmark: pose errors of synthetic blurry frames under the five refinement variants (none, appearance, centroid, both, trajectory)."""
+"""Rule pose_benchmark: pose errors of synthetic blurry frames under the refinement variants (none, appearance, centroid, both, trajectory, and trajectory@N per pose_benchmark.trajectory_iterations)."""
 import json
 import shutil
 from pathlib import Path

@@ -41,7 +41,7 @@ from ..bpr.optimise import refine_frame
 from ..bpr.scene import Camera, FrozenScene
 from ..bpr.settings import BPRSettings
 from ..bpr.trajectory import TrajectoryObjective, refine_path
-from ..geometry import camera_center, camera_centers, image_displacement_px, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
+from ..geometry import blur_length_px, camera_center, camera_centers, image_displacement_px, mean_spacing, quat_to_rotmat, rotation_error_deg, so3_exp
 from ..geometry import mean_pose as geometry_mean_pose
 from ..geometry.lie import viewmat
 from ..io import POSE_BENCH_ERRORS_SCHEMA, POSE_BENCH_FRAMES_SCHEMA, linear_to_srgb, read_image, srgb_to_linear, write_image
@@ -75,14 +75,18 @@ class BenchmarkSettings:
     # A second, worse start: each registered pose pushed by this much (random direction) before refining,
     # to measure what each variant recovers from worse initial poses than registration gives on the demo
     # (the paper's starts). With either > 0 every frame is refined from both starts (``start`` column).
-    initial_offset_spacing: float = 0.0  # camera-centre offset, x mean camera spacing (bench/bench_pose_ablation.py: 0.3)
-    initial_offset_deg: float = 0.0  # rotation offset (bench/bench_pose_ablation.py: 0.4)
+    initial_offset_spacing: float = 0.0  # camera-centre offset, x mean camera spacing (config/pose_ablation.yaml: 0.3)
+    initial_offset_deg: float = 0.0  # rotation offset (config/pose_ablation.yaml: 0.4)
+    # More variants: trajectory@N, the trajectory model with N iterations (refine_bpr.trajectory_iterations = N)
+    trajectory_iterations: tuple[int, ...] = ()
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
 
     def __post_init__(self):
         if self.size_by not in ("pixels", "spacing"):
             raise ValueError(f"pose_benchmark.size_by is {self.size_by!r}; expected pixels or spacing")
+        if any(int(n) != n or n < 1 for n in self.trajectory_iterations):
+            raise ValueError(f"pose_benchmark.trajectory_iterations is {list(self.trajectory_iterations)}; expected whole numbers >= 1")
         low, high = self.blur_px
         if not 0 <= low <= high:
             raise ValueError(f"pose_benchmark.blur_px is {list(self.blur_px)}; expected [min, max] with 0 <= min <= max")
@@ -94,7 +98,15 @@ class BenchmarkSettings:
         cfg = dict(cfg)
         if "blur_px" in cfg:
             cfg["blur_px"] = tuple(float(v) for v in cfg["blur_px"])
+        if "trajectory_iterations" in cfg:
+            cfg["trajectory_iterations"] = tuple(cfg["trajectory_iterations"])
         return cls(**cfg)
+
+    def variants(self) -> dict[str, dict | None]:
+        """The refinement variants this benchmark runs: ``VARIANTS`` and one ``trajectory@N`` per
+        ``trajectory_iterations`` entry (name -> ``BPRSettings`` changes; None: no refinement)."""
+        extra = {f"trajectory@{n}": {"model": "trajectory", "trajectory_iterations": int(n)} for n in self.trajectory_iterations}
+        return {**VARIANTS, **extra}
 
 
 def bezier(ctrl: np.ndarray, ts: np.ndarray) -> np.ndarray:
@@ -136,13 +148,6 @@ def grid_points(points: np.ndarray, rot: np.ndarray, t: np.ndarray, camera: Came
     return points[np.sort(np.array(chosen, dtype=int))]
 
 
-def blur_length_px(points: np.ndarray, poses: list[tuple[np.ndarray, np.ndarray]], camera: Camera) -> float:
-    """Mean image-space path length (px) of world ``points`` over the exposure's ``poses`` (the demo
-    capture's ``blur_px``)."""
-    uv = np.stack([project(points, r, t, camera)[0] for r, t in poses])  # (S, P, 2)
-    return float(np.linalg.norm(np.diff(uv, axis=0), axis=-1).sum(0).mean())
-
-
 def size_path(path: np.ndarray, rot0: np.ndarray, t0: np.ndarray, points: np.ndarray, camera: Camera, target_px: float,
               rounds: int = 4) -> tuple[np.ndarray, float]:
     """``path`` (samples, 6) scaled as a whole so that its blur length over ``points`` is ``target_px``;
@@ -150,7 +155,7 @@ def size_path(path: np.ndarray, rot0: np.ndarray, t0: np.ndarray, points: np.nda
     fixed-point rounds land within a fraction of a pixel."""
     scale = 1.0
     for _ in range(rounds):
-        length = blur_length_px(points, [offset_pose(rot0, t0, scale * o) for o in path], camera)
+        length = blur_length_px(points, [offset_pose(rot0, t0, scale * o) for o in path], camera.fx, camera.fy)
         if not np.isfinite(length) or length <= 0:
             raise ValueError(f"a benchmark path has blur length {length} px: it cannot be scaled to {target_px} px")
         scale *= target_px / length
@@ -184,8 +189,8 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
                        variants: dict[str, dict | None] | None = None) -> pd.DataFrame:
     """Synthesise, register and refine the benchmark frames (see the module notes); ``num_threads``: COLMAP's
     threads for the registration (torch's are set by the caller); ``variants``: name -> ``BPRSettings``
-    changes (None: no refinement), default ``VARIANTS``."""
-    variants = VARIANTS if variants is None else variants
+    changes (None: no refinement), default ``settings.variants()``."""
+    variants = settings.variants() if variants is None else variants
     work_dir = Path(work_dir)
     (work_dir / "frames").mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(settings.seed)
@@ -230,7 +235,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
             name = f"{Path(v['name']).stem}_b{b}.png"
             write_image(work_dir / "frames" / name, linear_to_srgb(lin))
             mid = poses[len(poses) // 2]
-            blur = blur_length_px(points, poses, camera)
+            blur = blur_length_px(points, poses, camera.fx, camera.fy)
             truth[name] = {"view": v["name"], "midpoint": mid, "mean": mean_pose(poses), "blur_px": blur, "target_px": target, "scale": scale, "points": points}
             log.info("benchmark frame %s: blur %.1f px (target %.1f, path x%.3g of GS-Blur's)", name, blur, target, scale)
             names.append(name)
@@ -306,7 +311,7 @@ def summary_table(bench: pd.DataFrame) -> pd.DataFrame:
 
 def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkSettings, variants: dict | None = None) -> dict:
     """How many synthetic frames there were, registered, and each variant scored (``variants``: the ones
-    ``run_pose_benchmark`` ran, default ``VARIANTS``), with their blur lengths (the summary JSON)."""
+    ``run_pose_benchmark`` ran, default ``settings.variants()``), with their blur lengths (the summary JSON)."""
     registered = frames[frames.registered]
     scored = bench[(bench.reference == "midpoint") & (bench.start == "registered") & np.isfinite(bench.rotation_error_deg) & np.isfinite(bench.translation_error)]
 
@@ -317,8 +322,10 @@ def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkS
     return {
         "size_by": settings.size_by, "blur_px_range": list(settings.blur_px) if settings.size_by == "pixels" else None,
         "total": int(len(frames)), "registered": int(len(registered)),
-        "per_variant": {variant: int((scored.variant == variant).sum()) for variant in (VARIANTS if variants is None else variants)},
+        "per_variant": {variant: int((scored.variant == variant).sum()) for variant in (settings.variants() if variants is None else variants)},
         "blur_px": px(frames.blur_px), "blur_px_registered": px(registered.blur_px), "blur_px_failed": px(frames.blur_px[~frames.registered]),
+        "offset_start": ({"spacing": settings.initial_offset_spacing, "deg": settings.initial_offset_deg}
+                         if settings.initial_offset_spacing > 0 or settings.initial_offset_deg > 0 else None),
     }
 
 
@@ -335,6 +342,10 @@ def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "", counts
         lines += [f"**{counts['registered']} of {counts['total']} synthetic frames registered** (paths {sized}"
                   + (f"; blur {blur['min']:.1f}-{blur['max']:.1f} px, median {blur['median']:.1f}" if blur else "") + "). Frames scored per variant: "
                   + ", ".join(f"{k} {v}" for k, v in counts["per_variant"].items()) + ".", ""]
+        if counts.get("offset_start"):
+            off = counts["offset_start"]
+            lines += [f"The offset start: each registered pose rotated by {off['deg']:g} deg and its centre moved by {off['spacing']:g} mean camera "
+                      "spacings, in random directions, then refined like the registered one.", ""]
     if frames is not None and len(frames):
         lines += ["| frame | from view | target blur (px) | blur (px) | registered |", "|---|---|---|---|---|"]
         for _, f in frames.iterrows():

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from skimage import data as skdata
 from skimage.transform import resize
 
-from ..geometry import camera_center, look_at, quat_to_rotmat, rotmat_to_quat, so3_exp
+from ..geometry import blur_length_px, camera_center, look_at, quat_to_rotmat, rotmat_to_quat, so3_exp
 from ..geometry.lie import camera_center_torch
 from ..io import GROUND_TRUTH_SCHEMA, atomic_path, linear_to_srgb, srgb_to_linear, write_table
 
@@ -308,16 +308,6 @@ def apply_offset(mid: tuple[np.ndarray, np.ndarray], offset: np.ndarray) -> tupl
     return rot, -rot @ centre
 
 
-def _blur_length(scene_points: np.ndarray, poses: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray) -> float:
-    """Mean image-space path length (px) of scene points seen through the exposure's poses."""
-    uv = []
-    for rot, t in poses:
-        cam = scene_points @ rot.T + t
-        uv.append(np.stack([K[0, 0] * cam[:, 0] / cam[:, 2], K[1, 1] * cam[:, 1] / cam[:, 2]], -1))
-    uv = np.stack(uv)  # (S, P, 2)
-    return float(np.linalg.norm(np.diff(uv, axis=0), axis=-1).sum(0).mean())
-
-
 def _grid_points(scene: Scene, mid: tuple[np.ndarray, np.ndarray], K: np.ndarray, width: int, height: int, nx: int = 8, ny: int = 6) -> np.ndarray:
     """World points seen at the centres of an nx x ny grid of the mid-exposure view."""
     res = render(scene, mid[0], mid[1], K, width, height)
@@ -423,10 +413,10 @@ def make_demo_capture(out_dir: str | Path, settings: DemoSettings, progress: boo
             pts = _grid_points(scene, mid, K, W, H)
             scale = 0.01
             for _ in range(3):  # blur length is close to linear in the shake amplitude
-                length = _blur_length(pts, [apply_offset(mid, scale * o) for o in unit], K)
+                length = blur_length_px(pts, [apply_offset(mid, scale * o) for o in unit], K[0, 0], K[1, 1])
                 scale *= target / max(length, 1e-9)
             poses = [apply_offset(mid, scale * o) for o in unit]
-            blur = _blur_length(pts, poses, K)
+            blur = blur_length_px(pts, poses, K[0, 0], K[1, 1])
             acc = torch.zeros(H, W, 3)
             for rot, t in poses:
                 acc += render(scene, rot, t, K, W, H, tuple(rng.uniform(0.0, 1.0, 2))).rgb

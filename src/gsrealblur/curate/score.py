@@ -13,7 +13,7 @@ Indicators (all per pair):
   by ``flow_downsample`` (where motion blur is mostly averaged away), over blocks the render covers
   entirely (alpha >= ``hole_alpha``) and that are textured (``gsrealblur.flow.lowfreq_flow``; NaN with
   too little texture). On the demo it tracks the true misalignment against the mean-exposure ground
-  truth (Spearman 0.93 over the refined pairs, median error under 0.1 px; ``bench/bench_flow_indicator.py``);
+  truth (Spearman 0.93 over the refined pairs, median error under 0.1 px; docs/method.md, "Without ground truth");
 - ``colour_model`` / ``colour_coefficients``: the colour model render -> blurry frame (gsrealblur.photometric,
   fitted on the pair averaged over ``colour_fit_downsample`` pixels per side; 12 numbers ``[A | b]``): the
   exposure and white-balance difference between the two passes, applied before the two comparisons;

@@ -5,6 +5,7 @@ Convention (COLMAP's): a pose is world-to-camera, ``x_cam = R @ x_world + t``; q
 """
 
 from .pose import (
+    blur_length_px,
     camera_center,
     camera_centers,
     image_displacement_px,
@@ -17,6 +18,7 @@ from .pose import (
 )
 
 __all__ = [
+    "blur_length_px",
     "camera_center",
     "camera_centers",
     "image_displacement_px",

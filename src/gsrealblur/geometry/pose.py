@@ -128,3 +128,11 @@ def image_displacement_px(points_world: np.ndarray, pose_a: tuple[np.ndarray, np
     if width is not None and height is not None:
         keep &= (uv_a[:, 0] >= 0) & (uv_a[:, 0] < width) & (uv_a[:, 1] >= 0) & (uv_a[:, 1] < height)
     return float(np.linalg.norm(uv_a[keep] - uv_b[keep], axis=1).mean()) if keep.any() else float("nan")
+
+
+def blur_length_px(points_world: np.ndarray, poses: list[tuple[np.ndarray, np.ndarray]], fx: float, fy: float) -> float:
+    """Mean image-space path length (px) of world points over an exposure's world-to-camera ``poses``, in
+    order: the blur length of the demo capture's ``blur_px`` and of the pose benchmark's paths (the
+    principal point cancels in the steps)."""
+    uv = np.stack([project(points_world, rot, t, fx, fy, 0.0, 0.0)[0] for rot, t in poses])  # (S, P, 2)
+    return float(np.linalg.norm(np.diff(uv, axis=0), axis=-1).sum(0).mean())
