@@ -1,5 +1,7 @@
 """BPR on a synthetic Gaussian scene with known poses: it reduces the pose error, guards against NaNs."""
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,7 +15,7 @@ from gsrealblur.bpr.scene import FrozenScene
 from gsrealblur.bpr.settings import BPRSettings
 from gsrealblur.geometry.lie import viewmat
 from gsrealblur.geometry import rotmat_to_quat, so3_exp
-from gsrealblur.io import linear_to_srgb, srgb_to_linear, write_image
+from gsrealblur.io import linear_to_srgb, read_image, srgb_to_linear, write_image
 
 W, H, F_PX = PLANE_W, PLANE_H, PLANE_F  # the plane_scene fixture (conftest)
 
@@ -155,6 +157,29 @@ def test_a_killed_refinement_resumes_and_gives_the_uninterrupted_table(plane_sce
     refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, settings(iterations=7), tmp_path / "o2.parquet",
                  render_hook=lambda i, o: (again.append(i), o)[1], progress_path=progress)
     assert again == [0, 1, 2]
+
+    def killed_then_rerun(cameras, name):
+        """Kill at frame 2, rerun with ``cameras``: the frames refined on the rerun."""
+        with pytest.raises(Killed):
+            refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, s, tmp_path / f"{name}.parquet", render_hook=kill_at_frame_2, progress_path=progress)
+        refined = []
+        refine_scene("plane", poses, cameras, ply, {"passed": True}, 1.0, s, tmp_path / f"{name}.parquet",
+                     render_hook=lambda i, o: (refined.append(i), o)[1], progress_path=progress)
+        return refined
+
+    assert killed_then_rerun(cams, "same") == [2]  # nothing changed: resumed
+    assert killed_then_rerun(cams.assign(fx=F_PX + 1.0), "camera") == [0, 1, 2]  # the cameras table changed between the kill and the rerun
+    frame = Path(poses.undistorted_path.iloc[0])
+    original = frame.read_bytes()
+    with pytest.raises(Killed):
+        refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, s, tmp_path / "pixels.parquet", render_hook=kill_at_frame_2, progress_path=progress)
+    image = read_image(frame)
+    write_image(frame, np.clip(image + 1 / 255, 0, 1))  # a blurry frame re-extracted: one level brighter
+    refined = []
+    refine_scene("plane", poses, cams, ply, {"passed": True}, 1.0, s, tmp_path / "pixels.parquet",
+                 render_hook=lambda i, o: (refined.append(i), o)[1], progress_path=progress)
+    assert refined == [0, 1, 2]
+    frame.write_bytes(original)
 
 
 def _refined_pose(scene, blurry, rot0, t0, s):

@@ -11,13 +11,13 @@ from gsrealblur.deblur.blur_stats import BlurStatsSettings, pair_kernel_stats
 from gsrealblur.deblur.bank import BankSource, build_bank
 from gsrealblur.deblur.cutmix import paste, soft_mask
 from gsrealblur.deblur.detect import DYNAMIC_CLASSES, HogPeopleDetector
-from gsrealblur.deblur.data import PairRecord, augment, folder_pairs
+from gsrealblur.deblur.data import PairRecord, augment, folder_pairs, pairs_digest
 from gsrealblur.metrics import full_reference
 from gsrealblur.deblur.nafnet import NAFNet, NAFNetConfig, count_parameters
 from gsrealblur.deblur.inference import deblur_image
 from gsrealblur.deblur.settings import CutMixSettings, TrainDeblurSettings
 from gsrealblur.deblur.train import DeblurTrainer, cosine_lr, psnr_loss
-from gsrealblur.io import write_image
+from gsrealblur.io import file_sha256, write_image
 
 # COCO's 80 detection classes in their index order (as YOLOv8 and the COCO API number them)
 COCO80 = tuple(n.replace("_", " ") for n in (
@@ -196,6 +196,55 @@ def test_a_killed_training_resumes_to_the_uninterrupted_model(tmp_path):
     assert not DeblurTrainer(pairs, pairs, None, s).load_checkpoint(ckpt)  # an older format: start over, no KeyError
 
 
+def test_a_checkpoint_is_resumed_only_on_the_pairs_and_bank_it_was_trained_on(tmp_path, caplog):
+    """A dataset rebuilt between a kill and the rerun (one pair's pixels, the validation pair, the bank): the
+    checkpoint is not resumed, and the log says which input changed."""
+    import logging
+    import shutil
+
+    import pandas as pd
+
+    pairs = make_pairs(tmp_path / "pairs", n=3)
+    train, val = pairs[:2], pairs[2:]
+    bank = tmp_path / "bank"
+    (bank / "b").mkdir(parents=True)
+    (bank / "s").mkdir()
+    for k in ("b", "s"):
+        shutil.copyfile(train[0].blurry if k == "b" else train[0].sharp, bank / k / "p0.png")
+    pd.DataFrame([{"blurry_path": "b/p0.png", "sharp_path": "s/p0.png"}]).to_parquet(bank / "bank.parquet")
+    s = TrainDeblurSettings(model=TINY, iterations=20, batch_size=2, crop_size=32, val_every=0, checkpoint_every=5, log_every=10,
+                            cutmix=CutMixSettings(mode="dynamic", prob=0.5, soft_border=2))
+    ckpt = tmp_path / "ckpt.pt"
+    DeblurTrainer(train, val, bank, s).train(ckpt, until=12)  # killed at 12: checkpoint of iteration 10
+    assert DeblurTrainer(train, val, bank, s).load_checkpoint(ckpt)  # the same inputs: resumed
+
+    def starts_over(changed: str) -> None:
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="gsrealblur.deblur.train"):
+            assert not DeblurTrainer(train, val, bank, s).load_checkpoint(ckpt)
+        assert f"was trained on other {changed}; starting over" in caplog.text
+
+    sharp = cv2.imread(str(train[1].sharp))
+    original = train[1].sharp.read_bytes()
+    cv2.imwrite(str(train[1].sharp), np.clip(sharp.astype(int) + 1, 0, 255).astype(np.uint8))  # one training pair rebuilt: +1 level
+    starts_over("training pairs")
+    train[1].sharp.write_bytes(original)
+    original = val[0].blurry.read_bytes()
+    cv2.imwrite(str(val[0].blurry), cv2.imread(str(val[0].blurry))[::-1].copy())  # the validation pair changed
+    starts_over("validation pairs")
+    val[0].blurry.write_bytes(original)
+    shutil.copyfile(train[1].sharp, bank / "s" / "p0.png")  # the bank's patch changed
+    starts_over("CutMix-Dynamic bank")
+    shutil.copyfile(train[0].sharp, bank / "s" / "p0.png")
+    assert DeblurTrainer(train, val, bank, s).load_checkpoint(ckpt)  # everything back: resumed again
+    # the digests the manifest records stand in for hashing the files (a renamed pair is another pair)
+    from dataclasses import replace
+
+    hashed = [replace(p, file_hashes=(file_sha256(p.blurry), file_sha256(p.sharp), None)) for p in train]
+    assert pairs_digest(hashed) == pairs_digest(train)
+    assert pairs_digest([replace(train[0], name="renamed.png"), train[1]]) != pairs_digest(train)
+
+
 def test_bank_keeps_only_dynamic_classes_and_records_the_detector(tmp_path):
     pairs = make_pairs(tmp_path, n=2, size=(160, 160))
 
@@ -255,6 +304,35 @@ def test_train_evaluate_and_blur_stats_take_snakemakes_threads_and_record_their_
                        tmp_path / "stats.md", num_threads=3)
     assert (table.device == "cpu").all() and "Kernels estimated on cpu." in (tmp_path / "stats.md").read_text()
     assert threads == [3, 3, 3]  # the one entry point, with the job's count
+
+
+def test_a_failed_ecc_fit_is_marked_counted_and_logged(tmp_path, caplog):
+    """The realblur protocol's ECC fit fails on an image without structure (a flat grey): the image is still
+    scored, unaligned, and the metrics, the summary, its Markdown and the log say so; a real photo aligns."""
+    import pandas as pd
+
+    from gsrealblur.deblur.evaluate import EvaluateSettings, evaluate
+    from gsrealblur.deblur.train_rule import train_deblur
+
+    flat = np.full((72, 96, 3), 0.5, np.float32)
+    assert full_reference(flat * 0.9, flat, "realblur")["aligned"] is False
+    photo = cv2.resize(skimage.data.astronaut(), (96, 72)).astype(np.float32) / 255
+    assert full_reference(photo * 0.9, photo, "realblur")["aligned"] is True and full_reference(flat, flat, "plain")["aligned"] is True
+    pairs = make_pairs(tmp_path, n=2)
+    write_image(tmp_path / "blurry" / "002.png", flat)
+    write_image(tmp_path / "sharp" / "002.png", flat)
+    s = TrainDeblurSettings(model=TINY, iterations=1, batch_size=2, crop_size=32, val_every=0, checkpoint_every=0, log_every=1, device="cpu")
+    train_deblur(pairs, [], None, s, tmp_path / "nafnet.pt", tmp_path / "log.parquet", tmp_path / "plot.png", tmp_path / "ckpt.pt")
+    bench = EvaluateSettings(benchmarks=[{"name": "tiny", "blurry": str(tmp_path / "blurry"), "sharp": str(tmp_path / "sharp"), "protocol": "realblur"}],
+                             noref_scorer="piqe", save_outputs=False, device="cpu")
+    with caplog.at_level("WARNING", logger="gsrealblur.deblur.evaluate"):
+        evaluate(tmp_path / "nafnet.pt", bench, tmp_path / "metrics.parquet", tmp_path / "summary.parquet", tmp_path / "summary.md")
+    metrics = pd.read_parquet(tmp_path / "metrics.parquet")
+    assert metrics.set_index(["image", "method"]).aligned.to_dict() == {(f"00{i}.png", m): i < 2 for i in range(3) for m in ("input", "nafnet")}
+    summary = pd.read_parquet(tmp_path / "summary.parquet")
+    assert summary.set_index("method").unaligned.to_dict() == {"input": 1, "nafnet": 1} and (summary.images == 3).all()
+    assert "1 of 3 images scored without the realblur alignment" in (tmp_path / "summary.md").read_text()
+    assert "002.png (input): the realblur alignment's ECC fit failed; scored unaligned" in caplog.text
 
 
 def test_an_empty_validation_split_skips_validation_with_a_logged_reason(tmp_path, caplog):

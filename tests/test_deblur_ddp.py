@@ -50,7 +50,17 @@ def write_pairs(root: Path, n: int = 3, size: tuple[int, int] = (96, 72), blur: 
 
 @pytest.fixture(scope="module")
 def pairs(tmp_path_factory) -> list[PairRecord]:
-    return write_pairs(tmp_path_factory.mktemp("pairs"))
+    """Three pairs; the first's render has a hole no 32 px crop can avoid (rows 20-51 of 72), marked in its
+    coverage mask: training must leave those pixels out on every rank."""
+    root = tmp_path_factory.mktemp("pairs")
+    pairs = write_pairs(root)
+    mask = np.full((72, 96), 255, np.uint8)
+    mask[20:52] = 0
+    cv2.imwrite(str(root / "mask0.png"), mask)
+    sharp = read_image(pairs[0].sharp)
+    sharp[20:52] = 0.0  # the hole's pixels: black
+    write_image(pairs[0].sharp, sharp)
+    return [replace(pairs[0], mask=root / "mask0.png"), *pairs[1:]]
 
 
 @pytest.fixture(autouse=True)
@@ -92,6 +102,7 @@ def test_two_processes_train_the_one_process_model(pairs, one_process, tmp_path)
     assert info2["processes"] == 2 and info2["devices"] == ["cpu", "cpu"] and info2["device"] == "cpu"
     assert info2["pasted_patches"] == info1["pasted_patches"] > 0  # every rank drew the whole global batch
     assert log2.iteration.tolist() == log1.iteration.tolist() == [2, 4, 6]
+    assert log2.masked_crops.tolist() == log1.masked_crops.tolist() and log1.masked_crops.sum() > 0  # the holed pair's masks reached every rank
     np.testing.assert_allclose(log2.loss, log1.loss, rtol=1e-5)  # the global batch's loss, averaged over the ranks
     np.testing.assert_allclose(log2.val_psnr.iloc[-1], log1.val_psnr.iloc[-1], rtol=1e-5)  # validated on rank 0
 
@@ -107,7 +118,9 @@ def test_each_rank_samples_its_own_slice_of_the_global_batch(pairs):
         parts = [t.sample() for t in ranks]
         assert all(p[0].shape[0] == 2 for p in parts)
         assert torch.equal(torch.cat([p[0] for p in parts]), x) and torch.equal(torch.cat([p[1] for p in parts]), y)
-        assert mask is None and all(p[2] is None for p in parts)  # no coverage masks: every crop covered
+        ones = lambda m, n: torch.ones(n, 1, *x.shape[2:]) if m is None else m  # noqa: E731  a slice without a holed crop has no mask
+        assert torch.equal(torch.cat([ones(p[2], 2) for p in parts]), ones(mask, 4))  # the coverage masks too, sample for sample
+    assert any(t.window["masked_crops"] for t in ranks)  # the holed pair was drawn
 
 
 def live_processes(marker: str) -> list[int]:
@@ -190,16 +203,17 @@ def test_the_disk_cache_rebuilds_a_stale_or_broken_file(tmp_path):
 
 def test_the_cache_holds_uint8_pixels_and_crops_them_to_the_float_images(pairs, tmp_path):
     decoded = sum(2 * cv2.imread(str(p.blurry)).nbytes for p in pairs)  # H x W x 3 bytes per image, two per pair
+    masks = sum(cv2.imread(str(p.mask), cv2.IMREAD_GRAYSCALE).nbytes for p in pairs if p.mask is not None)  # H x W per coverage mask, held apart
     tracemalloc.start()
     try:
         cache = PairCache(pairs)
         held, _ = tracemalloc.get_traced_memory()  # numpy registers its buffers with tracemalloc
     finally:
         tracemalloc.stop()
-    assert cache.host_bytes() == cache.stored_bytes() == decoded
-    assert held <= 1.1 * decoded, (held, decoded)  # not 4 bytes per channel
+    assert cache.host_bytes() - masks == cache.stored_bytes() == decoded and masks > 0
+    assert held <= 1.1 * (decoded + masks), (held, decoded)  # not 4 bytes per channel
     disk = PairCache(pairs, "disk", tmp_path / "cache")
-    assert disk.host_bytes() == 0 and disk.stored_bytes() == decoded
+    assert disk.host_bytes() == masks and disk.stored_bytes() == decoded
     # a crop converted after cropping is the float image's crop, bit for bit (read_image: astype(float32) / 255)
     levels = np.arange(256, dtype=np.uint8)
     assert torch.equal(uint8_to_float(torch.from_numpy(levels)), torch.from_numpy(levels.astype(np.float32) / 255.0))

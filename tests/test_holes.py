@@ -152,3 +152,18 @@ def test_pack_writes_the_coverage_mask_of_every_kept_pair_and_patch(tmp_path):
     holed_index = [p.name for p in train].index("s1/000002.png")
     assert cache.masks[holed_index] is not None and (~cache.masks[holed_index]).sum() == 240 * 80
     assert sum(m is not None for m in cache.masks) == 1
+
+
+def test_lowfreq_psnr_compares_only_what_the_render_covers():
+    """score's lowfreq_psnr: a render equal to the blurry frame except in a black hole agrees perfectly over
+    its covered blocks; over every pixel, the hole reads as a large disagreement."""
+    from gsrealblur.photometric import lowfreq_psnr
+
+    photo = bundled_photo("astronaut", (96, 72))
+    render = photo.copy()
+    render[10:40, 20:50] = 0.0  # a hole the 3DGS model left
+    covered = np.ones(photo.shape[:2], bool)
+    covered[10:40, 20:50] = False
+    assert lowfreq_psnr(render, photo) < 20
+    assert lowfreq_psnr(render, photo, covered=covered) == float("inf")  # the blocks touching the hole are left out
+    assert np.isnan(lowfreq_psnr(render, photo, covered=np.zeros_like(covered)))

@@ -149,3 +149,24 @@ def test_unknown_mode_is_refused_at_start_up_naming_the_key():
         validate_config(config, schema, ["config/my.yaml"])
     with pytest.raises(ValueError, match=r"estimate_pose.mode must be register or joint, not 'jiont'"):
         estimate_scene_poses("demo", pd.DataFrame(), ".", "p.parquet", "u", RegisterSettings(mode="jiont"))
+
+
+def test_joint_mode_with_frame_shards_is_refused_at_start_up(tmp_path):
+    """One joint model per scene: shards would each build their own, so the combination never starts."""
+    from conftest import make_workdir, run_snakemake
+
+    from gsrealblur.config import cross_checks
+
+    config = copy.deepcopy(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()))
+    config["estimate_pose"]["mode"] = "joint"
+    assert cross_checks(config) == []
+    config["sharding"]["frame_shards"] = 3
+    assert any("key 'estimate_pose.mode' is joint but 'sharding.frame_shards' is 3" in p for p in cross_checks(config))
+    # per scene: the sheet's frame_shards column
+    work = make_workdir(tmp_path, {"estimate_pose.mode": "joint"})
+    sheet = work / "config" / "scenes.tsv"
+    lines = sheet.read_text().splitlines()
+    sheet.write_text("\n".join([lines[0] + "\tframe_shards", *(line + "\t2" for line in lines[1:])]) + "\n")
+    proc = run_snakemake(work, "-n", check=False)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0 and "key 'estimate_pose.mode' is joint but these scenes have frame shards: demo (2)" in out, out[-2000:]

@@ -100,6 +100,27 @@ def test_demo_build_outputs(built):
     pairs = manifest.to_pandas().query("kind == 'pair'")
     assert len(pairs) == len(refined) and ((pairs.reasons != "") | pairs.kept).all()
     assert (built / "results/dataset/README.md").read_text().startswith("# gs-realblur dataset")
+    # the fingerprint: every packed file's SHA-256 in the manifest, the digest of the rows, the config's, the code's
+    from gsrealblur.curate.fingerprint import config_digest, dataset_digest
+    from gsrealblur.io import file_sha256
+    from gsrealblur.provenance import provenance
+
+    table = manifest.to_pandas()
+    for path_col, hash_col in (("blurry_path", "blurry_sha256"), ("sharp_path", "sharp_sha256"), ("mask_path", "mask_sha256")):
+        named = table[table[path_col].notna()]
+        assert len(named) and all(file_sha256(built / "results/dataset" / p) == h for p, h in zip(named[path_col], named[hash_col])), hash_col
+        assert table.loc[table[path_col].isna(), hash_col].isna().all()
+    dataset_summary = json.loads((built / "results/dataset/summary.json").read_text())
+    assert dataset_summary["dataset_digest"] == dataset_digest(table)
+    import yaml
+
+    from gsrealblur.config import validate_config
+
+    resolved = yaml.safe_load((built / "config/config.yaml").read_text())
+    validate_config(resolved, built / "workflow/schemas/config.schema.yaml", [])  # the schema's defaults filled in, as the build had them
+    assert dataset_summary["config_digest"] == config_digest(resolved)
+    assert dataset_summary["code"] == provenance()
+    assert f"Dataset digest: `{dataset_summary['dataset_digest']}`" in (built / "results/dataset/README.md").read_text()
     assert (built / "results/report/contact_sheet.png").exists()
     # the demo's dynamic set (people of the clone's photos, motion-blurred) fills the bank; NAFNet pastes from it
     demo_pairs = json.loads((built / "results/demo/dynamic/pairs.json").read_text())

@@ -34,6 +34,18 @@ def _check_capture(args: argparse.Namespace) -> int:
     return 1 if args.strict and report["warnings"] else 0
 
 
+def _dataset_diff(args: argparse.Namespace) -> int:
+    import json
+
+    from .curate.fingerprint import dataset_diff, diff_text
+
+    diff = dataset_diff(args.a, args.b)
+    sys.stdout.write(diff_text(diff, args.limit))
+    if args.json:
+        Path(args.json).write_text(json.dumps(diff, indent=2, default=str) + "\n")
+    return 0 if diff["identical"] else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="gsrealblur", description=__doc__)
     parser.add_argument("--config", default="config/config.yaml", help="config file (default: %(default)s)")
@@ -69,6 +81,16 @@ def main(argv: list[str] | None = None) -> int:
 
     p = sub.add_parser("build-native", help="compile the native CPU rasterizer kernel now (make demo does this once)")
 
+    p = sub.add_parser("dataset-diff", help="what changed between two built datasets (exit status 0: identical, 1: different)",
+                       description="Compare two built datasets (their results/dataset folders, or the build folders holding them): "
+                       "rows added and removed, pairs whose pixels changed (max abs difference, PSNR between versions), refined poses "
+                       "that moved (degrees, pixels), verdicts that flipped, other columns that changed; 'identical' when the dataset "
+                       "digests agree.")
+    p.add_argument("a", help="the first dataset folder (or build folder)")
+    p.add_argument("b", help="the second dataset folder (or build folder)")
+    p.add_argument("--json", help="also write the differences as JSON here")
+    p.add_argument("--limit", type=int, default=20, help="rows listed per section (default: %(default)s)")
+
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     from .capture.frames import CaptureError
@@ -77,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.stage == "check-capture":
             return _check_capture(args)
+        if args.stage == "dataset-diff":
+            return _dataset_diff(args)
         config = _load_config(args.config)
         if args.stage == "demo-capture":
             from .capture.demo import DemoSettings, make_demo_capture

@@ -97,6 +97,13 @@ def validate_config(config: dict, schema_path: str | Path, config_files: list[st
 _RASTER_STAGES = (("train_3dgs", "train_3dgs"), ("refine_bpr", "refine_bpr"), ("render", "render"), ("pose_benchmark", "refine_bpr"))
 
 
+def joint_shards_problem(what: str) -> str:
+    """The start-up refusal of estimate_pose.mode joint with frame shards: each shard would build its own joint
+    model from its own blurry frames, so the poses would depend on the shard count."""
+    return (f"key 'estimate_pose.mode' is joint but {what}: a joint model is built from all of a scene's blurry frames at once, and "
+            "shards would each build their own (poses that depend on the shard count); set frame_shards to 1 or estimate_pose.mode to register")
+
+
 def cross_checks(config: dict) -> list[str]:
     """Combinations of keys that can only fail late (in a job, after the stages before it ran): one line each."""
     problems = []
@@ -106,6 +113,9 @@ def cross_checks(config: dict) -> list[str]:
         if backend == "gsplat" and device == "cpu":
             problems.append(f"key '{backend_key}.backend' is gsplat, which runs on CUDA only, but '{dev_key}.device' is cpu; "
                             "set the backend to auto or torch, or the device to auto or cuda")
+    shards = config.get("sharding", {}).get("frame_shards", 1)
+    if config.get("estimate_pose", {}).get("mode") == "joint" and shards > 1:
+        problems.append(joint_shards_problem(f"'sharding.frame_shards' is {shards}"))
     low, high = config.get("pose_benchmark", {}).get("blur_px", [0, 0])
     if low > high:
         problems.append(f"key 'pose_benchmark.blur_px': [{low}, {high}] is not a range; expected [min, max] with min <= max")

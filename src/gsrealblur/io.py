@@ -10,6 +10,7 @@ RGB; torch code uses (C, H, W).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import shutil
 import tempfile
@@ -274,6 +275,10 @@ MANIFEST_SCHEMA = pa.schema(
         pa.field("blurry_path", pa.string()),  # relative to the dataset folder; null when not written (rejected)
         pa.field("sharp_path", pa.string()),
         pa.field("mask_path", pa.string()),  # the sharp image's coverage: 8-bit PNG, 255 = covered (alpha >= score.hole_alpha), 0 = hole
+        # SHA-256 of each file's bytes (null where the row names no file): the dataset digest covers them (curate.fingerprint)
+        pa.field("blurry_sha256", pa.string()),
+        pa.field("sharp_sha256", pa.string()),
+        pa.field("mask_sha256", pa.string()),
         pa.field("image_width", pa.int32()),
         pa.field("image_height", pa.int32()),
         pa.field("patch", pa.int32()),  # patch number within the frame; null for pairs
@@ -405,6 +410,7 @@ EVAL_METRICS_SCHEMA = pa.schema(
         pa.field("noref", pa.float64()),
         pa.field("noref_scorer", pa.string()),
         pa.field("coverage", pa.float64()),  # share of pixels the full-reference metrics cover (the render's coverage mask; 1 without one)
+        pa.field("aligned", pa.bool_()),  # realblur: False when the ECC fit failed and the image was scored unaligned; null without ground truth
         pa.field("seconds", pa.float64()),  # deblurring time of the image (nafnet rows)
         pa.field("megapixels", pa.float64()),
     ]
@@ -416,6 +422,7 @@ EVAL_SUMMARY_SCHEMA = pa.schema(
         pa.field("method", pa.string()),
         pa.field("protocol", pa.string()),
         pa.field("images", pa.int64()),
+        pa.field("unaligned", pa.int64()),  # of them, scored without the realblur alignment because its ECC fit failed
         pa.field("psnr", pa.float64()),
         pa.field("ssim", pa.float64()),
         pa.field("lpips", pa.float64()),
@@ -602,3 +609,12 @@ def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     """Linear RGB to sRGB [0, 1] (IEC 61966-2-1)."""
     x = np.clip(x, 0.0, 1.0)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()

@@ -63,12 +63,13 @@ def ssim(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None
 
 
 def align_realblur(output: np.ndarray, reference: np.ndarray, iterations: int = 100, gauss_filter: int = 5,
-                   coverage: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                   coverage: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
     """Intensity-scale ``output`` to ``reference``, then ECC-homography-align it.
 
-    Returns (aligned output, reference, validity mask (H, W, 1), homography). If ECC fails to converge the
-    identity is used (the mask is then the whole image). ``coverage`` (bool (H, W)): the pixels of
-    ``reference`` that hold a target; the scale and the ECC fit use only those."""
+    Returns (aligned output, reference, validity mask (H, W, 1), homography, aligned). If ECC fails (OpenCV
+    raises: no convergence, a degenerate image) the identity is used, the mask is the whole image and
+    ``aligned`` is False: the caller records it (``evaluate``'s ``aligned`` column). ``coverage`` (bool (H, W)):
+    the pixels of ``reference`` that hold a target; the scale and the ECC fit use only those."""
     z = output.astype(np.float32)
     x = reference.astype(np.float32)
     c = np.ones(x.shape[:2], np.float32) if coverage is None else coverage.astype(np.float32)
@@ -79,18 +80,23 @@ def align_realblur(output: np.ndarray, reference: np.ndarray, iterations: int = 
     try:
         ecc_mask = None if coverage is None else coverage.astype(np.uint8)
         _, warp = cv2.findTransformECC(grey(x), grey(np.clip(zs, 0, 1)), warp, cv2.MOTION_HOMOGRAPHY, criteria, ecc_mask, gauss_filter)
+        aligned = bool(np.isfinite(warp).all())
     except cv2.error:
+        aligned = False
+    if not aligned:
         warp = np.eye(3, dtype=np.float32)
     h, w = x.shape[:2]
     flags = cv2.WARP_INVERSE_MAP
     zr = cv2.warpPerspective(zs, warp, (w, h), flags=cv2.INTER_CUBIC + flags, borderMode=cv2.BORDER_REFLECT)
     valid = cv2.warpPerspective(np.ones((h, w), np.float32), warp, (w, h), flags=cv2.INTER_NEAREST + flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     mask = valid[..., None]
-    return np.clip(zr, 0, 1) * mask, x * mask, mask, warp
+    return np.clip(zr, 0, 1) * mask, x * mask, mask, warp, aligned
 
 
 def full_reference(output: np.ndarray, reference: np.ndarray, protocol: str = "realblur", coverage: np.ndarray | None = None) -> dict[str, float]:
-    """PSNR and SSIM of ``output`` against ``reference`` under ``protocol`` (realblur | plain).
+    """PSNR and SSIM of ``output`` against ``reference`` under ``protocol`` (realblur | plain), and whether the
+    realblur alignment succeeded (``aligned``: False when its ECC fit failed and the image was scored
+    unaligned; always True under plain).
 
     ``coverage``: bool (H, W), where ``reference`` holds a target (a render's covered pixels); both metrics are
     then averaged over those pixels only (SSIM over the pixels whose whole 11 x 11 window is covered), and the
@@ -107,13 +113,13 @@ def full_reference(output: np.ndarray, reference: np.ndarray, protocol: str = "r
         window = np.ones((2 * SSIM_RADIUS + 1,) * 2, bool)
         ssim_cover = ndimage.binary_erosion(coverage, structure=window, border_value=1).astype(np.float32)[..., None]
     if protocol == "plain":
-        return {"psnr": psnr(reference, output, cover), "ssim": ssim(reference, output, ssim_cover)}
+        return {"psnr": psnr(reference, output, cover), "ssim": ssim(reference, output, ssim_cover), "aligned": True}
     if protocol != "realblur":
         raise ValueError(f"protocol must be realblur or plain, not {protocol!r}")
-    zr, xr, mask, _ = align_realblur(output, reference, coverage=coverage)
+    zr, xr, mask, _, aligned = align_realblur(output, reference, coverage=coverage)
     if cover is not None:
-        return {"psnr": psnr(xr, zr, mask * cover), "ssim": ssim(xr, zr, mask * ssim_cover)}
-    return {"psnr": psnr(xr, zr, mask), "ssim": ssim(xr, zr, mask)}
+        return {"psnr": psnr(xr, zr, mask * cover), "ssim": ssim(xr, zr, mask * ssim_cover), "aligned": aligned}
+    return {"psnr": psnr(xr, zr, mask), "ssim": ssim(xr, zr, mask), "aligned": aligned}
 
 
 # No-reference scorers.

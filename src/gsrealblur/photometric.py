@@ -52,14 +52,19 @@ def lowpass(img: torch.Tensor, factor: int) -> torch.Tensor:
     return F.avg_pool2d(img[:h, :w].permute(2, 0, 1)[None], factor)[0].permute(1, 2, 0)
 
 
-def lowfreq_psnr(a: np.ndarray, b: np.ndarray, factor: int = 4) -> float:
+def lowfreq_psnr(a: np.ndarray, b: np.ndarray, factor: int = 4, covered: np.ndarray | None = None) -> float:
     """PSNR (dB) of two float (H, W, C) images in [0, 1] after :func:`lowpass` (``factor`` x ``factor`` block
     means): their agreement at low frequency, where blur hardly matters. Score's ``lowfreq_psnr`` and the
-    CutMix-Dynamic bank's patch check."""
+    CutMix-Dynamic bank's patch check. ``covered`` (bool (H, W)): where ``a`` holds content (a render's
+    coverage); only blocks covered entirely count (a render hole is not compared as black content); NaN
+    when no block is."""
     from .metrics import psnr
 
     to = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
-    return psnr(lowpass(to(a), factor).numpy(), lowpass(to(b), factor).numpy())
+    mask = None
+    if covered is not None:
+        mask = (lowpass(to(covered[..., None]), factor).numpy() >= 1.0).astype(np.float32)
+    return psnr(lowpass(to(a), factor).numpy(), lowpass(to(b), factor).numpy(), mask)
 
 
 def fit_colour(source: torch.Tensor, target: torch.Tensor, model: str = "gain_offset", mask: torch.Tensor | None = None, iterations: int = 6,

@@ -8,7 +8,7 @@ from snakemake.logging import logger
 from gsrealblur import memory
 
 
-from gsrealblur.config import DEFAULT_SCENE_OVERRIDES, DEMO_PATH, ConfigError, load_scene_overrides, load_scene_sheet, scene_section, scene_seed, stage_section, validate_config
+from gsrealblur.config import DEFAULT_SCENE_OVERRIDES, DEMO_PATH, ConfigError, joint_shards_problem, load_scene_overrides, load_scene_sheet, scene_section, scene_seed, stage_section, validate_config
 from gsrealblur.curate.filter import HOLE_ALPHA
 from gsrealblur.curate.splits import check_split_settings
 from gsrealblur.deblur.settings import check_settings as check_deblur_settings
@@ -197,6 +197,15 @@ def frame_shards(scene):
     override file (sharding.frame_shards), else the config's sharding.frame_shards."""
     value = str(SHEET.loc[scene].get("frame_shards", "") or "").strip()
     return shard_names(int(value) if value else scene_config(scene, "sharding")["frame_shards"])
+
+
+# estimate_pose.mode joint with frame shards, per scene (the sheet's column or the scene's override file; the
+# config-wide sharding.frame_shards is refused by gsrealblur.config.cross_checks): refused before any job.
+if config["estimate_pose"].get("mode") == "joint":
+    _sharded = [f"{s} ({len(frame_shards(s))})" for s in SCENES if len(frame_shards(s)) > 1]
+    if _sharded:
+        raise WorkflowError(f"invalid configuration ({', '.join(_CONFIG_FILES)}, scene sheet {config['scenes']}):\n  "
+                            + joint_shards_problem("these scenes have frame shards: " + ", ".join(_sharded)))
 
 
 def shard_files(pattern):

@@ -33,7 +33,8 @@ with script_logging(snakemake.log[0], "pack"):
                     files={"frames.parquet": i.frames[k], "cameras.parquet": i.cameras[k]})
         for k, scene in enumerate(snakemake.params.scenes)
     ]
-    pack_dataset(scenes, PackSettings.from_config(snakemake.params.settings), snakemake.output.dataset, snakemake.params.hole_alpha)
+    pack_dataset(scenes, PackSettings.from_config(snakemake.params.settings), snakemake.output.dataset, snakemake.params.hole_alpha,
+                 build_config=snakemake.config)
     for key in ("holdout", "corrections", "blur", "reasons", "contact"):
         out = Path(snakemake.output[key])
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -13,20 +13,27 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ..io import POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path
+from ..io import POSE_COLUMNS, POSES_REFINED_SCHEMA, atomic_path, file_sha256
 from .settings import BPRSettings
 
 log = logging.getLogger(__name__)
 
 
-def progress_digest(poses_initial: pd.DataFrame, ply: str | Path, gate: dict, scene_scale: float, settings: BPRSettings, ran_on: str = "") -> str:
-    """What the refined rows depend on: settings, scene scale, gate, the initial poses, the model file and
+def progress_digest(poses_initial: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, gate: dict, scene_scale: float, settings: BPRSettings,
+                    ran_on: str = "") -> str:
+    """What the refined rows depend on: settings, scene scale, gate, the initial poses, the cameras (intrinsics
+    and size), the blurry frames' bytes (``undistorted_path`` of the registered frames), the model file and
     the device and rasterizer that ran (``ran_on``): a CPU run's progress is not resumed on a GPU."""
     h = hashlib.sha256(json.dumps({"settings": asdict(settings), "scale": scene_scale, "gate": bool(gate.get("passed")), "ran_on": ran_on},
                                   sort_keys=True).encode())
-    h.update(pd.util.hash_pandas_object(poses_initial.sort_values("index")[["index", "status", *POSE_COLUMNS]].fillna(0), index=False).values.tobytes())
+    poses = poses_initial.sort_values("index")
+    h.update(pd.util.hash_pandas_object(poses[["index", "status", *POSE_COLUMNS]].fillna(0), index=False).values.tobytes())
+    h.update(json.dumps(cameras.reset_index(drop=True).to_dict(orient="records"), sort_keys=True, default=str).encode())
+    if "undistorted_path" in poses.columns:
+        for path in poses.loc[poses.status == "registered", "undistorted_path"]:
+            h.update(file_sha256(path).encode() if isinstance(path, str) and path and Path(path).exists() else b"missing")
     if gate.get("passed"):
-        h.update(Path(ply).read_bytes())
+        h.update(file_sha256(ply).encode())
     return h.hexdigest()[:16]
 
 

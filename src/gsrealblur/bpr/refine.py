@@ -64,7 +64,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
     backend = pick_backend(settings.backend, device, "refine_bpr.backend")
     log.info("scene %s: BPR on %s, rasterizer %s, %d torch threads", scene, describe_device(device), backend, torch.get_num_threads())
     progress_path = Path(progress_path) if progress_path is not None else None
-    digest = progress_digest(poses_initial, ply, gate, scene_scale, settings, f"{device.type}-{backend}") if progress_path is not None else ""
+    digest = progress_digest(poses_initial, cameras, ply, gate, scene_scale, settings, f"{device.type}-{backend}") if progress_path is not None else ""
     previous = load_progress(progress_path, digest)
     if previous:
         log.info("scene %s: resuming BPR, %d frames already refined (%s)", scene, len(previous), progress_path)

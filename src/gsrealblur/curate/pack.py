@@ -144,9 +144,13 @@ def coverage_mask(alpha_path: str | Path, hole_alpha: float) -> np.ndarray:
     return np.where(alpha >= hole_alpha, 255, 0).astype(np.uint8)
 
 
-def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str | Path, hole_alpha: float = HOLE_ALPHA) -> pd.DataFrame:
+def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str | Path, hole_alpha: float = HOLE_ALPHA,
+                 build_config: dict | None = None) -> pd.DataFrame:
     """Write the dataset folder. ``hole_alpha``: ``score.hole_alpha``, the coverage threshold of the masks
-    (``mask_path``) packed beside every kept sharp image and patch."""
+    (``mask_path``) packed beside every kept sharp image and patch. ``build_config``: the resolved config of
+    the build, whose digest the summary and the card record (``curate.fingerprint``)."""
+    from .fingerprint import config_digest, dataset_digest, hash_files
+
     out_dir = Path(out_dir)
     names = [sc.scene for sc in scenes]
     problems = split_problems(names, settings)
@@ -214,17 +218,20 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                                      "image_height": height, "patch": q.patch, "patch_x": q.x, "patch_y": q.y, "patch_width": q.width,
                                      "patch_height": q.height, "hole_share": q.hole_share})
             write_scene_tables(sc, tmp / "scenes" / sc.scene)
-        manifest = pd.DataFrame(rows, columns=MANIFEST_SCHEMA.names)
+        manifest = hash_files(pd.DataFrame(rows, columns=MANIFEST_SCHEMA.names), tmp)
         write_table(manifest, tmp / "manifest.parquet", MANIFEST_SCHEMA)
+        from ..provenance import provenance
         from .figures import write_figures
 
+        fingerprint = {"dataset_digest": dataset_digest(manifest), "config_digest": None if build_config is None else config_digest(build_config),
+                       "code": provenance()}
         figures = write_figures(scenes, manifest, tmp, tmp / "figures", settings.contact_sheet_pairs)
-        (tmp / "README.md").write_text(dataset_card(scenes, manifest, figures, settings, hole_alpha))
-        (tmp / "summary.json").write_text(json.dumps(summary(scenes, manifest), indent=2))
+        (tmp / "README.md").write_text(dataset_card(scenes, manifest, figures, settings, hole_alpha, fingerprint))
+        (tmp / "summary.json").write_text(json.dumps({**summary(scenes, manifest), **fingerprint}, indent=2))
     pairs = manifest[manifest.kind == "pair"]
     kept = {split: int((pairs.kept & (pairs.split == split)).sum()) for split in SPLITS}
-    log.info("dataset: %d scenes, %d pairs, %d kept (%d train / %d val / %d test), %d patches", len(scenes), len(pairs), int(pairs.kept.sum()),
-             kept["train"], kept["val"], kept["test"], int((manifest.kind == "patch").sum()))
+    log.info("dataset: %d scenes, %d pairs, %d kept (%d train / %d val / %d test), %d patches; digest %s", len(scenes), len(pairs), int(pairs.kept.sum()),
+             kept["train"], kept["val"], kept["test"], int((manifest.kind == "patch").sum()), fingerprint["dataset_digest"])
     for split in ("test", "val"):
         if not kept[split]:
             assigned = int((pairs.split == split).sum())
@@ -298,7 +305,7 @@ In DuckDB: `SELECT split, count(*) FROM 'manifest.parquet' WHERE kind = 'pair' A
 
 
 def dataset_card(scenes: list[SceneInputs], manifest: pd.DataFrame, figures: dict[str, str], settings: PackSettings | None = None,
-                 hole_alpha: float = HOLE_ALPHA) -> str:
+                 hole_alpha: float = HOLE_ALPHA, fingerprint: dict | None = None) -> str:
     settings = settings or PackSettings()
     info = summary(scenes, manifest)
     pairs = manifest[manifest.kind == "pair"]
@@ -350,4 +357,13 @@ def dataset_card(scenes: list[SceneInputs], manifest: pd.DataFrame, figures: dic
     if len(kept):
         lines += ["", "## Blur", "", f"Kernel magnitude (2-sigma extent of the major axis) over kept pairs: median {kept.blur_magnitude_px.median():.1f} px, "
                   f"90th percentile {kept.blur_magnitude_px.quantile(0.9):.1f} px."]
+    if fingerprint is not None:
+        from ..provenance import provenance_line
+
+        lines += ["", "## Fingerprint", "",
+                  f"- Dataset digest: `{fingerprint['dataset_digest']}` (SHA-256 of the manifest's rows, which carry the SHA-256 of every image "
+                  "and mask: `blurry_sha256`, `sharp_sha256`, `mask_sha256`). Cite it with the dataset; `gsrealblur dataset-diff A B` "
+                  "compares two builds.",
+                  f"- Config digest: `{fingerprint['config_digest'] or 'not recorded'}` (the resolved config of the build).",
+                  f"- Built by {provenance_line(fingerprint['code'])}."]
     return "\n".join(lines) + "\n"

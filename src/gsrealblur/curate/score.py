@@ -112,7 +112,7 @@ def score_scene(scene: str, renders: pd.DataFrame, refined: pd.DataFrame, sharp_
         rows.append({
             "scene": scene, "index": int(pair.index), "name": pair.name, "quality": quality, "quality_scorer": scorer.name,
             "hole_share": float((alpha < settings.hole_alpha).mean()), "camera_distance": dist,
-            "centroid_offset_px": float(r["centroid_offset_final_px"]), "lowfreq_psnr": lowfreq_psnr(render, blurry),
+            "centroid_offset_px": float(r["centroid_offset_final_px"]), "lowfreq_psnr": lowfreq_psnr(render, blurry, covered=alpha >= settings.hole_alpha),
             "flow_lowfreq_px": lowfreq_flow(render, blurry, alpha >= settings.hole_alpha, settings.flow_downsample),
             "blur_magnitude_px": ks["magnitude_px"], "blur_minor_px": ks["minor_px"], "blur_orientation_deg": ks["orientation_deg"], "device": where,
             "colour_model": settings.colour_model, "colour_coefficients": as_list(coeffs),

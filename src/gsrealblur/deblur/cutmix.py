@@ -7,6 +7,7 @@ random box of another training pair instead.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from pathlib import Path
 
@@ -14,10 +15,21 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..io import read_image
+from ..io import file_sha256, read_image
 from .data import to_tensor
 
 log = logging.getLogger(__name__)
+
+
+def bank_digest(bank_dir: str | Path | None) -> str:
+    """SHA-256 of a bank folder's table and every patch file it names ("none" without a bank)."""
+    if bank_dir is None or not (Path(bank_dir) / "bank.parquet").exists():
+        return "none"
+    bank_dir = Path(bank_dir)
+    h = hashlib.sha256((bank_dir / "bank.parquet").read_bytes())
+    for r in pd.read_parquet(bank_dir / "bank.parquet").itertuples():
+        h.update(file_sha256(bank_dir / r.blurry_path).encode() + file_sha256(bank_dir / r.sharp_path).encode())
+    return h.hexdigest()
 
 
 class PatchBank:

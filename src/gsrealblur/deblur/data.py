@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..io import atomic_path, read_image_uint8, uint8_to_float
+from ..io import atomic_path, file_sha256, read_image_uint8, uint8_to_float
 
 CACHE_MODES = ("memory", "disk")
 
@@ -37,6 +37,23 @@ class PairRecord:
     blurry: Path
     sharp: Path | None  # None: no ground truth (no-reference evaluation)
     mask: Path | None = None  # the sharp image's coverage (8-bit, 255 = covered); None: covered everywhere
+    # the SHA-256 of the files' bytes, as the dataset manifest records them (blurry, sharp, mask); None: hashed when needed
+    file_hashes: tuple[str | None, ...] | None = None
+
+    def content_digest(self) -> str:
+        """What the pair holds: its name and its files' SHA-256 (from the manifest, else hashed now)."""
+        hashes = self.file_hashes
+        if hashes is None:
+            hashes = tuple(None if p is None else file_sha256(p) for p in (self.blurry, self.sharp, self.mask))
+        return hashlib.sha256(json.dumps([self.name, *hashes]).encode()).hexdigest()
+
+
+def pairs_digest(pairs: list[PairRecord]) -> str:
+    """SHA-256 of a list of pairs in order (the order training samples them by): names and file contents."""
+    h = hashlib.sha256()
+    for p in pairs:
+        h.update(p.content_digest().encode())
+    return h.hexdigest()
 
 
 def manifest_pairs(dataset_dir: str | Path, split: str) -> list[PairRecord]:
@@ -48,8 +65,13 @@ def manifest_pairs(dataset_dir: str | Path, split: str) -> list[PairRecord]:
     m = pd.read_parquet(path)
     rows = m[(m.kind == "pair") & m.kept & (m.split == split)].sort_values(["scene", "index"])
     has_mask = "mask_path" in m.columns  # datasets packed before coverage masks have none
+    hashed = "sharp_sha256" in m.columns  # datasets packed before the fingerprint have no file hashes
+
+    def hashes(r):
+        return (r.blurry_sha256, r.sharp_sha256, r.mask_sha256 if isinstance(r.mask_path, str) else None) if hashed else None
+
     return [PairRecord(f"{r.scene}/{r.frame}", dataset_dir / r.blurry_path, dataset_dir / r.sharp_path,
-                       dataset_dir / r.mask_path if has_mask and isinstance(r.mask_path, str) else None) for r in rows.itertuples()]
+                       dataset_dir / r.mask_path if has_mask and isinstance(r.mask_path, str) else None, hashes(r)) for r in rows.itertuples()]
 
 
 def read_coverage(path: str | Path) -> np.ndarray:

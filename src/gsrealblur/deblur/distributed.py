@@ -73,7 +73,9 @@ def write_args(path: str | Path, train_pairs: list[PairRecord], val_pairs: list[
     """The ranks' arguments as JSON (paths absolute: ranks may start elsewhere). Beside it rank 0 writes
     ``result.json``, and a failing rank ``error-rank<r>.txt`` (its exception in one line)."""
     absolute = lambda p: None if p is None else str(Path(p).resolve())  # noqa: E731
-    pairs = lambda ps: [[p.name, absolute(p.blurry), absolute(p.sharp)] for p in ps]  # noqa: E731
+    # every field of a pair: its coverage mask too (without it the ranks would train on render holes), and its file hashes
+    pairs = lambda ps: [{"name": p.name, "blurry": absolute(p.blurry), "sharp": absolute(p.sharp), "mask": absolute(p.mask),  # noqa: E731
+                         "file_hashes": None if p.file_hashes is None else list(p.file_hashes)} for p in ps]
     args = {"train": pairs(train_pairs), "val": pairs(val_pairs), "bank_dir": absolute(bank_dir), "settings": asdict(settings),
             "model_path": absolute(model_path), "log_path": absolute(log_path), "plot_path": absolute(plot_path), "checkpoint": absolute(checkpoint),
             "threads_per_rank": threads_per_rank(num_threads, settings.processes), "cache_dir": absolute(cache_dir)}
@@ -158,7 +160,9 @@ def main(argv: list[str] | None = None) -> None:
         dist.init_process_group("nccl", timeout=COLLECTIVE_TIMEOUT, device_id=device)
     else:
         dist.init_process_group("gloo", timeout=COLLECTIVE_TIMEOUT)
-    pairs = lambda rows: [PairRecord(name, Path(b), None if s is None else Path(s)) for name, b, s in rows]  # noqa: E731
+    pairs = lambda rows: [PairRecord(r["name"], Path(r["blurry"]), None if r["sharp"] is None else Path(r["sharp"]),  # noqa: E731
+                                     None if r["mask"] is None else Path(r["mask"]), None if r["file_hashes"] is None else tuple(r["file_hashes"]))
+                          for r in rows]
     try:
         info = run_training(pairs(args["train"]), pairs(args["val"]), args["bank_dir"], settings, args["model_path"], args["log_path"],
                             args["plot_path"], args["checkpoint"], device=device, cache_dir=args["cache_dir"], rank=rank, world=world)

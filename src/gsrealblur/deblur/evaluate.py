@@ -105,7 +105,7 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
         name = bench["name"]
         if not pairs:
             log.warning("benchmark %s: no images (%s); marked 'no images' in the summary", name, why)
-            empty += [{"benchmark": name, "method": method, "protocol": protocol, "images": 0, "noref_scorer": "", "note": f"no images: {why}"}
+            empty += [{"benchmark": name, "method": method, "protocol": protocol, "images": 0, "unaligned": 0, "noref_scorer": "", "note": f"no images: {why}"}
                       for method in ("input", "nafnet")]
             continue
         t_bench = time.perf_counter()
@@ -122,12 +122,15 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
             mp = blurry.shape[0] * blurry.shape[1] / 1e6
             for method, img, sec in (("input", blurry, float("nan")), ("nafnet", out, secs)):
                 row = {"benchmark": name, "image": p.name, "method": method, "protocol": protocol, "psnr": np.nan, "ssim": np.nan, "lpips": np.nan,
-                       "noref": np.nan, "noref_scorer": "", "coverage": np.nan, "seconds": sec, "megapixels": mp}
+                       "noref": np.nan, "noref_scorer": "", "coverage": np.nan, "aligned": None, "seconds": sec, "megapixels": mp}
                 if p.sharp is not None:
                     sharp = read_image(p.sharp)
                     covered = read_coverage(p.mask) if p.mask is not None else None
                     row.update(full_reference(img, sharp, protocol, coverage=covered))
                     row["coverage"] = 1.0 if covered is None else float(covered.mean())
+                    if not row["aligned"]:
+                        log.warning("benchmark %s, %s (%s): the realblur alignment's ECC fit failed; scored unaligned (aligned: false in %s)",
+                                    name, p.name, method, Path(out_table).name)
                     if lpips is not None:
                         row["lpips"] = lpips(img if covered is None else np.where(covered[..., None], img, sharp), sharp)
                 else:
@@ -137,7 +140,7 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
                 log.info("benchmark %s: %d/%d images (%.0f s)", name, i + 1, len(pairs), time.perf_counter() - t_bench)
     table = write_table(pd.DataFrame(rows, columns=EVAL_METRICS_SCHEMA.names), out_table, EVAL_METRICS_SCHEMA)
     summary = (table.groupby(["benchmark", "method", "protocol"], sort=False)
-               .agg(images=("image", "count"), psnr=("psnr", "mean"), ssim=("ssim", "mean"), lpips=("lpips", "mean"), noref=("noref", "mean"),
+               .agg(images=("image", "count"), unaligned=("aligned", lambda a: int((a == False).sum())), psnr=("psnr", "mean"),  # noqa: E712 ssim=("ssim", "mean"), lpips=("lpips", "mean"), noref=("noref", "mean"),
                     noref_scorer=("noref_scorer", "first"), seconds_per_megapixel=("seconds", "sum"), megapixels=("megapixels", "sum"))
                .reset_index())
     summary["seconds_per_megapixel"] = summary.seconds_per_megapixel / summary.megapixels.where(summary.method == "nafnet")
@@ -152,7 +155,8 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
     Path(out_markdown).write_text(markdown_table(summary))
     for r in summary.itertuples():
         if r.images:
-            log.info("%s %s: PSNR %.2f SSIM %.4f noref %.1f (%d images)", r.benchmark, r.method, r.psnr, r.ssim, r.noref, r.images)
+            log.info("%s %s: PSNR %.2f SSIM %.4f noref %.1f (%d images%s)", r.benchmark, r.method, r.psnr, r.ssim, r.noref, r.images,
+                     f", {r.unaligned} scored unaligned: ECC failed" if r.unaligned else "")
     return table
 
 
@@ -184,6 +188,10 @@ def markdown_table(summary: pd.DataFrame) -> str:
     notes = summary[summary.note.fillna("") != ""].drop_duplicates("benchmark") if "note" in summary else summary.iloc[:0]
     if len(notes):
         lines += [""] + [f"**{r.benchmark}**: {r.note}." for r in notes.itertuples()]
+    if "unaligned" in summary:
+        unaligned = summary[summary.unaligned.fillna(0) > 0]
+        lines += [""] + [f"**{r.benchmark}** ({r.method}): {int(r.unaligned)} of {r.images} images scored without the realblur alignment "
+                         "(its ECC fit failed; `aligned: false` in metrics.parquet)." for r in unaligned.itertuples()] if len(unaligned) else []
     if "device" in summary:
         lines += ["", f"Device: {', '.join(dict.fromkeys(summary.device))}."]
     return "\n".join(lines) + "\n"

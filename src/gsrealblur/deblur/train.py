@@ -37,8 +37,8 @@ import torch.distributed as dist
 from ..io import DEBLUR_TRAIN_LOG_SCHEMA, atomic_path, read_image, write_table
 from ..metrics import full_reference
 from ..tensors import describe_device, pick_device
-from .cutmix import PatchBank, paste, plain_cutmix_box
-from .data import PairCache, PairRecord, augment, read_coverage
+from .cutmix import PatchBank, bank_digest, paste, plain_cutmix_box
+from .data import PairCache, PairRecord, augment, pairs_digest, read_coverage
 from .inference import deblur_image, save_model
 from .nafnet import NAFNet, count_parameters
 from .settings import TrainDeblurSettings, split_error
@@ -77,7 +77,8 @@ def l1_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None 
 
 
 # The checkpoint's layout: 2 added the log's sample counters and epoch (an older checkpoint is not resumed).
-CHECKPOINT_FORMAT = 2
+CHECKPOINT_FORMAT = 3  # 3: the checkpoint records the digests of its inputs (settings, pairs, bank), not of its settings only
+INPUT_NAMES = {"settings": "settings", "train_pairs": "training pairs", "val_pairs": "validation pairs", "bank": "CutMix-Dynamic bank"}
 
 # Counters of the samples since the last log row (columns of the training log).
 WINDOW_COUNTS = ("samples", "pasted", "masked_crops")
@@ -112,6 +113,10 @@ class DeblurTrainer:
         self.bank = PatchBank(bank_dir) if (s.cutmix.mode == "dynamic" and bank_dir is not None) else None
         if s.cutmix.mode == "dynamic" and (self.bank is None or len(self.bank) == 0):
             log.warning("CutMix-Dynamic: the dynamic-object bank is empty; training without pasted patches")
+        # what a checkpoint must have been trained on to be resumed: these settings, these pairs (names and file
+        # contents, in order), this bank; a checkpoint of other inputs starts over (load_checkpoint)
+        self.inputs = {"settings": s.digest(), "train_pairs": pairs_digest(train_pairs), "val_pairs": pairs_digest(self.val),
+                       "bank": bank_digest(bank_dir) if s.cutmix.mode == "dynamic" else "none"}
         self.model = NAFNet(s.model).to(self.device)
         self.net: torch.nn.Module = self.model  # what training calls: the model, or its DDP wrapper
         if world > 1:
@@ -173,7 +178,7 @@ class DeblurTrainer:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, path: Path) -> None:
-        state = {"format": CHECKPOINT_FORMAT, "digest": self.s.digest(), "iteration": self.iteration, "elapsed": self.elapsed, "pasted": self.pasted, "window": dict(self.window),
+        state = {"format": CHECKPOINT_FORMAT, "inputs": json.dumps(self.inputs, sort_keys=True), "iteration": self.iteration, "elapsed": self.elapsed, "pasted": self.pasted, "window": dict(self.window),
                  "model": self.model.state_dict(), "optimizer": self.opt.state_dict(), "torch_rng": torch.get_rng_state(),
                  "numpy_rng": json.dumps(self.rng.bit_generator.state),
                  "log": {k: torch.tensor([float("nan") if r[k] is None else r[k] for r in self.log_rows], dtype=torch.float64) for k in DEBLUR_TRAIN_LOG_SCHEMA.names}}
@@ -188,11 +193,13 @@ class DeblurTrainer:
         except Exception as exc:  # truncated or foreign: start over
             log.warning("ignoring unreadable checkpoint %s (%s)", path, exc)
             return False
-        if state.get("digest") != self.s.digest():
-            log.info("checkpoint %s was written with other settings; starting over", path)
-            return False
         if state.get("format") != CHECKPOINT_FORMAT:
             log.info("checkpoint %s is of an older format (%s, now %d); starting over", path, state.get("format", "none"), CHECKPOINT_FORMAT)
+            return False
+        saved = json.loads(state.get("inputs", "{}"))
+        changed = [k for k in self.inputs if saved.get(k) != self.inputs[k]]
+        if changed:
+            log.info("checkpoint %s was trained on other %s; starting over", path, " and ".join(INPUT_NAMES[k] for k in changed))
             return False
         self.model.load_state_dict(state["model"])
         self.opt.load_state_dict(state["optimizer"])
