@@ -80,7 +80,7 @@ reconstruct:
   min_registered_share: 0.8     # the scene fails below this share of sharp frames
   min_covisible_points: 15      # frames sharing fewer 3D points are not connected
   seed: 0
-  num_threads: 2
+  num_threads: 2                # matching and undistortion; SIFT extraction and the mappers run on one thread (a fixed model: docs/method.md)
 
 # Localisation of the blurry frames in the sharp model (rule estimate_pose). mode register: 2D-3D registration
 # of each blurry frame into the fixed sharp model. mode joint: the blurry frames join the sharp frames in one

@@ -42,16 +42,40 @@ def test_demo_reconstruction_recovers_ground_truth_poses(demo_scene):
     assert rec.compute_mean_reprojection_error() < 1.0
 
 
+def test_the_same_frames_give_the_same_model_to_the_bit_on_any_thread_count(demo_scene, tmp_path):
+    """Image ids follow the frame names and the mappers run on one thread (sfm.reconstruct's notes): three
+    reconstructions, two on 2 threads and one on 1, give the same cameras and poses to the bit, and the same
+    3D points."""
+    frames = demo_scene["frames"]
+    tables = []
+    for run, threads in enumerate((2, 2, 1)):
+        out = tmp_path / str(run)
+        reconstruct_scene("demo", frames, out / "sfm", out / "cameras.parquet", out / "sharp_poses.parquet", SfMSettings(), num_threads=threads)
+        rec = pycolmap.Reconstruction(str(out / "sfm" / "sparse"))
+        ids = {im.name: im.image_id for im in rec.images.values()}
+        assert sorted(ids, key=ids.get) == sorted(ids), "image ids out of frame-name order"
+        points = np.array(sorted(tuple(p.xyz) for p in rec.points3D.values()))
+        tables.append((read_table(out / "cameras.parquet", CAMERAS_SCHEMA), read_table(out / "sharp_poses.parquet", SHARP_POSES_SCHEMA), points))
+    for cams, poses, points in tables[1:]:
+        pd.testing.assert_frame_equal(cams, tables[0][0], check_exact=True)
+        pd.testing.assert_frame_equal(poses, tables[0][1], check_exact=True)
+        assert np.array_equal(points, tables[0][2])
+
+
 def test_undistorted_pinhole_camera_and_frames(demo_scene):
     root = demo_scene["root"]
     cams = read_table(root / "cameras.parquet", CAMERAS_SCHEMA)
     assert len(cams) == 1 and cams.model.iloc[0] == "PINHOLE" and cams.source_model.iloc[0] == "SIMPLE_RADIAL"
     fx_true = SMALL_DEMO["width"] / 2 / np.tan(np.radians(SMALL_DEMO["hfov_deg"]) / 2)
-    # GLOMAP's self-calibrated focal length on this 192 x 144 capture varies from run to run (multi-threaded
-    # solvers) and between CPUs: 172.6, 173.6 and 174.2 px (up to 4.8%) against the true 166.3 in three runs
-    # on one machine. The prior it starts from (1.2 x 192 = 230 px) is 38% off, so 8% still shows the
-    # calibration happened.
-    assert cams.fx.iloc[0] == pytest.approx(fx_true, rel=0.08)
+    # The self-calibrated focal length is the same in every run (deterministic SfM: 173.52 px here) but 4.4% above
+    # the true 166.28 px, and 3% is the wrong bound for this capture: it does not determine the focal length that
+    # well. Measured on it (GLOMAP, 2 threads): started from a prior of 140 / 166.3 (the truth) / 200 / 230 px
+    # (the default, 1.2 x 192) it lands at 171.9 / 172.1 / 171.9 / 173.5 px, and with the focal held fixed the
+    # mean reprojection error is 0.4248 px at 166.3, 0.4289 at 172 and 0.4450 at 180: 1% of error for 3.4% of
+    # focal, a flat valley a 60-degree, 192 x 144 video with a short baseline cannot resolve; SIMPLE_PINHOLE and
+    # PINHOLE give 173.3 and 172.5 px, so lens distortion is not the cause. 5% shows the calibration happened
+    # (the prior is 38% off) and catches a regression of the size the folded models of GLOMAP give.
+    assert cams.fx.iloc[0] == pytest.approx(fx_true, rel=0.05)
     und = pycolmap.Reconstruction(str(root / "sfm" / "undistorted" / "sparse"))
     assert all(c.model_name == "PINHOLE" for c in und.cameras.values())
     w, h = int(cams.width.iloc[0]), int(cams.height.iloc[0])

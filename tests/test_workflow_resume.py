@@ -72,6 +72,11 @@ def test_three_frame_shards_give_the_same_dataset_as_one(fast_build, tmp_path):
         np.testing.assert_allclose(one[pose_cols].to_numpy(float), three[pose_cols].to_numpy(float), atol=2e-4, equal_nan=True,
                                    err_msg=f"{table}; loss traces: {one.get('loss_trace', pd.Series()).tolist()} vs {three.get('loss_trace', pd.Series()).tolist()}")
     assert_same_dataset(built, work)
+    # and to the bit: same rows, same pixels, the same dataset digest (gsrealblur dataset-diff)
+    from gsrealblur.curate.fingerprint import dataset_diff, diff_text
+
+    diff = dataset_diff(built, work)
+    assert diff["identical"], diff_text(diff)
 
 
 def test_a_sheet_column_shards_one_scene(fast_build, tmp_path):

@@ -80,7 +80,7 @@ def _prepare(sharp: pd.DataFrame, blurry: pd.DataFrame, rec: pycolmap.Reconstruc
     finally:
         db.close()
     feat = SfMSettings(camera_model=model_camera.model_name, max_num_features=settings.max_num_features)
-    extract_sift(joint_db, images, list(db_names.values()), feat, num_threads=num_threads, existing_camera_id=camera_id)
+    extract_sift(joint_db, images, list(db_names.values()), feat, existing_camera_id=camera_id)
     return joint_db, images, db_names
 
 
@@ -259,7 +259,7 @@ def localise_joint(scene: str, sharp: pd.DataFrame, blurry: pd.DataFrame, rec: p
             t = time.perf_counter()
             error = ""
             try:
-                model = run_mapper(kind, joint_db, images, work / "mapper" / kind, mapper, num_threads, refine_intrinsics=False, rank=rank)
+                model = run_mapper(kind, joint_db, images, work / "mapper" / kind, mapper, refine_intrinsics=False, rank=rank)
             except Exception as exc:  # a mapper failure fails this shard's frames with the reason, not the job
                 log.warning("scene %s: joint %s mapping failed: %s", scene, kind, exc)
                 model, error = None, f"the joint {kind} mapper failed: {type(exc).__name__}: {exc}"

@@ -64,7 +64,7 @@ class ObservationBank:
         db = pycolmap.Database.open(str(database))
         descs, pids, iids = [], [], []
         try:
-            for image_id in sorted(rec.reg_image_ids()):
+            for image_id in sorted(rec.reg_image_ids(), key=lambda i: rec.images[i].name):  # frame-name order
                 image = rec.images[image_id]
                 db_image = db.read_image_with_name(image.name)
                 desc = np.asarray(db.read_descriptors(db_image.image_id).data)

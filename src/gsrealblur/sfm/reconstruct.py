@@ -4,6 +4,21 @@ largest connected model, undistort to PINHOLE.
 Outputs in ``sfm_dir``: ``database.db``, ``sparse/`` (binary COLMAP model, the estimated camera),
 ``undistorted/images`` + ``undistorted/sparse`` (PINHOLE camera, for 3DGS), ``summary.json``; plus the
 tables ``cameras.parquet`` and ``sharp_poses.parquet``.
+
+Same frames and settings, same model, to the bit, on any number of threads (measured on the small demo:
+three runs at 1 and at 2 threads give one cameras table and one pose table). Two COLMAP stages are not
+deterministic on several threads, and run on one:
+
+- SIFT extraction writes each image to the database when its thread finishes, so image ids (and GLOMAP,
+  which follows them) would follow thread timing; on one thread the ids follow the frame names (images are
+  added in name order). Image ids in name order also make every loop over ``reg_image_ids()`` a loop in
+  name order.
+- The mappers (GLOMAP's global positioning and bundle adjustment, incremental mapping) sum in thread
+  order; on one thread their result is fixed (on two the focal length wandered by 0.8% between runs).
+
+Matching with geometric verification keeps the job's threads: each image pair is verified with its own
+seeded RANSAC (``reconstruct.seed``), so the matches do not depend on which thread took the pair;
+undistortion is per image. Every RANSAC and mapper seed is ``reconstruct.seed``.
 """
 
 from __future__ import annotations
@@ -56,9 +71,10 @@ def _camera_mode():
     return pycolmap.CameraMode.SINGLE
 
 
-def extract_sift(database: Path, image_dir: Path, names: list[str], settings: SfMSettings, camera_params: str = "", num_threads: int = 2,
+def extract_sift(database: Path, image_dir: Path, names: list[str], settings: SfMSettings, camera_params: str = "",
                  existing_camera_id: int = -1) -> None:
-    """SIFT features of ``names`` (in ``image_dir``) into ``database``, one shared camera, on ``num_threads`` threads.
+    """SIFT features of ``names`` (in ``image_dir``) into ``database``, one shared camera, on one thread: the
+    images get their database ids in the order of ``sorted(names)`` (see the module notes).
 
     ``existing_camera_id``: attach the images to that camera of ``database`` instead of a new one."""
     reader = pycolmap.ImageReaderOptions()
@@ -68,11 +84,11 @@ def extract_sift(database: Path, image_dir: Path, names: list[str], settings: Sf
     if existing_camera_id >= 0:
         reader.existing_camera_id = existing_camera_id
     extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = num_threads
+    extraction.num_threads = 1  # several threads write images in the order they finish: ids would follow thread timing
     extraction.max_image_size = settings.max_image_size
     extraction.sift.max_num_features = settings.max_num_features
     pycolmap.extract_features(
-        database, image_dir, image_names=names, camera_mode=_camera_mode(), reader_options=reader,
+        database, image_dir, image_names=sorted(names), camera_mode=_camera_mode(), reader_options=reader,
         extraction_options=extraction, device=pycolmap.Device.cpu,
     )
 
@@ -99,9 +115,10 @@ def match(database: Path, n_frames: int, settings: SfMSettings, num_threads: int
     return method
 
 
-def run_mapper(kind: str, database: Path, image_dir: Path, out: Path, settings: SfMSettings, num_threads: int = 2,
+def run_mapper(kind: str, database: Path, image_dir: Path, out: Path, settings: SfMSettings,
                refine_intrinsics: bool = True, rank=None) -> pycolmap.Reconstruction | None:
-    """Run GLOMAP (``global``) or incremental mapping; return the model with most registered images.
+    """Run GLOMAP (``global``) or incremental mapping on one thread (a fixed result: see the module notes);
+    return the model with most registered images.
 
     ``refine_intrinsics=False`` keeps the database's camera parameters fixed in bundle adjustment;
     ``rank`` (a model -> sortable key) picks the model returned instead of the registered-image count."""
@@ -109,9 +126,9 @@ def run_mapper(kind: str, database: Path, image_dir: Path, out: Path, settings: 
     pycolmap.set_random_seed(settings.seed)
     if kind == "global":
         opts = pycolmap.GlobalPipelineOptions()
-        opts.num_threads = num_threads
+        opts.num_threads = 1
         opts.random_seed = settings.seed
-        opts.mapper.num_threads = num_threads
+        opts.mapper.num_threads = 1
         opts.mapper.random_seed = settings.seed
         opts.mapper.global_positioning.use_gpu = False
         opts.mapper.bundle_adjustment.ceres.use_gpu = False
@@ -121,7 +138,7 @@ def run_mapper(kind: str, database: Path, image_dir: Path, out: Path, settings: 
         models = pycolmap.global_mapping(database, image_dir, out, opts)
     elif kind == "incremental":
         opts = pycolmap.IncrementalPipelineOptions()
-        opts.num_threads = num_threads
+        opts.num_threads = 1
         opts.random_seed = settings.seed
         if not refine_intrinsics:
             opts.ba_refine_focal_length = opts.ba_refine_principal_point = opts.ba_refine_extra_params = False
@@ -173,8 +190,8 @@ def reconstruct_scene(scene: str, frames: pd.DataFrame, sfm_dir: str | Path, cam
                       num_threads: int = 2) -> dict:
     """Reconstruct the sharp frames of ``frames`` (a frames.parquet table); see the module docstring.
 
-    ``num_threads``: COLMAP's threads (the job's granted threads). GLOMAP's solution can depend on it (a
-    different but equally valid model); changing it does not rerun the rule."""
+    ``num_threads``: COLMAP's threads for matching and undistortion (the job's granted threads); the model
+    does not depend on it (module notes), and changing it does not rerun the rule."""
     sfm_dir = Path(sfm_dir)
     sharp = frames[frames.role == "sharp"].sort_values("index")
     if len(sharp) < 3:
@@ -187,19 +204,19 @@ def reconstruct_scene(scene: str, frames: pd.DataFrame, sfm_dir: str | Path, cam
     with atomic_dir(sfm_dir) as work:
         database = work / "database.db"
         t0 = time.perf_counter()
-        extract_sift(database, image_dir, names, settings, num_threads=num_threads)
+        extract_sift(database, image_dir, names, settings)
         timings["features_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         method = match(database, len(names), settings, num_threads)
         timings["matching_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        rec = run_mapper(settings.mapper, database, image_dir, work / "mapper" / settings.mapper, settings, num_threads)
+        rec = run_mapper(settings.mapper, database, image_dir, work / "mapper" / settings.mapper, settings)
         used = settings.mapper
         share = (rec.num_reg_images() if rec else 0) / len(names)
         fallback = None
         if settings.mapper == "global" and share < settings.fallback_share:
             log.info("global mapping registered %.0f%% of frames; trying incremental mapping", 100 * share)
-            alt = run_mapper("incremental", database, image_dir, work / "mapper" / "incremental", settings, num_threads)
+            alt = run_mapper("incremental", database, image_dir, work / "mapper" / "incremental", settings)
             alt_share = (alt.num_reg_images() if alt else 0) / len(names)
             fallback = {"global_share": share, "incremental_share": alt_share}
             if alt is not None and alt_share > share:

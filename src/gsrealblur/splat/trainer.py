@@ -141,7 +141,7 @@ def load_scene(sfm_dir: str | Path, sharp_poses: pd.DataFrame, scene: str) -> Sc
     held = dict(zip(sharp_poses.name, sharp_poses.held_out))
     index = dict(zip(sharp_poses.name, sharp_poses["index"]))
     train, holdout = [], []
-    for image_id in sorted(rec.reg_image_ids()):
+    for image_id in sorted(rec.reg_image_ids(), key=lambda i: rec.images[i].name):  # views in frame-name order, whatever the ids
         img = rec.images[image_id]
         cam = rec.cameras[img.camera_id]
         cfw = cam_from_world(img)
