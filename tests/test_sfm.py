@@ -147,6 +147,18 @@ def lund(tmp_path_factory):
 LUND_STRAIGHT = 14
 
 
+def test_the_real_photographs_give_the_same_model_in_every_run(lund, tmp_path):
+    """The Lund walk (19 real photos, sequential matching) three times at 2 threads: the fixture's run and two
+    more give the same cameras and poses to the bit."""
+    ref_cams = read_table(lund["root"] / "cameras.parquet", CAMERAS_SCHEMA)
+    ref_poses = read_table(lund["root"] / "sharp_poses.parquet", SHARP_POSES_SCHEMA)
+    for run in range(2):
+        out = tmp_path / str(run)
+        run_reconstruct(out, "lund", lund["frames"], matching="sequential")
+        pd.testing.assert_frame_equal(read_table(out / "cameras.parquet", CAMERAS_SCHEMA), ref_cams, check_exact=True)
+        pd.testing.assert_frame_equal(read_table(out / "sharp_poses.parquet", SHARP_POSES_SCHEMA), ref_poses, check_exact=True)
+
+
 def test_real_photographs(lund):
     """Real photos: (nearly) every frame registered, sub-pixel reprojection, and the walked shape: a straight
     stretch looking along the direction of walking, then a turn."""
