@@ -35,7 +35,7 @@ demo: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -rs -m "not extras" -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+	$(BIN)/python -m pytest -q -rs -m "not extras" -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=20
 
 $(XBIN)/python $(XSTAMP): SHELL := /bin/bash
 $(XBIN)/python:

@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"3DGS {n} frames {w}x{h}: peak RSS {points[-1]['peak_rss_mb']:.0f} MB", flush=True)
             save_points(points_3dgs=points, quick=args.quick)
     # host bytes per Gaussian (CPU training: parameters, gradients, Adam moments, activations, projection)
-    gaussian_points = [run_child("3dgs", counts[0], *sizes[0], g) for g in (gaussians, 10 * gaussians)]
+    gaussian_points = [points[0], run_child("3dgs", counts[0], *sizes[0], 10 * gaussians)]  # points[0]: counts[0] frames of sizes[0], `gaussians`
     nafnet = []
     for cache in ("memory", "disk"):
         for n in counts:

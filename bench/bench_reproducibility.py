@@ -8,7 +8,7 @@ result other than the most common one.
 
     python bench/bench_reproducibility.py              # 200 processes per mode (about 5 minutes on 2 cores)
     python bench/bench_reproducibility.py --trials 40
-    python bench/bench_reproducibility.py --quick       # 4 processes per mode (a check of the script)
+    python bench/bench_reproducibility.py --quick       # 2 processes per mode (a check of the script)
 """
 
 from __future__ import annotations
@@ -41,10 +41,10 @@ def trial(mode: str) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--trials", type=int, default=200)
-    parser.add_argument("--quick", action="store_true", help="4 processes per mode (a check of the script, not a measurement)")
+    parser.add_argument("--quick", action="store_true", help="2 processes per mode (a check of the script, not a measurement)")
     args = parser.parse_args(argv)
     if args.quick:
-        args.trials = 4
+        args.trials = 2
     result = {"machine": platform.processor() or platform.machine(), "trials": args.trials, "quick": args.quick, "modes": {}}
     rows = []
     for mode in ("cold", "warm"):

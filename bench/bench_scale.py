@@ -8,7 +8,7 @@ Per-job wall time and peak RSS come from Snakemake's benchmark files. Writes res
 and scale.md.
 
     python bench/bench_scale.py [--scenes 1 2 4] [--frames 16 32] [--shards 1 4] [--full]
-    python bench/bench_scale.py --quick     # one fast build, no warm-up (a check of the script)
+    python bench/bench_scale.py --quick     # one fast build up to the dataset, no warm-up (a check of the script)
 
 The shard points build one scene of the largest --frames with sharding.frame_shards = N: on 2 cores
 they show the cost of splitting (more, smaller jobs), not the cluster speed-up.
@@ -55,10 +55,10 @@ def workdir(tmp: Path, scenes: int, blurry_frames: int | None, full: bool, shard
     return work
 
 
-def build(work: Path) -> dict:
+def build(work: Path, targets: list[str] = ()) -> dict:
     snakemake = str(Path(sys.executable).with_name("snakemake"))
     t0 = time.perf_counter()
-    proc = subprocess.run([snakemake, "--cores", "2", "-q"], cwd=work, capture_output=True, text=True)
+    proc = subprocess.run([snakemake, "--cores", "2", *targets, "-q"], cwd=work, capture_output=True, text=True)  # -q takes choices: last
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"build in {work} failed:\n{proc.stderr[-3000:]}")
@@ -77,11 +77,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, nargs="+", default=[16, 32], help="blurry frames per scene (sharp: 3x); the fast config has 8")
     parser.add_argument("--shards", type=int, nargs="+", default=[1, 4], help="frame shards for one scene of max(--frames) blurry frames")
     parser.add_argument("--full", action="store_true", help="the shipped demo config instead of the fast test config")
-    parser.add_argument("--quick", action="store_true", help="one fast build of one scene, no warm-up (a check of the script, not a measurement)")
+    parser.add_argument("--quick", action="store_true", help="one fast build of one scene up to results/dataset, no warm-up (a check of the script, not a measurement)")
+    parser.add_argument("--targets", nargs="*", default=[], help="build only these targets (default: everything, rule all)")
     args = parser.parse_args(argv)
     rows = []
     if args.quick:
-        points = [(1, None, 1)]
+        points, args.targets = [(1, None, 1)], args.targets or ["results/dataset"]
     else:
         with tempfile.TemporaryDirectory() as tmp:  # warm-up: the first build also pays for cold file caches
             build(workdir(Path(tmp), 1, None, args.full))
@@ -89,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
         points += [(1, max(args.frames), k) for k in args.shards if (1, max(args.frames), k) not in points]
     for scenes, frames, shards in points:
         with tempfile.TemporaryDirectory() as tmp:
-            res = build(workdir(Path(tmp), scenes, frames, args.full, shards))
+            res = build(workdir(Path(tmp), scenes, frames, args.full, shards), args.targets)
         per_rule: dict[str, float] = {}
         for j in res["jobs"]:
             per_rule[j["rule"]] = per_rule.get(j["rule"], 0.0) + j["s"]
