@@ -87,3 +87,14 @@ def test_paper_config_under_two_cores_plans_no_job_with_more_than_two_threads(tm
     mem = {rule: int(m) for rule, m in re.findall(r"^rule (\w+):\n(?:.*\n)*?\s+resources: .*?mem_mb=(\d+)", out, flags=re.M)}
     # before any frame exists, train_3dgs is sized for paper.yaml's bound: 300 sharp 4K frames as uint8 (7.4 GB) and more
     assert mem["train_3dgs"] >= 300 * 3840 * 2160 * 3 / 2**20
+
+
+def test_a_cpu_only_config_asks_the_scheduler_for_no_gpu(tmp_path):
+    """Resources follow the device: with every torch stage on device: cpu, no job asks SLURM for a GPU."""
+    devices = {f"{section}.device": "cpu" for section in ("train_3dgs", "refine_bpr", "render", "pose_benchmark", "train_deblur", "evaluate")}
+    work = make_workdir(tmp_path, devices)
+    out = run_snakemake(work, "-n", "--profile", str(ROOT / "workflow/profiles/slurm"), "--executor", "dryrun").stdout
+    jobs = re.findall(r"^(?:local)?rule (\w+):\n(.*?)(?=^\S|\Z)", out, flags=re.M | re.S)
+    gpus = {rule: dict(kv.split("=", 1) for kv in re.search(r"resources: (.*)", body).group(1).split(", ")).get("gpu", "0")
+            for rule, body in jobs if rule != "all"}
+    assert GPU_RULES <= set(gpus) and set(gpus.values()) == {"0"}, gpus

@@ -24,7 +24,7 @@ rule refine_bpr:
     resources:
         mem_mb=frame_stage_mem_mb("refine_bpr"),
         runtime=240,
-        gpu=1,
+        gpu=stage_gpus("refine_bpr"),
     conda:
         "../../envs/gsrealblur-gsplat.yaml"
     script:
@@ -52,7 +52,7 @@ rule render:
     resources:
         mem_mb=frame_stage_mem_mb("render"),
         runtime=60,
-        gpu=1,
+        gpu=stage_gpus("render"),
     conda:
         "../../envs/gsrealblur-gsplat.yaml"
     script:
@@ -86,7 +86,7 @@ rule pose_benchmark:
     resources:
         mem_mb=frame_stage_mem_mb("pose_benchmark"),
         runtime=240,
-        gpu=1,
+        gpu=stage_gpus("pose_benchmark"),
     conda:
         "../../envs/gsrealblur-gsplat.yaml"
     script:

@@ -47,6 +47,12 @@ def stable(value):
     return json.loads(json.dumps(value, sort_keys=True))
 
 
+def stage_gpus(section):
+    """GPUs a torch stage asks the scheduler for: none when its config section's device is cpu, else one (auto
+    may find one; a SLURM job without a GPU falls back to the CPU)."""
+    return 0 if config[section].get("device", "auto") == "cpu" else 1
+
+
 def stage_settings(section):
     """A stage's config section as its ``settings`` param (``gsrealblur.config.stage_section``: without
     ``num_threads``): thread counts reach a job through ``threads:`` and its script reads ``snakemake.threads``

@@ -107,7 +107,7 @@ rule evaluate:
     resources:
         mem_mb=8000,
         runtime=240,
-        gpu=1,
+        gpu=stage_gpus("evaluate"),
     conda:
         "../../envs/gsrealblur-learned.yaml"
     script:

@@ -105,7 +105,7 @@ rule train_3dgs:
     resources:
         mem_mb=train_3dgs_mem_mb,
         runtime=720,
-        gpu=1,
+        gpu=stage_gpus("train_3dgs"),
     conda:
         "../../envs/gsrealblur-gsplat.yaml"
     script:

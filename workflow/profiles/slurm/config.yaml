@@ -3,8 +3,9 @@
 # Every rule declares threads (from its config section's num_threads; the job's script uses exactly the
 # threads granted), mem_mb (from the frames and Gaussians the job will hold: gsrealblur.memory, times the
 # attempt on a retry), runtime (minutes) and,
-# for the GPU stages (train_3dgs, refine_bpr, render, pose_benchmark, train_deblur, evaluate), gpu=1
-# (train_deblur: gpu=train_deblur.processes, one GPU per DDP process on one node; 0 with device: cpu);
+# for the GPU stages (train_3dgs, refine_bpr, render, pose_benchmark, train_deblur, evaluate), gpu=1, or 0
+# when the stage's config section says device: cpu (train_deblur: gpu=train_deblur.processes, one GPU per DDP
+# process on one node); the partition below stays gpu for them: set it to a CPU partition for a CPU-only config;
 # the partitions below are examples: set them (and slurm_account) to your cluster's names.
 executor: slurm
 jobs: 200
