@@ -1,13 +1,18 @@
 """Benchmark on a GPU: 3DGS training steps/s, BPR seconds per frame at 1920x1080 and the paper's NAFNet at
-batch 8 x 256^2, with gsplat's first-call (CUDA compile) time. Run by ``bench/device_check.sh`` on a lent
-GPU machine; runs on the CPU too (``--device cpu``, smaller sizes with ``--quick``) to check the script.
+batch 8 x 256^2, with gsplat's build (timed by ``bench/device_check.sh``, passed as ``--gsplat-build``) and
+first call. Run by ``bench/device_check.sh`` on a GPU machine; runs on the CPU too (``--device cpu``,
+smaller sizes with ``--quick``) to check the script.
 
-Writes results/bench/device.json and device.md. Every number states the device it came from.
+Each section (gsplat, 3DGS per backend, NAFNet, BPR per backend) runs on its own: a failure is recorded
+(``errors``) and the next section runs; results/bench/device.json and device.md (or the folder named by
+``GSREALBLUR_BENCH_OUT``) are rewritten after every section, so a run cut short keeps what it measured.
+Every number states the device it came from.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import time
 from pathlib import Path
@@ -36,15 +41,19 @@ def gaussian_cloud(n: int, device: torch.device, seed: int = 0) -> dict[str, tor
     return {k: torch.nn.Parameter(v.to(device)) for k, v in raw.items()}
 
 
-def time_gsplat_compile(device: torch.device) -> dict:
-    """Seconds to import gsplat's CUDA extension (compiled with nvcc on first use, then cached) and of its
-    first rasterization."""
+def gsplat_first_call(device: torch.device, build: dict) -> dict:
+    """gsplat's state in this run: the build step's record (``build``: seconds, ok, reason, from
+    bench/device_check.sh) and, when it imports, the seconds of loading the built extension and of a first
+    rasterization at SH degree 3."""
+    from gsrealblur.tensors import gsplat_unavailable_reason
+
+    out = {"build": build, "gsplat": False, "load_s": None, "first_call_s": None}
     if device.type != "cuda":
-        return {"gsplat": False, "import_s": None, "first_call_s": None}
+        return {**out, "reason": "not on CUDA"}
     t0 = time.perf_counter()
     if not gsplat_importable():
-        return {"gsplat": False, "import_s": time.perf_counter() - t0, "first_call_s": None}
-    import_s = time.perf_counter() - t0
+        return {**out, "reason": gsplat_unavailable_reason()}
+    load_s = time.perf_counter() - t0
     import gsplat
 
     p = gaussian_cloud(100, device)
@@ -52,7 +61,7 @@ def time_gsplat_compile(device: torch.device) -> dict:
     t0 = time.perf_counter()
     gsplat.rasterization(p["means"], p["quats"], torch.exp(p["scales"]), torch.sigmoid(p["opacities"]), torch.cat([p["sh0"], p["shN"]], 1), vm, K, 64, 64, sh_degree=3)
     sync(device)
-    return {"gsplat": True, "version": gsplat.__version__, "import_s": import_s, "first_call_s": time.perf_counter() - t0}
+    return {**out, "gsplat": True, "version": gsplat.__version__, "load_s": load_s, "first_call_s": time.perf_counter() - t0}
 
 
 def bench_3dgs(device: torch.device, backend: str, n: int, width: int, height: int, steps: int) -> dict:
@@ -157,37 +166,66 @@ def report(result: dict) -> None:
         rows.append(f"| NAFNet width {d['width']} {d['enc_blocks']}, batch {d['batch']} x {d['crop']}^2 | {d['iterations_per_s']:.2f} it/s "
                     f"({d['hours_for_200k']:.1f} h for 200k) | {d['peak_gpu_mb'] or 0:.0f} |")
     notes = [f"Device: {result['device']}; torch {result['torch']} (CUDA {result['cuda']}), Python {result['python']}."]
-    c = result.get("gsplat_compile", {})
+    c = result.get("gsplat", {})
+    build = c.get("build") or {}
+    if build:
+        notes.append(f"gsplat build step: {'built' if build.get('ok') else 'FAILED'} in {build.get('seconds', float('nan')):.0f} s"
+                     + ("" if build.get("ok") else f" ({build.get('reason', '')}): gsplat disabled for the rest of the run") + ".")
     if c.get("gsplat"):
-        notes.append(f"gsplat {c['version']}: import (CUDA extension build on first use) {c['import_s']:.1f} s, first call {c['first_call_s']:.2f} s.")
+        notes.append(f"gsplat {c['version']}: loading the built extension {c['load_s']:.1f} s, first call {c['first_call_s']:.2f} s.")
+    elif c:
+        notes.append(f"gsplat not used: {c.get('reason', '')}.")
+    for section, error in result.get("errors", {}).items():
+        notes.append(f"Section {section} FAILED: {error}")
+    notes.append("Sections done: " + (", ".join(result.get("done", [])) or "none") + ".")
     write_results("device", result, ["what", "speed", "peak GPU MB"], rows, notes)
+
+
+def run_section(result: dict, name: str, fn) -> None:
+    """``fn()``, its failure recorded (type, message, last frame) instead of ending the run; the results so far
+    written either way (``report``)."""
+    import traceback
+
+    try:
+        fn()
+        result.setdefault("done", []).append(name)
+    except Exception as exc:  # one section's failure must not lose the others' numbers
+        frame = traceback.extract_tb(exc.__traceback__)[-1]
+        result.setdefault("errors", {})[name] = f"{type(exc).__name__}: {exc} ({Path(frame.filename).name}:{frame.lineno})"
+        print(f"section {name} failed: {result['errors'][name]}", flush=True)
+    report(result)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--quick", action="store_true", help="small sizes (a check of the script on the CPU, not a measurement)")
+    parser.add_argument("--gsplat-build", type=Path, help="the build step's record (JSON: ok, seconds, reason), from bench/device_check.sh")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     quick = args.quick
+    build = {}
+    if args.gsplat_build and args.gsplat_build.exists():
+        try:
+            build = json.loads(args.gsplat_build.read_text())
+        except ValueError as exc:  # the build step's record must not stop the timings
+            build = {"ok": False, "reason": f"unreadable record {args.gsplat_build}: {exc}"}
     result = {"benchmark": "device", "quick": args.quick, "device": describe_device(device), "torch": torch.__version__, "cuda": torch.version.cuda,
-              "python": platform.python_version(), "machine": platform.platform()}
-    result["gsplat_compile"] = time_gsplat_compile(device)
-    report(result)
+              "python": platform.python_version(), "machine": platform.platform(), "train_3dgs": [], "refine_bpr": []}
+    run_section(result, "gsplat", lambda: result.update(gsplat=gsplat_first_call(device, build)))
     # gsplat first (the production path on CUDA), then the torch rasterizer on the same device with fewer
     # Gaussians and steps (it is the fallback, and much slower)
     backends = (["gsplat"] if pick_backend("auto", device, "bench") == "gsplat" else []) + ["torch"]
     size = (320, 180) if quick else (1920, 1080)
     gaussians = {"gsplat": 2000 if quick else 500_000, "torch": 2000 if quick else 100_000}
-    result["train_3dgs"], result["refine_bpr"] = [], []
     for b in backends:
-        result["train_3dgs"].append(bench_3dgs(device, b, gaussians[b], *size, 3 if quick else (20 if b == "gsplat" else 5)))
-        report(result)
-    result["train_deblur"] = bench_nafnet(device, 2 if quick else 8, 64 if quick else 256, 2 if quick else 20, 8 if quick else 32, [1, 1] if quick else [1, 1, 1, 28])
-    report(result)
+        run_section(result, f"train_3dgs/{b}", lambda b=b: result["train_3dgs"].append(
+            bench_3dgs(device, b, gaussians[b], *size, 3 if quick else (20 if b == "gsplat" else 5))))
+    run_section(result, "train_deblur", lambda: result.update(train_deblur=bench_nafnet(
+        device, 2 if quick else 8, 64 if quick else 256, 2 if quick else 20, 8 if quick else 32, [1, 1] if quick else [1, 1, 1, 28])))
     for b in backends:
-        result["refine_bpr"].append(bench_bpr(device, b, gaussians[b], *size, 3 if quick else (30 if b == "gsplat" else 5), 25 if quick else 101))
-        report(result)
+        run_section(result, f"refine_bpr/{b}", lambda b=b: result["refine_bpr"].append(
+            bench_bpr(device, b, gaussians[b], *size, 3 if quick else (30 if b == "gsplat" else 5), 25 if quick else 101)))
 
 
 if __name__ == "__main__":

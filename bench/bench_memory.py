@@ -191,7 +191,8 @@ def summarise(points: list[dict], gaussian_points: list[dict], nafnet: list[dict
         slope, intercept = fit_line([p["frames"] * p["pair_bytes"] / 2**20 for p in pts], [p["peak_rss_mb"] for p in pts])
         loader_fits[cache] = {"per_pair_ratio": slope, "intercept_mb": intercept}
 
-    result = {"benchmark": "memory", "quick": quick, "machine": os.uname().nodename, "gaussians": points[0]["gaussians"], "steps": STEPS, "points_3dgs": points, "fits_3dgs": fits,
+    gaussians = points[0].get("gaussians", GAUSSIANS)  # points saved before the count was recorded: the default
+    result = {"benchmark": "memory", "quick": quick, "machine": os.uname().nodename, "gaussians": gaussians, "steps": STEPS, "points_3dgs": points, "fits_3dgs": fits,
               "base_mb": base_mb, "working_mb_per_megapixel": per_pixel_mb * 1e6, "host_bytes_per_gaussian": per_gaussian_bytes,
               "gaussian_points": gaussian_points,
               "paper": {"frames": frames_4k, "width": w4k, "height": h4k, "max_gaussians": max_gauss, "extrapolated_peak_mb": extrapolated,
@@ -201,7 +202,7 @@ def summarise(points: list[dict], gaussian_points: list[dict], nafnet: list[dict
     rows += [f"| NAFNet loader ({p['cache']}), {p['frames']} pairs x {p['width']}x{p['height']} | {p['frames'] * p['pair_bytes'] / 2**20:.0f} | {(p['host_bytes'] or 0) / 2**20:.0f} | {p['peak_rss_mb']:.0f} |" for p in nafnet]
     notes = ["Host memory per extra frame (3DGS), in units of its uint8 size: " + ", ".join(f"{k}: {v['per_frame_ratio']:.3f}" for k, v in fits.items()) + " (target <= 1.1).",
              f"NAFNet loader per extra pair, in units of its uint8 size: memory cache {loader_fits['memory']['per_pair_ratio']:.3f}, disk cache {loader_fits['disk']['per_pair_ratio']:.3f}.",
-             f"Step working memory {per_pixel_mb * 1e6:.0f} MB per megapixel, base {base_mb:.0f} MB ({points[0]['gaussians']} Gaussians, {STEPS} steps, CPU); "
+             f"Step working memory {per_pixel_mb * 1e6:.0f} MB per megapixel, base {base_mb:.0f} MB ({gaussians} Gaussians, {STEPS} steps, CPU); "
              f"{per_gaussian_bytes:.0f} host bytes per Gaussian (SH degree 3; gsrealblur.memory declares {memory.GAUSSIAN_HOST_BYTES}).",
              f"paper.yaml (300 x 3840x2160, up to {max_gauss} Gaussians on the host; frames counted at >= 1.0x their uint8 size): extrapolated peak "
              f"{extrapolated / 1024:.1f} GiB; train_3dgs declares {declared / 1024:.1f} GiB on the CPU ({'fits' if extrapolated <= declared else 'DOES NOT FIT'}), "

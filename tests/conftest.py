@@ -125,6 +125,29 @@ def pytest_collection_modifyitems(session, config, items):
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
 
 
+@pytest.fixture(autouse=True)
+def per_test_time_limit():
+    """With GSREALBLUR_TEST_TIMEOUT=N (bench/device_check.sh sets 60), a test still running after N seconds fails
+    with a clear error instead of taking the rest of a time-limited run with it (SIGALRM, main thread)."""
+    import signal
+
+    limit = int(os.environ.get("GSREALBLUR_TEST_TIMEOUT", "0") or 0)
+    if limit <= 0:
+        yield
+        return
+
+    def expired(signum, frame):
+        raise TimeoutError(f"test ran past GSREALBLUR_TEST_TIMEOUT={limit} s")
+
+    previous = signal.signal(signal.SIGALRM, expired)
+    signal.alarm(limit)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 def bundled_photo(name: str = "chelsea", size: tuple[int, int] = (640, 480)) -> np.ndarray:
     """A photograph bundled with scikit-image (in the installed package, nothing outside the clone), resized
     to ``size`` (w, h), as float32 sRGB (H, W, 3) in [0, 1]."""

@@ -331,6 +331,9 @@ def test_a_failed_ecc_fit_is_marked_counted_and_logged(tmp_path, caplog):
     assert metrics.set_index(["image", "method"]).aligned.to_dict() == {(f"00{i}.png", m): i < 2 for i in range(3) for m in ("input", "nafnet")}
     summary = pd.read_parquet(tmp_path / "summary.parquet")
     assert summary.set_index("method").unaligned.to_dict() == {"input": 1, "nafnet": 1} and (summary.images == 3).all()
+    for method, row in summary.set_index("method").iterrows():  # the summary's means are the metrics' (every column)
+        scored = metrics[metrics.method == method]
+        assert row.ssim == pytest.approx(scored.ssim.mean()) and np.isfinite(row.ssim) and row.psnr == pytest.approx(scored.psnr.mean())
     assert "1 of 3 images scored without the realblur alignment" in (tmp_path / "summary.md").read_text()
     assert "002.png (input): the realblur alignment's ECC fit failed; scored unaligned" in caplog.text
 

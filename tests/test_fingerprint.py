@@ -104,3 +104,24 @@ def test_dataset_diff_takes_build_folders_and_says_where_a_dataset_is_missing(tm
         dataset_diff(tmp_path / "a", tmp_path / "empty")
     assert cli(["dataset-diff", str(tmp_path / "a"), str(tmp_path / "empty")]) == 2
     assert "no manifest.parquet" in capsys.readouterr().err
+
+
+def test_the_digest_is_the_same_before_and_after_the_round_trip_through_parquet(tmp_path):
+    """An all-null column (no patches: patch None in memory, NaN once read back) and a None/NaN string:
+    the same digest, so the one the summary records is the one recomputed from manifest.parquet."""
+    manifest = make_dataset(tmp_path / "a")
+    in_memory = manifest.astype(object).where(manifest.notna(), None)  # None everywhere pandas would put NaN
+    assert in_memory.patch.isna().all()
+    assert dataset_digest(in_memory) == dataset_digest(manifest) == dataset_digest(read_table(tmp_path / "a" / "manifest.parquet", MANIFEST_SCHEMA))
+
+
+def test_dataset_diff_reads_a_dataset_packed_before_the_fingerprint_and_reports_missing_files(tmp_path):
+    make_dataset(tmp_path / "a")
+    make_dataset(tmp_path / "b", brighten={"000003.png": 9})
+    old = pd.read_parquet(tmp_path / "a" / "manifest.parquet").drop(columns=["blurry_sha256", "sharp_sha256", "mask_sha256"])
+    old.to_parquet(tmp_path / "a" / "manifest.parquet")  # an older build: no hash columns
+    (tmp_path / "b" / "train/sharp/s/000003.png").unlink()  # and a file gone from the other
+    diff = dataset_diff(tmp_path / "a", tmp_path / "b")
+    sharp = [c for c in diff["pixels_changed"] if c["file"] == "sharp"]
+    assert [c["row"] for c in sharp] == ["s/000003.png"] and sharp[0]["missing"] == [str(tmp_path / "b" / "train/sharp/s/000003.png")]
+    assert "file missing" in diff_text(diff)

@@ -71,3 +71,31 @@ def test_a_gsplat_backend_without_gsplat_names_the_extra(monkeypatch):
     assert tensors.pick_backend("auto", torch.device("cuda"), "train_3dgs.backend") == "torch"  # the fallback
     monkeypatch.setattr(tensors, "gsplat_importable", lambda: True)
     assert tensors.pick_backend("auto", torch.device("cuda"), "train_3dgs.backend") == "gsplat"
+
+
+def test_gsplat_is_checked_once_per_process_and_can_be_switched_off(monkeypatch):
+    """A failed gsplat import is not retried (gsplat would restart its CUDA build on every try), and
+    GSREALBLUR_GSPLAT=0 disables it without trying (the device check sets it after a failed build)."""
+    import builtins
+
+    tries = []
+    real_import = builtins.__import__
+
+    def failing_import(name, *args, **kwargs):
+        if name.startswith("gsplat"):
+            tries.append(name)
+            raise ImportError("build failed")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(tensors, "_gsplat_state", {})
+    monkeypatch.delenv(tensors.GSPLAT_ENV, raising=False)
+    monkeypatch.setattr(builtins, "__import__", failing_import)
+    assert not tensors.gsplat_importable() and not tensors.gsplat_importable()
+    assert len(tries) == 1 and "ImportError: build failed" in tensors.gsplat_unavailable_reason()
+    monkeypatch.setattr(tensors, "_gsplat_state", {})
+    monkeypatch.setenv(tensors.GSPLAT_ENV, "0")
+    assert not tensors.gsplat_importable() and len(tries) == 1  # not even tried
+    assert tensors.gsplat_unavailable_reason() == "disabled by GSREALBLUR_GSPLAT=0"
+    from gsrealblur.splat.rasterize import gsplat_available
+
+    assert not gsplat_available()

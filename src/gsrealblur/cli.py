@@ -36,13 +36,20 @@ def _check_capture(args: argparse.Namespace) -> int:
 
 def _dataset_diff(args: argparse.Namespace) -> int:
     import json
+    import math
 
     from .curate.fingerprint import dataset_diff, diff_text
 
-    diff = dataset_diff(args.a, args.b)
+    try:
+        diff = dataset_diff(args.a, args.b)
+    except (ValueError, OSError) as exc:  # a manifest that is not one (TableSchemaError), an unreadable file
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     sys.stdout.write(diff_text(diff, args.limit))
-    if args.json:
-        Path(args.json).write_text(json.dumps(diff, indent=2, default=str) + "\n")
+    if args.json:  # strict JSON: an infinite PSNR (equal pixels) or a missing number as a string / null
+        clean = lambda v: ({k: clean(x) for k, x in v.items()} if isinstance(v, dict) else [clean(x) for x in v] if isinstance(v, list)  # noqa: E731
+                           else (None if v != v else str(v)) if isinstance(v, float) and not math.isfinite(v) else v)
+        Path(args.json).write_text(json.dumps(clean(diff), indent=2, default=str, allow_nan=False) + "\n")
     return 0 if diff["identical"] else 1
 
 

@@ -23,7 +23,11 @@ def _git(root: Path, *args: str) -> str | None:
 def source_commit(root: Path | None = None) -> tuple[str | None, bool | None]:
     """(commit, dirty) of the git checkout at ``root`` (default: the one this package is imported from);
     (None, None) when that is not a git checkout or git is missing. dirty: tracked files differ from the commit."""
-    root = PACKAGE_ROOT if root is None else Path(root)
+    if root is None:
+        if not (PACKAGE_ROOT / "src" / "gsrealblur").is_dir():  # installed as a wheel: not the checkout's code
+            return None, None
+        root = PACKAGE_ROOT
+    root = Path(root)
     commit = _git(root, "rev-parse", "HEAD")
     if commit is None:
         return None, None

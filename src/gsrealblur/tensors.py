@@ -18,6 +18,7 @@ raising the thread count, so every stage starts its torch work with MKL already 
 from __future__ import annotations
 
 import logging
+import os
 
 import torch
 
@@ -65,15 +66,36 @@ def pick_device(name: str, key: str) -> torch.device:
     raise DeviceError(f"{key} must be one of auto, cpu, cuda, not {name!r}")
 
 
+GSPLAT_ENV = "GSREALBLUR_GSPLAT"  # "0": gsplat is not used in this process (e.g. after its build failed)
+_gsplat_state: dict[str, object] = {}
+
+
 def gsplat_importable() -> bool:
     """True when the ``gsplat`` package (the ``cuda`` extra) imports with its CUDA extension. gsplat builds
     the extension with nvcc when it is first imported (minutes, then cached) and imports without it when
-    no CUDA toolkit is found: that counts as not available, so ``auto`` falls back to the torch rasterizer."""
-    try:
-        from gsplat.cuda import _backend
-    except Exception:
-        return False
-    return getattr(_backend, "_C", None) is not None
+    no CUDA toolkit is found: that counts as not available, so ``auto`` falls back to the torch rasterizer.
+
+    Checked once per process (a failed import is not retried: gsplat would start its build again on every
+    attempt), and never tried when ``$GSREALBLUR_GSPLAT`` is ``0``; :func:`gsplat_unavailable_reason` says
+    why it is not available. The one availability check of the package: every backend choice goes here."""
+    if "ok" not in _gsplat_state:
+        if os.environ.get(GSPLAT_ENV) == "0":
+            _gsplat_state.update(ok=False, reason=f"disabled by {GSPLAT_ENV}=0")
+        else:
+            try:
+                from gsplat.cuda import _backend
+            except Exception as exc:  # not installed, or its build failed
+                _gsplat_state.update(ok=False, reason=f"does not import ({type(exc).__name__}: {exc})")
+            else:
+                ok = getattr(_backend, "_C", None) is not None
+                _gsplat_state.update(ok=ok, reason="" if ok else "imports without its CUDA extension (no CUDA toolkit, or the build failed)")
+    return bool(_gsplat_state["ok"])
+
+
+def gsplat_unavailable_reason() -> str:
+    """Why :func:`gsplat_importable` is False ("" when it is True)."""
+    gsplat_importable()
+    return str(_gsplat_state.get("reason", "" if gsplat_importable() else "not available"))
 
 
 def pick_backend(name: str, device: torch.device, key: str) -> str:
@@ -91,7 +113,8 @@ def pick_backend(name: str, device: torch.device, key: str) -> str:
             raise DeviceError(f"{key} is 'gsplat', which runs on CUDA only, but the stage's device is {device}; "
                               "set the backend to auto or torch, or the device to cuda")
         if not gsplat_importable():
-            raise DeviceError(f"{key} is 'gsplat' but gsplat does not import here; pip install -e '.[cuda]' or set it to auto")
+            raise DeviceError(f"{key} is 'gsplat' but gsplat does not import here ({gsplat_unavailable_reason()}); "
+                              "pip install -e '.[cuda]' or set it to auto")
         return "gsplat"
     raise DeviceError(f"{key} must be one of auto, torch, gsplat, not {name!r}")
 

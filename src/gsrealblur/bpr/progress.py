@@ -28,7 +28,8 @@ def progress_digest(poses_initial: pd.DataFrame, cameras: pd.DataFrame, ply: str
                                   sort_keys=True).encode())
     poses = poses_initial.sort_values("index")
     h.update(pd.util.hash_pandas_object(poses[["index", "status", *POSE_COLUMNS]].fillna(0), index=False).values.tobytes())
-    h.update(json.dumps(cameras.reset_index(drop=True).to_dict(orient="records"), sort_keys=True, default=str).encode())
+    exact = lambda v: v.tolist() if hasattr(v, "tolist") else str(v)  # noqa: E731  arrays (camera parameters) to every digit
+    h.update(json.dumps(cameras.reset_index(drop=True).to_dict(orient="records"), sort_keys=True, default=exact).encode())
     if "undistorted_path" in poses.columns:
         for path in poses.loc[poses.status == "registered", "undistorted_path"]:
             h.update(file_sha256(path).encode() if isinstance(path, str) and path and Path(path).exists() else b"missing")

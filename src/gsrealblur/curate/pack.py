@@ -218,8 +218,7 @@ def pack_dataset(scenes: list[SceneInputs], settings: PackSettings, out_dir: str
                                      "image_height": height, "patch": q.patch, "patch_x": q.x, "patch_y": q.y, "patch_width": q.width,
                                      "patch_height": q.height, "hole_share": q.hole_share})
             write_scene_tables(sc, tmp / "scenes" / sc.scene)
-        manifest = hash_files(pd.DataFrame(rows, columns=MANIFEST_SCHEMA.names), tmp)
-        write_table(manifest, tmp / "manifest.parquet", MANIFEST_SCHEMA)
+        manifest = write_table(hash_files(pd.DataFrame(rows, columns=MANIFEST_SCHEMA.names), tmp), tmp / "manifest.parquet", MANIFEST_SCHEMA)
         from ..provenance import provenance
         from .figures import write_figures
 
@@ -279,7 +278,8 @@ INDICATOR_COLUMNS = [
     "- `hole_share`: share of the render (patches: of the patch) its 3DGS model left uncovered.",
     "- `camera_distance`: distance from the pair's camera to the nearest 3DGS training camera, in mean sharp-camera spacings.",
     "- `centroid_offset_px`: residual blur-kernel centroid offset after pose refinement (px).",
-    "- `lowfreq_psnr`: PSNR (dB) of the x4 area-downsampled sharp render, mapped by the pair's colour model, against the blurry frame.",
+    "- `lowfreq_psnr`: PSNR (dB) of the x4 area-downsampled sharp render, mapped by the pair's colour model, against the blurry frame, "
+    "over the blocks the render covers entirely (NaN when none is).",
     "- `flow_lowfreq_px`: the sharp target's misalignment against the blurry frame's content in pixels, measured without ground "
     "truth: median magnitude of the dense optical flow (OpenCV DIS) from the colour-mapped render to the blurry frame, both area-"
     "downsampled (`score.flow_downsample`, x4) so that motion blur is mostly averaged away, over covered, textured pixels; in "

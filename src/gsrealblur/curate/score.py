@@ -6,7 +6,9 @@ Indicators (all per pair):
   in mean spacings of consecutive sharp cameras (extrapolation away from what the model saw);
 - ``centroid_offset_px``: residual blur-kernel centroid offset after BPR (refine_bpr's final value);
 - ``lowfreq_psnr``: PSNR (dB) between the x4 area-downsampled render, mapped by the pair's colour model,
-  and blurry frame (low frequencies agree when the pose matches; blur barely changes them);
+  and blurry frame (low frequencies agree when the pose matches; blur barely changes them), over the blocks
+  the render covers entirely (alpha >= ``hole_alpha``): a hole is not compared as black content. NaN when
+  no block is covered (``filter.min_lowfreq_psnr``, when set, rejects such a pair; ``max_hole_share`` does);
 - ``flow_lowfreq_px``: the render's misalignment against the blurry frame in full-resolution pixels, without
   ground truth: the median magnitude of the dense optical flow (OpenCV DIS, as the rule ``alignment``
   measures against ground truth) from the colour-mapped render to the blurry frame, both area-downsampled

@@ -140,7 +140,8 @@ def evaluate(model_path: str | Path, settings: EvaluateSettings, out_table: str 
                 log.info("benchmark %s: %d/%d images (%.0f s)", name, i + 1, len(pairs), time.perf_counter() - t_bench)
     table = write_table(pd.DataFrame(rows, columns=EVAL_METRICS_SCHEMA.names), out_table, EVAL_METRICS_SCHEMA)
     summary = (table.groupby(["benchmark", "method", "protocol"], sort=False)
-               .agg(images=("image", "count"), unaligned=("aligned", lambda a: int((a == False).sum())), psnr=("psnr", "mean"),  # noqa: E712 ssim=("ssim", "mean"), lpips=("lpips", "mean"), noref=("noref", "mean"),
+               .agg(images=("image", "count"), unaligned=("aligned", lambda a: int(a.eq(False).sum())), psnr=("psnr", "mean"),
+                    ssim=("ssim", "mean"), lpips=("lpips", "mean"), noref=("noref", "mean"),
                     noref_scorer=("noref_scorer", "first"), seconds_per_megapixel=("seconds", "sum"), megapixels=("megapixels", "sum"))
                .reset_index())
     summary["seconds_per_megapixel"] = summary.seconds_per_megapixel / summary.megapixels.where(summary.method == "nafnet")

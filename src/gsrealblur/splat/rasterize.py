@@ -347,11 +347,10 @@ def _finish(render_colors, render_alphas, backgrounds, render_mode, means2d, rad
 
 
 def gsplat_available() -> bool:
-    try:
-        import gsplat  # noqa: F401
-    except Exception:
-        return False
-    return torch.cuda.is_available()
+    """gsplat with its CUDA extension, on a machine with CUDA (``tensors.gsplat_importable``, checked once)."""
+    from ..tensors import gsplat_importable
+
+    return torch.cuda.is_available() and gsplat_importable()
 
 
 def rasterize(
