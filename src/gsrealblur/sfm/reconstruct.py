@@ -72,9 +72,11 @@ def _camera_mode():
 
 
 def extract_sift(database: Path, image_dir: Path, names: list[str], settings: SfMSettings, camera_params: str = "",
-                 existing_camera_id: int = -1) -> None:
-    """SIFT features of ``names`` (in ``image_dir``) into ``database``, one shared camera, on one thread: the
-    images get their database ids in the order of ``sorted(names)`` (see the module notes).
+                 existing_camera_id: int = -1, num_threads: int = 1) -> None:
+    """SIFT features of ``names`` (in ``image_dir``) into ``database``, one shared camera. On one thread (the
+    default) the images get their database ids in the order of ``sorted(names)`` (see the module notes); more
+    threads give the same features per image but ids in the order the threads finish, so only a caller that
+    looks images up by name (registration) passes them.
 
     ``existing_camera_id``: attach the images to that camera of ``database`` instead of a new one."""
     reader = pycolmap.ImageReaderOptions()
@@ -84,7 +86,7 @@ def extract_sift(database: Path, image_dir: Path, names: list[str], settings: Sf
     if existing_camera_id >= 0:
         reader.existing_camera_id = existing_camera_id
     extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = 1  # several threads write images in the order they finish: ids would follow thread timing
+    extraction.num_threads = num_threads  # several threads write images in the order they finish: ids follow thread timing
     extraction.max_image_size = settings.max_image_size
     extraction.sift.max_num_features = settings.max_num_features
     pycolmap.extract_features(

@@ -48,7 +48,7 @@ def register_frames(image_dir: Path, names: list[str], rec: pycolmap.Reconstruct
     query_db = work_dir / ".query_features.db"
     query_db.unlink(missing_ok=True)
     feat = SfMSettings(camera_model=camera.model_name, max_num_features=settings.max_num_features)
-    extract_sift(query_db, image_dir, names, feat, camera_params=camera.params_to_string())
+    extract_sift(query_db, image_dir, names, feat, camera_params=camera.params_to_string(), num_threads=num_threads)  # read back by name
     db = pycolmap.Database.open(str(query_db))
     rows = []
     try:
