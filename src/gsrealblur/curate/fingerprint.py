@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from ..io import file_sha256
+from ..io import MANIFEST_SCHEMA, file_sha256, read_table
 
 FILE_COLUMNS = {"blurry_path": "blurry_sha256", "sharp_path": "sharp_sha256", "mask_path": "mask_sha256"}
 ROW_KEY = ["scene", "kind", "frame", "patch"]
@@ -63,8 +63,6 @@ def canonical_rows(manifest: pd.DataFrame) -> list[dict]:
     """The manifest's rows in canonical form (module notes): ``MANIFEST_SCHEMA``'s columns typed by the schema,
     sorted; a manifest of an older schema keeps its own columns, typed by Arrow."""
     import pyarrow as pa
-
-    from ..io import MANIFEST_SCHEMA
 
     ordered = manifest.iloc[_sorted_positions(manifest)]
     if all(f.name in ordered.columns for f in MANIFEST_SCHEMA):
@@ -118,11 +116,11 @@ def dataset_folder(path: str | Path) -> Path:
     raise FileNotFoundError(f"{path}: no manifest.parquet here nor in {path / 'results' / 'dataset'}; give a built dataset folder (results/dataset)")
 
 
-def _read_manifest(folder: Path, read_table, schema) -> pd.DataFrame:
+def _read_manifest(folder: Path) -> pd.DataFrame:
     """A dataset's manifest; one packed before the fingerprint (no file hashes) gets them from its files."""
     path = folder / "manifest.parquet"
     if all(c in pq.read_schema(path).names for c in FILE_COLUMNS.values()):
-        return read_table(path, schema)
+        return read_table(path, MANIFEST_SCHEMA)
     hashed = pd.read_parquet(path)
     for path_col, hash_col in FILE_COLUMNS.items():
         if path_col in hashed.columns:
@@ -163,10 +161,8 @@ def _centre(row: pd.Series) -> np.ndarray:
 
 def dataset_diff(a: str | Path, b: str | Path) -> dict:
     """What changed from dataset ``a`` to dataset ``b`` (folders, or build folders holding results/dataset)."""
-    from ..io import MANIFEST_SCHEMA, read_table
-
     dir_a, dir_b = dataset_folder(a), dataset_folder(b)
-    man_a, man_b = (_read_manifest(d, read_table, MANIFEST_SCHEMA) for d in (dir_a, dir_b))
+    man_a, man_b = _read_manifest(dir_a), _read_manifest(dir_b)
     digest_a, digest_b = dataset_digest(man_a), dataset_digest(man_b)
     result = {"a": str(dir_a), "b": str(dir_b), "digest_a": digest_a, "digest_b": digest_b, "identical": digest_a == digest_b,
               "rows_a": int(len(man_a)), "rows_b": int(len(man_b)), "added": [], "removed": [], "pixels_changed": [], "poses_moved": [],
