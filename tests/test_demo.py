@@ -4,6 +4,7 @@ import hashlib
 
 import av
 import numpy as np
+import torch
 
 from conftest import TINY_DEMO
 from gsrealblur.capture.demo import DemoSettings, build_scene, ground_truth_pose, intrinsics, make_demo_capture, render
@@ -68,6 +69,33 @@ def test_projected_points_land_where_the_renderer_shows_them(tiny_demo):
             np.testing.assert_allclose(res.uv[i, j].numpy(), [0.5, 0.5], atol=max(du, 0.05))
             checked += 1
     assert checked >= 5
+
+
+def test_culling_each_quad_to_its_pixel_box_loses_no_hit(monkeypatch):
+    """The ray caster tests each quad only against the pixels its projection covers: its render equals, bit for
+    bit, the one that tests every quad against every pixel, on the sharp and handheld paths (where the floor and
+    walls reach behind the camera) and on a camera moved close to the nearest box."""
+    import gsrealblur.capture.demo as demo
+
+    settings = DemoSettings.from_config({**TINY_DEMO, "width": 64, "height": 48})
+    W, H, K = settings.width, settings.height, intrinsics(settings)
+    scene = build_scene(settings.seed, settings.texture_px_per_m)
+    rng = np.random.default_rng(0)
+    poses = demo.sharp_path(4, rng) + [demo.apply_offset(mid, 0.05 * rng.normal(size=6)) for mid in demo.handheld_path(4, rng)]
+    rot0, _ = poses[0]
+    box = (scene.origins + 0.5 * scene.edge_u + 0.5 * scene.edge_v).double().numpy()[-1]  # a face of the top box
+    poses.append((rot0, -rot0 @ (box - 0.3 * rot0[2])))  # 0.3 m in front of it, looking the same way
+    views = [(rot, t, tuple(rng.uniform(0, 1, 2))) for rot, t in poses]
+    corners = torch.stack([scene.origins + a * scene.edge_u + b * scene.edge_v for a, b in ((0, 0), (1, 0), (0, 1), (1, 1))], 1).double().numpy()
+    behind = [((corners @ rot.T + t)[..., 2] < 1e-4) for rot, t, _ in views]
+    assert sum(bool((b.any(1) & ~b.all(1)).any()) for b in behind) >= 4, "too few views with a quad crossing the near plane"
+    culled = [render(scene, rot, t, K, W, H, offset) for rot, t, offset in views]
+    monkeypatch.setattr(demo, "_quad_pixel_boxes", lambda scene, *args: [(0, H, 0, W)] * len(scene.origins))
+    for res, (rot, t, offset) in zip(culled, views):
+        dense = render(scene, rot, t, K, W, H, offset)
+        assert (dense.quad >= 0).sum() > 0.5 * W * H
+        for name in ("rgb", "depth", "quad", "uv"):
+            assert torch.equal(getattr(res, name), getattr(dense, name)), name
 
 
 def test_sharp_video_frames_match_renders_at_gt_pose(tiny_demo):

@@ -195,27 +195,81 @@ def camera_rays(rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, heigh
     return eye, dirs_cam @ rot_t  # rows: R^T d
 
 
+def _quad_pixel_boxes(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int, offset: tuple[float, float]) -> list[tuple[int, int, int, int] | None]:
+    """Per quad, the pixel rectangle (i0, i1, j0, j1), end exclusive, outside which no ray can hit it; None when
+    no ray can. A quad reaching behind the near plane z = 1e-4 (rays hit nothing nearer) is clipped there
+    first; its corners are projected and the rectangle widened by a pixel against rounding."""
+    o = scene.origins.double().numpy()
+    eu, ev = scene.edge_u.double().numpy(), scene.edge_v.double().numpy()
+    corners = np.stack([o, o + eu, o + eu + ev, o + ev], axis=1) @ rot.T + t  # (Q, 4, 3) camera frame, in order
+    near = 1e-4
+    polygons: list[np.ndarray | None] = []
+    for poly in corners:
+        front = poly[:, 2] >= near
+        if front.all() or not front.any():
+            polygons.append(poly if front.all() else None)
+            continue
+        kept = []  # Sutherland-Hodgman against z >= near
+        for k in range(4):
+            a, b = poly[k], poly[(k + 1) % 4]
+            if front[k]:
+                kept.append(a)
+            if front[k] != front[(k + 1) % 4]:
+                kept.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
+        polygons.append(np.array(kept))
+    boxes: list[tuple[int, int, int, int] | None] = []
+    for pts in polygons:
+        if pts is None:
+            boxes.append(None)
+            continue
+        u = K[0, 0] * pts[:, 0] / pts[:, 2] + K[0, 2] - offset[0]
+        v = K[1, 1] * pts[:, 1] / pts[:, 2] + K[1, 2] - offset[1]
+        j0, j1 = max(0, int(np.floor(u.min())) - 1), min(width, int(np.ceil(u.max())) + 2)
+        i0, i1 = max(0, int(np.floor(v.min())) - 1), min(height, int(np.ceil(v.max())) + 2)
+        boxes.append((i0, i1, j0, j1) if i0 < i1 and j0 < j1 else None)
+    return boxes
+
+
 def render(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int, offset: tuple[float, float] = (0.5, 0.5)) -> RenderResult:
-    """Ray cast the scene from a world-to-camera pose; exact pinhole, one ray per pixel at ``offset``."""
+    """Ray cast the scene from a world-to-camera pose; exact pinhole, one ray per pixel at ``offset``.
+
+    Each quad is intersected only with the rays of the pixel rectangle its projection covers
+    (:func:`_quad_pixel_boxes`), all (pixel, quad) candidates at once; the nearest hit in front of the camera
+    wins (the lowest quad index on a tie)."""
     eye, dirs = camera_rays(rot, t, K, width, height, offset)
     eye, dirs = eye.float(), dirs.float()
     normals = scene.normals  # (Q, 3)
-    denom = dirs @ normals.T  # (P, Q)
-    num = ((scene.origins - eye) * normals).sum(-1)  # (Q,)
-    tt = num[None, :] / torch.where(denom.abs() < 1e-9, torch.full_like(denom, 1e-9), denom)
-    # hit - origin = (eye - origin) + tt * dirs, projected on the quad's edges without a (P, Q, 3) tensor
     base = eye[None] - scene.origins  # (Q, 3)
-    nu, nv = (scene.edge_u**2).sum(-1), (scene.edge_v**2).sum(-1)
-    s = ((base * scene.edge_u).sum(-1) + tt * (dirs @ scene.edge_u.T)) / nu
-    r = ((base * scene.edge_v).sum(-1) + tt * (dirs @ scene.edge_v.T)) / nv
-    valid = (tt > 1e-4) & (s >= 0) & (s <= 1) & (r >= 0) & (r <= 1)
-    tt = torch.where(valid, tt, torch.full_like(tt, float("inf")))
-    tmin, quad = tt.min(dim=1)
-    nothing = torch.isinf(tmin)
-    quad = torch.where(nothing, torch.full_like(quad, -1), quad)
-    idx = quad.clamp(min=0)[:, None]
-    s_hit = s.gather(1, idx)[:, 0]
-    r_hit = r.gather(1, idx)[:, 0]
+    num = -(base * normals).sum(-1)  # (Q,): (origin - eye) . n
+    at_uv = torch.stack([(base * scene.edge_u).sum(-1), (base * scene.edge_v).sum(-1)], -1)  # (Q, 2)
+    norm_uv = torch.stack([(scene.edge_u**2).sum(-1), (scene.edge_v**2).sum(-1)], -1)  # (Q, 2)
+    axes = torch.stack([normals, scene.edge_u, scene.edge_v], dim=-1)  # (Q, 3, 3): columns n, e_u, e_v
+    pixel_ids, quad_ids = [], []
+    for q, box in enumerate(_quad_pixel_boxes(scene, rot, t, K, width, height, offset)):
+        if box is not None:
+            i0, i1, j0, j1 = box
+            pixel_ids.append((torch.arange(i0, i1)[:, None] * width + torch.arange(j0, j1)[None]).reshape(-1))
+            quad_ids.append(torch.full((len(pixel_ids[-1]),), q))
+    n_pixels, n_quads = width * height, len(axes)
+    tmin = torch.full((n_pixels,), float("inf"))
+    quad = torch.full((n_pixels,), -1, dtype=torch.int64)
+    uv = torch.zeros(n_pixels, 2)  # position on the visible quad
+    if pixel_ids:
+        pix, qid = torch.cat(pixel_ids), torch.cat(quad_ids)
+        # d . n, d . e_u, d . e_v of every ray with every quad (one small matmul), read at the candidates
+        proj = (dirs @ axes.permute(1, 0, 2).reshape(3, -1)).reshape(-1, 3).index_select(0, pix * n_quads + qid)
+        denom = proj[:, 0]
+        tt = num.index_select(0, qid) / torch.where(denom.abs() < 1e-9, 1e-9, denom)
+        sr = (at_uv.index_select(0, qid) + tt[:, None] * proj[:, 1:]) / norm_uv.index_select(0, qid)
+        hit = ((sr >= 0) & (sr <= 1)).all(-1) & (tt > 1e-4)
+        tmin.scatter_reduce_(0, pix, torch.where(hit, tt, float("inf")), "amin")  # min is exact: any order gives it
+        nearest = hit & (tt == tmin.index_select(0, pix))
+        first = torch.full((n_pixels,), n_quads).scatter_reduce_(0, pix, torch.where(nearest, qid, n_quads), "amin")
+        quad = torch.where(first < n_quads, first, -1)
+        won = (nearest & (qid == first.index_select(0, pix))).nonzero()[:, 0]
+        uv.index_copy_(0, pix.index_select(0, won), sr.index_select(0, won))
+    s_hit, r_hit = uv.unbind(-1)
+    nothing = quad < 0
     # One bilinear fetch from a vertical atlas of the quads' textures; mirrored tiling, coordinates kept
     # half a texel inside each tile so neighbouring tiles never bleed into each other.
     reps = scene.repeats[quad.clamp(min=0)]
@@ -230,12 +284,11 @@ def render(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: i
     rgb = F.grid_sample(atlas[None], grid, mode="bilinear", padding_mode="border", align_corners=False)[0, :, 0].T
     rgb = rgb * scene.shade[quad.clamp(min=0)][:, None]
     rgb[nothing] = 0.0
-    depth = tmin * dirs[:, 2].new_tensor(1.0)  # ray param t with dirs_cam z = 1 => z-depth
     return RenderResult(
         rgb=rgb.reshape(height, width, 3),
-        depth=depth.reshape(height, width),
+        depth=tmin.reshape(height, width),  # ray parameter t with dirs_cam z = 1: the z-depth
         quad=quad.reshape(height, width),
-        uv=torch.stack([s_hit, r_hit], -1).reshape(height, width, 2),
+        uv=uv.reshape(height, width, 2),
     )
 
 
