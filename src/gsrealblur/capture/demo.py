@@ -256,8 +256,9 @@ def render(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: i
     uv = torch.zeros(n_pixels, 2)  # position on the visible quad
     if pixel_ids:
         pix, qid = torch.cat(pixel_ids), torch.cat(quad_ids)
-        # d . n, d . e_u, d . e_v of every ray with every quad (one small matmul), read at the candidates
-        proj = (dirs @ axes.permute(1, 0, 2).reshape(3, -1)).reshape(-1, 3).index_select(0, pix * n_quads + qid)
+        # d . n, d . e_u, d . e_v per candidate, summed in a fixed order (no BLAS kernel whose order varies by CPU)
+        d, a = dirs.index_select(0, pix), axes.reshape(n_quads, 9).index_select(0, qid).view(-1, 3, 3)
+        proj = d[:, 0, None] * a[:, 0] + d[:, 1, None] * a[:, 1] + d[:, 2, None] * a[:, 2]
         denom = proj[:, 0]
         tt = num.index_select(0, qid) / torch.where(denom.abs() < 1e-9, 1e-9, denom)
         sr = (at_uv.index_select(0, qid) + tt[:, None] * proj[:, 1:]) / norm_uv.index_select(0, qid)
