@@ -8,7 +8,7 @@ Per-job wall time and peak RSS come from Snakemake's benchmark files. Writes res
 and scale.md.
 
     python bench/bench_scale.py [--scenes 1 2 4] [--frames 16 32] [--shards 1 4] [--full]
-    python bench/bench_scale.py --quick     # one fast build up to the dataset, no warm-up (a check of the script)
+    python bench/bench_scale.py --quick     # one fast build of the first stages, no warm-up (a check of the script)
 
 The shard points build one scene of the largest --frames with sharding.frame_shards = N: on 2 cores
 they show the cost of splitting (more, smaller jobs), not the cluster speed-up.
@@ -77,12 +77,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, nargs="+", default=[16, 32], help="blurry frames per scene (sharp: 3x); the fast config has 8")
     parser.add_argument("--shards", type=int, nargs="+", default=[1, 4], help="frame shards for one scene of max(--frames) blurry frames")
     parser.add_argument("--full", action="store_true", help="the shipped demo config instead of the fast test config")
-    parser.add_argument("--quick", action="store_true", help="one fast build of one scene up to results/dataset, no warm-up (a check of the script, not a measurement)")
+    parser.add_argument("--quick", action="store_true", help="one fast build of one scene up to its extracted frames (the demo capture, its check and extract), no warm-up (a check of the script, not a measurement)")
     parser.add_argument("--targets", nargs="*", default=[], help="build only these targets (default: everything, rule all)")
     args = parser.parse_args(argv)
     rows = []
     if args.quick:
-        points, args.targets = [(1, None, 1)], args.targets or ["results/dataset"]
+        points, args.targets = [(1, None, 1)], args.targets or ["results/scenes/demo/frames.parquet"]
     else:
         with tempfile.TemporaryDirectory() as tmp:  # warm-up: the first build also pays for cold file caches
             build(workdir(Path(tmp), 1, None, args.full))
