@@ -84,3 +84,28 @@ def test_minimise_leaves_its_start_untouched(shape):
     x0 = torch.zeros(shape)
     minimise(quadratic(torch.ones(shape), torch.ones(6)), x0, torch.ones(6), 3, BPRSettings())
     assert torch.equal(x0, torch.zeros(shape))
+
+
+def test_the_loop_reads_the_device_once_per_stop_check_and_a_late_stop_still_counts_from_its_iteration():
+    """On a GPU each value read back stalls the queue: the best iterate and the stop flags stay on the device,
+    read every STOP_CHECK_EVERY iterations (counted here on the CPU); a divergence inside a window still ends
+    the run at its own iteration, with the best point from before it."""
+    from gsrealblur.bpr.optimise import STOP_CHECK_EVERY
+    from gsrealblur.tensors import HostSyncCounter
+
+    k = STOP_CHECK_EVERY
+    scale = torch.ones(3)
+    with HostSyncCounter() as syncs:
+        out = minimise(quadratic(torch.ones(3), scale), torch.zeros(3), 0.1 * scale, 3 * k, BPRSettings())
+    assert syncs.total == 2 and out["iterations"] == 3 * k and out["flags"] == []  # checks after k and 2k, none after the last
+    count = [0]
+
+    def jumps(x):  # fine until the 8th evaluation (iteration 7), then far above the first loss
+        count[0] += 1
+        loss = ((x - torch.ones(3)) ** 2).sum()
+        return {"loss": loss + 1e3 if count[0] == 8 else loss, "coverage": 1.0}
+
+    out = minimise(jumps, torch.zeros(3), 0.1 * scale, 3 * k, BPRSettings())
+    assert out["flags"] == ["diverged"] and out["iterations"] == 7 and len(out["trace"]) == 7
+    assert count[0] == 2 * k + 1 + 1  # the window of the stop ran to its end (2k iterations), plus first and final
+    assert out["trace"][-1] > 1e3 and min(out["trace"][:-1]) == pytest.approx(float(out["final"]["loss"]))

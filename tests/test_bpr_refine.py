@@ -214,3 +214,35 @@ def test_an_exposure_and_white_balance_shift_barely_moves_the_refined_pose_with_
     np.testing.assert_array_equal(colour["none"], np.eye(3, 4))
     assert effect["gain_offset"] < 0.1 * correction["gain_offset"], (effect, correction)
     assert effect["none"] > 0.1 * correction["none"] and effect["none"] > 10 * effect["gain_offset"], (effect, correction)
+
+
+def test_a_bpr_iteration_makes_the_host_wait_for_nothing(plane_scene, monkeypatch):
+    """BPR's objective and loop with the colour fit a GPU runs (pixels weighted, not selected): iterations
+    beyond the first window add one read per STOP_CHECK_EVERY (the stop flag) and nothing else; counted on
+    the CPU with the rasterizer left out (on a GPU it is gsplat)."""
+    from gsrealblur import photometric
+    from gsrealblur.bpr.optimise import STOP_CHECK_EVERY
+    from gsrealblur.tensors import HostSyncCounter
+
+    real_fit = photometric.fit_colour
+    monkeypatch.setattr(photometric, "fit_colour", lambda *a, **k: real_fit(*a, **{**k, "select_pixels": False}))
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    blurry = blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(4.0))
+    rot0, t0 = torch.tensor(so3_exp(np.radians([0.4, -0.6, 0.1])), dtype=torch.float32), torch.tensor([0.015, -0.01, 0.0])
+    syncs = {}
+    for iterations in (STOP_CHECK_EVERY, 3 * STOP_CHECK_EVERY):
+        s = settings(iterations=iterations)
+        obj = FrameObjective(scene, blurry, rot0, t0, s)
+        counter, real_render = HostSyncCounter(), obj.scene.render
+
+        def render(*args, **kwargs):
+            with counter.paused():
+                return real_render(*args, **kwargs)
+
+        obj.scene.render = render
+        with counter:
+            out = refine_frame(obj, s, scene_scale=1.0)
+        assert out["iterations"] == iterations and not out["flags"]
+        syncs[iterations] = counter.total
+    assert syncs[3 * STOP_CHECK_EVERY] - syncs[STOP_CHECK_EVERY] == 2, syncs

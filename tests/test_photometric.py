@@ -78,3 +78,33 @@ def test_coefficients_round_trip_as_twelve_numbers():
         from_list([1.0, 2.0])
     with pytest.raises(ValueError, match="gain_offset"):
         fit_colour(_photo(), _photo(), "gamma")
+
+
+@pytest.mark.parametrize("model", ["gain_offset", "affine"])
+def test_the_fit_a_gpu_runs_weights_pixels_instead_of_selecting_them_and_never_waits_on_the_host(model):
+    """Off the CPU the fit keeps every pixel with a zero weight for the unusable ones (select_pixels=False): the
+    same coefficients as selecting them (the CPU's way) to 1e-9, with and without a mask, the identity when too
+    few pixels are usable, and no op that makes the host wait for a GPU (an item read, a data-dependent size, a
+    solver's error check), counted here on the CPU."""
+    from gsrealblur.tensors import HostSyncCounter
+
+    src = lowpass(_photo(), 4)
+    tgt = _shift(src)
+    tgt[10:20, 12:30] = torch.tensor([0.2, 0.8, 0.3])  # an occluder: the robust weights matter
+    tgt[0:6] = 1.0  # clipped rows: left out
+    mask = torch.ones(src.shape[:2])
+    mask[:, :8] = 0.0
+    for m in (None, mask):
+        selected = fit_colour(src, tgt, model, m, select_pixels=True)
+        with HostSyncCounter() as syncs:
+            weighted = fit_colour(src, tgt, model, m, select_pixels=False)
+        assert syncs.total == 0, syncs.counts
+        np.testing.assert_allclose(weighted.numpy(), selected.numpy(), atol=1e-9)
+        assert not torch.equal(selected, identity())
+    with HostSyncCounter() as syncs:
+        selected_default = fit_colour(src, tgt, model)
+    assert syncs.counts["index[bool mask]"] == 2 and torch.equal(selected_default, fit_colour(src, tgt, model, select_pixels=True))  # the CPU default
+    few = torch.zeros(src.shape[:2])
+    few[30, 8:18] = 1.0  # 10 usable pixels < min_pixels
+    assert torch.equal(fit_colour(src, tgt, model, few, select_pixels=False), identity())
+    assert torch.equal(fit_colour(src, tgt, model, few, select_pixels=True), identity())

@@ -103,3 +103,43 @@ def test_ply_round_trip_and_truncated_file(tmp_path):
     path.write_bytes(path.read_bytes()[:-100])
     with pytest.raises(PlyError, match="truncated"):
         load_ply(path)
+
+
+def test_the_training_loop_reads_nothing_back_between_its_log_lines_and_a_bad_loss_names_its_step(scene_data, monkeypatch):
+    """On a GPU a value read back each step (a loss check, an item) stalls the device queue: the losses stay on
+    the device until the log line (counted here on the CPU, the rasterizer and evaluation left out: on a GPU
+    they are gsplat's and periodic), then fill every step's log row; a loss that is not finite still stops the
+    training, at the next read, naming its step."""
+    import gsrealblur.splat.trainer as trainer_module
+    from gsrealblur.splat.trainer import TrainingError
+    from gsrealblur.tensors import HostSyncCounter
+
+    data, _ = scene_data
+    s = TrainSettings(max_steps=12, sh_degree=1, eval_every=10**6, checkpoint_every=0, log_every=6, densify=DensifySettings(refine_start=10**6, reset_every=0))
+    trainer = Trainer(data, s, "demo")
+    counter = HostSyncCounter()
+    real_render, real_evaluate = trainer.render, trainer.evaluate
+
+    def paused(fn):
+        def call(*args, **kwargs):
+            with counter.paused():
+                return fn(*args, **kwargs)
+        return call
+
+    trainer.render, trainer.evaluate = paused(real_render), paused(real_evaluate)
+    with counter:
+        trainer.train()
+    assert counter.total == 0, counter.counts
+    assert [r["step"] for r in trainer.log_rows] == list(range(1, 13)) and all(np.isfinite(r["loss"]) for r in trainer.log_rows)
+
+    real_loss, calls = trainer_module.photometric_loss, {"n": 0}
+
+    def nan_at_step_4(*args, **kwargs):
+        calls["n"] += 1
+        loss = real_loss(*args, **kwargs)
+        return loss * float("nan") if calls["n"] == 4 else loss
+
+    monkeypatch.setattr(trainer_module, "photometric_loss", nan_at_step_4)
+    with pytest.raises(TrainingError, match=r"scene 'demo': loss became nan at step 3; lower the learning rates"):
+        Trainer(data, s, "demo").train()
+    assert calls["n"] == 6  # found at the log line of step 6

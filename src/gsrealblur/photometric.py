@@ -68,11 +68,17 @@ def lowfreq_psnr(a: np.ndarray, b: np.ndarray, factor: int = 4, covered: np.ndar
 
 
 def fit_colour(source: torch.Tensor, target: torch.Tensor, model: str = "gain_offset", mask: torch.Tensor | None = None, iterations: int = 6,
-               ridge: float = 1e-5, clip_low: float = 0.004, clip_high: float = 0.996, min_pixels: int = 16) -> torch.Tensor:
+               ridge: float = 1e-5, clip_low: float = 0.004, clip_high: float = 0.996, min_pixels: int = 16,
+               select_pixels: bool | None = None) -> torch.Tensor:
     """(3, 4) coefficients with ``target ~ A source + b`` on (H, W, 3) images of the same size (already
     low-passed by the caller); ``mask`` (H, W) > 0.5 marks usable pixels. No gradients flow through the fit.
 
-    Returns the identity when ``model`` is ``none`` or fewer than ``min_pixels`` pixels are usable."""
+    Returns the identity when ``model`` is ``none`` or fewer than ``min_pixels`` pixels are usable.
+
+    No host sync on a GPU: there (``select_pixels`` False, the default off the CPU) the unusable pixels keep a
+    zero weight (no data-dependent shapes), the median skips them as NaN, the solvers do not check for errors
+    on the host and the identity is chosen with ``torch.where``; on the CPU (``select_pixels`` True) the usable
+    pixels are selected instead: the same fit up to rounding, with the CPU's results of earlier versions."""
     check_model(model)
     device = source.device
     if model == "none":
@@ -83,11 +89,19 @@ def fit_colour(source: torch.Tensor, target: torch.Tensor, model: str = "gain_of
         usable = (x < clip_high).all(1) & (y < clip_high).all(1) & (x > clip_low).any(1) & (y > clip_low).any(1)
         if mask is not None:
             usable &= mask.detach().reshape(-1).to(device) > 0.5
-        x, y = x[usable], y[usable]
-        if len(x) < min_pixels:
-            return identity(device, source.dtype)
+        if select_pixels if select_pixels is not None else device.type == "cpu":
+            x, y = x[usable], y[usable]
+            if len(x) < min_pixels:
+                return identity(device, source.dtype)
+            in_fit = None
+        else:
+            in_fit = usable.to(x.dtype)
         ones = torch.ones(len(x), 1, dtype=x.dtype, device=device)
-        weights = torch.ones(len(x), dtype=x.dtype, device=device)
+        weights = torch.ones(len(x), dtype=x.dtype, device=device) if in_fit is None else in_fit
+
+        def solve(lhs: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+            return torch.linalg.solve_ex(lhs, rhs, check_errors=False).result
+
         coeffs = identity(device, torch.float64)
         for _ in range(max(1, iterations)):
             n = weights.sum()
@@ -96,17 +110,22 @@ def fit_colour(source: torch.Tensor, target: torch.Tensor, model: str = "gain_of
                     design = torch.cat([x[:, c:c + 1], ones], dim=1)  # (N, 2)
                     lhs = design.T @ (design * weights[:, None]) + ridge * n * torch.eye(2, dtype=x.dtype, device=device)
                     rhs = design.T @ (weights * y[:, c]) + ridge * n * torch.tensor([1.0, 0.0], dtype=x.dtype, device=device)
-                    gain, offset = torch.linalg.solve(lhs, rhs)
+                    gain, offset = solve(lhs, rhs)
                     coeffs[c] = 0.0
                     coeffs[c, c], coeffs[c, 3] = gain, offset
             else:
                 design = torch.cat([x, ones], dim=1)  # (N, 4)
                 lhs = design.T @ (design * weights[:, None]) + ridge * n * torch.eye(4, dtype=x.dtype, device=device)
                 rhs = design.T @ (y * weights[:, None]) + ridge * n * identity(device, torch.float64).T  # (4, 3)
-                coeffs = torch.linalg.solve(lhs, rhs).T
+                coeffs = solve(lhs, rhs).T
             residual = (apply_colour(x, coeffs, clamp=False) - y).norm(dim=1)
-            scale = (1.4826 * residual.median()).clamp(min=1e-4) * 2.385  # Cauchy's 95%-efficiency constant
+            median = residual.median() if in_fit is None else torch.where(usable, residual, float("nan")).nanmedian()
+            scale = (1.4826 * median).clamp(min=1e-4) * 2.385  # Cauchy's 95%-efficiency constant
             weights = 1.0 / (1.0 + (residual / scale) ** 2)
+            if in_fit is not None:
+                weights = weights * in_fit
+        if in_fit is not None:
+            coeffs = torch.where(usable.sum() >= min_pixels, coeffs, identity(device, torch.float64))
         return coeffs.to(source.dtype)
 
 

@@ -17,6 +17,7 @@ raising the thread count, so every stage starts its torch work with MKL already 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 
@@ -125,3 +126,68 @@ def describe_device(device: torch.device) -> str:
         index = device.index if device.index is not None else torch.cuda.current_device()
         return f"cuda:{index} ({torch.cuda.get_device_name(index)})"
     return str(device)
+
+
+# ATen ops after which the host waits for a CUDA device: a value read back (``.item()``, ``float(t)``, ``bool(t)``,
+# ``if t:``), a size that depends on the data (``nonzero``, boolean-mask indexing and selection) and the error
+# check of ``torch.linalg`` solvers. ``Tensor.tolist()`` and explicit ``.cpu()`` copies do not pass through here.
+HOST_SYNC_OPS = frozenset({"_local_scalar_dense", "nonzero", "masked_select", "_linalg_check_errors", "unique_consecutive",
+                           "_unique2", "repeat_interleave"})
+
+
+def _inside_torch_optim() -> bool:
+    import traceback
+
+    return any(f"torch{os.sep}optim{os.sep}" in frame.filename for frame in traceback.extract_stack())
+
+
+class HostSyncCounter:
+    """Counts the ATen calls, on any device, that make the host wait for a CUDA device (:data:`HOST_SYNC_OPS`,
+    and indexing with a boolean mask), by name in ``counts``: on the CPU it shows which syncs a loop would
+    make on a GPU. A context manager (a torch dispatch mode); ``paused()`` leaves out a call inside it (a
+    rasterizer whose GPU counterpart is another library). Not counted: the read of an optimiser's step counter
+    inside ``torch.optim`` (a CPU tensor beside parameters on a GPU), ``Tensor.tolist()`` and ``.cpu()``
+    (they bypass the dispatcher). For tests and benchmarks."""
+
+    def __init__(self):
+        from collections import Counter
+
+        from torch.utils._python_dispatch import TorchDispatchMode
+
+        counter = self
+
+        class _Mode(TorchDispatchMode):
+            def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+                name = func.overloadpacket.__name__
+                if counter._paused:
+                    pass
+                elif name in HOST_SYNC_OPS:
+                    if name != "_local_scalar_dense" or not _inside_torch_optim():
+                        counter.counts[name] += 1
+                elif name in ("index", "index_put", "index_put_") and any(
+                        isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in (args[1] if len(args) > 1 else []) if i is not None):
+                    counter.counts[f"{name}[bool mask]"] += 1
+                return func(*args, **(kwargs or {}))
+
+        self.counts: Counter = Counter()
+        self._paused = 0
+        self._mode = _Mode()
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    @contextlib.contextmanager
+    def paused(self):
+        self._paused += 1
+        try:
+            yield
+        finally:
+            self._paused -= 1
+
+    def __enter__(self) -> HostSyncCounter:
+        self._mode.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._mode.__exit__(*exc)

@@ -70,7 +70,7 @@ class FrameObjective:
             if self.s.colour_model != "none":
                 render = apply_colour(render, out["colour"])
             out["appearance"] = (render[:h, :w] - self.blurry_app[:h, :w]).abs().mean() * self.s.appearance_intensity_scale
-            out["coverage"] = float((alpha > 0.5).float().mean())
+            out["coverage"] = (alpha > 0.5).float().mean()  # a 0-d tensor: no host read per iteration
         if self.use_centroid:
             if self.k_scale < 1.0 and (1.0 in renders or self.s.kernel_from_full_render):
                 full, alpha_full = render_at(1.0)  # area-downsample the full render: exact, unlike a direct low-res splat
@@ -87,7 +87,7 @@ class FrameObjective:
             offset = (centroid(kernel) - geometric_centre(kernel)) / self.k_scale  # full-resolution pixels
             out["centroid"] = offset.norm()
             out["kernel"] = kernel
-            out.setdefault("coverage", float((alpha_k > 0.5).float().mean()))
+            out.setdefault("coverage", (alpha_k > 0.5).float().mean())
         if self.use_app and self.use_centroid:
             out["loss"] = (1 - self.s.alpha) * out["appearance"] + self.s.alpha * out["centroid"]
         else:

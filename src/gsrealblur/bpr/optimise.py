@@ -13,53 +13,74 @@ from .objective import FrameObjective
 from .settings import BPRSettings
 
 
+# The loop reads the device's stop flag (a non-finite loss or gradient, a divergence) every this many iterations:
+# one host sync per STOP_CHECK_EVERY iterations instead of several per iteration. A stop takes effect at its own
+# iteration all the same (nothing after it can become the best); only up to STOP_CHECK_EVERY - 1 evaluations
+# after it are wasted.
+STOP_CHECK_EVERY = 5
+
+
 def minimise(evaluate: Callable[[torch.Tensor], dict], x0: torch.Tensor, units: torch.Tensor, iterations: int, s: BPRSettings,
              jitter: torch.Tensor | None = None) -> dict:
     """Minimise ``evaluate(x)["loss"]`` over ``x = x0 + jitter + u * units`` with Adam on ``u`` (learning rate 1,
     so a step moves each coordinate of ``x`` by about its ``units``, broadcast against ``x0``), decayed to
     ``lr_final_factor`` over ``iterations``; ``x0`` itself is the first candidate (``jitter`` only moves
     the optimiser's start off a point where a gradient is undefined). ``evaluate`` returns a dict with ``loss`` (a scalar tensor) and
-    ``coverage``; at ``x0`` a coverage under ``min_coverage`` flags ``low_coverage`` and nothing is optimised.
+    ``coverage`` (a number or a 0-d tensor); at ``x0`` a coverage under ``min_coverage`` flags ``low_coverage``
+    and nothing is optimised. A non-finite loss or gradient stops the loop (flag ``nan``), as does a loss over
+    ``divergence_factor`` x the first (flag ``diverged``, that iteration still counted).
     Returns ``x`` (the best seen, detached), ``first`` and ``final`` (``evaluate``'s outputs at ``x0`` and at
-    ``x``, no gradient), ``flags`` (``low_coverage``, ``nan``, ``diverged``), ``iterations`` run and
-    ``trace`` (the loss per iteration)."""
+    ``x``, no gradient), ``flags`` (``low_coverage``, ``nan``, ``diverged``), ``iterations`` run (up to the stop)
+    and ``trace`` (the loss per iteration). The best iterate and the stop are kept on the device (see
+    :data:`STOP_CHECK_EVERY`)."""
     x0 = x0.detach()
     origin = x0 + jitter if jitter is not None else x0
     u = torch.zeros_like(x0, requires_grad=True)
     opt = torch.optim.Adam([u], lr=1.0, eps=1e-15)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, s.lr_final_factor ** (1.0 / max(1, iterations)))
-    flags: list[str] = []
-    trace: list[float] = []
     with torch.no_grad():
         first = evaluate(x0)
-    init_loss = float(first["loss"])
-    best = (init_loss, x0.clone())
-    if first["coverage"] < s.min_coverage:
-        return {"x": best[1], "first": first, "final": first, "flags": ["low_coverage"], "iterations": 0, "trace": trace}
-    it = 0
+    if float(first["coverage"]) < s.min_coverage:
+        return {"x": x0.clone(), "first": first, "final": first, "flags": ["low_coverage"], "iterations": 0, "trace": []}
+    best_loss, best_x = first["loss"].detach().clone(), x0.clone()
+    limit = s.divergence_factor * best_loss
+    stopped = torch.zeros((), dtype=torch.bool, device=x0.device)
+    losses, nan_at, diverged_at = [], [], []  # per iteration, on the device
     for it in range(1, iterations + 1):
         opt.zero_grad(set_to_none=True)
         x = origin + u * units
         loss = evaluate(x)["loss"]
-        if not torch.isfinite(loss):
-            flags.append("nan")
-            break
         loss.backward()
-        if not torch.isfinite(u.grad).all():
-            flags.append("nan")
-            break
-        value = loss.item()
-        trace.append(value)
-        if value < best[0]:
-            best = (value, x.detach().clone())
-        if value > s.divergence_factor * init_loss:
-            flags.append("diverged")
-            break
+        value = loss.detach()
+        finite = torch.isfinite(value) & torch.isfinite(u.grad).all()
+        live = finite & ~stopped
+        improved = live & (value < best_loss)
+        best_loss, best_x = torch.where(improved, value, best_loss), torch.where(improved, x.detach(), best_x)
+        diverged = live & (value > limit)
+        losses.append(value)
+        nan_at.append(~finite & ~stopped)
+        diverged_at.append(diverged)
+        stopped = stopped | ~finite | diverged
         opt.step()
         sched.step()
+        if it % STOP_CHECK_EVERY == 0 and it < iterations and bool(stopped):
+            break
+    flags: list[str] = []
+    run = len(losses)
+    if losses:
+        trace, nans, divs = torch.stack(losses).tolist(), torch.stack(nan_at).tolist(), torch.stack(diverged_at).tolist()
+        for k in range(len(trace)):
+            if nans[k]:  # that iteration's loss or gradient was not finite: not in the trace
+                flags, run, trace = ["nan"], k + 1, trace[:k]
+                break
+            if divs[k]:
+                flags, run, trace = ["diverged"], k + 1, trace[: k + 1]
+                break
+    else:
+        trace = []
     with torch.no_grad():  # the best parameters once more (the stored value was before their step)
-        final = evaluate(best[1])
-    return {"x": best[1], "first": first, "final": final, "flags": flags, "iterations": it, "trace": trace}
+        final = evaluate(best_x)
+    return {"x": best_x, "first": first, "final": final, "flags": flags, "iterations": run, "trace": trace}
 
 
 def step_units(pixel_steps: Callable[[], torch.Tensor], s: BPRSettings, scene_scale: float, device: torch.device) -> torch.Tensor:
@@ -81,6 +102,6 @@ def refine_frame(objective: FrameObjective, s: BPRSettings, scene_scale: float) 
     units = step_units(lambda: objective.pixel_steps(), s, scene_scale, device)
     out = minimise(lambda x: objective(x[:3], x[3:]), torch.zeros(6, device=device), units, s.iterations, s, torch.cat([jitter, torch.zeros(3, device=device)]))
     first, final, x = out["first"], out["final"], out["x"]
-    return {"omega": x[:3], "dt": x[3:], "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]), "coverage": first["coverage"],
+    return {"omega": x[:3], "dt": x[3:], "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]), "coverage": float(first["coverage"]),
             "centroid_initial": float(first.get("centroid", float("nan"))), "centroid_final": float(final.get("centroid", float("nan"))),
             "flags": out["flags"], "iterations": out["iterations"], "trace": out["trace"], "kernel": final.get("kernel"), "colour": final.get("colour")}

@@ -133,7 +133,7 @@ class TrajectoryObjective:
         if self.s.colour_model != "none":
             low = apply_colour(low, colour)
         loss = (low - target).abs().mean() * self.s.appearance_intensity_scale
-        return {"loss": loss, "colour": colour, "coverage": float((alpha_low > 0.5).float().mean())}
+        return {"loss": loss, "colour": colour, "coverage": (alpha_low > 0.5).float().mean()}  # a 0-d tensor: no host read per iteration
 
 
 def refine_path(objective: TrajectoryObjective, s: BPRSettings, scene_scale: float) -> dict:
@@ -147,5 +147,5 @@ def refine_path(objective: TrajectoryObjective, s: BPRSettings, scene_scale: flo
     out = minimise(objective, start, units, s.trajectory_iterations, s)
     ctrl, first, final = out["x"], out["first"], out["final"]
     return {"ctrl": ctrl, "start": start, "kernel_initial": kernel_initial, "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]),
-            "coverage": first["coverage"], "flags": out["flags"], "iterations": out["iterations"], "trace": out["trace"], "colour": final.get("colour"),
+            "coverage": float(first["coverage"]), "flags": out["flags"], "iterations": out["iterations"], "trace": out["trace"], "colour": final.get("colour"),
             "mean_pose": objective.mean_pose(ctrl), "mid_pose": objective.mid_pose(ctrl), "length_px": objective.length_px(ctrl)}

@@ -255,13 +255,13 @@ class DeblurTrainer:
             loss.backward()
             self.opt.step()
             self.iteration += 1
-            running.append(float(loss.detach()))
+            running.append(loss.detach())  # read back at the log line: no host sync per iteration
             self.elapsed = time.perf_counter() - t0
             last = self.iteration == s.iterations
             due = (s.val_every > 0 and self.iteration % s.val_every == 0) or last
             val = self.validate_on_rank0() if due and self.val else (None, None)  # the same on every rank: val_pairs are shared
             if self.iteration % s.log_every == 0 or val[0] is not None or last:
-                mean_loss = self.mean_over_ranks(float(np.mean(running)))
+                mean_loss = self.mean_over_ranks(float(np.mean(torch.stack(running).tolist())))
                 epoch = self.iteration * s.batch_size / len(self.data)
                 self.log_rows.append({"iteration": self.iteration, "epoch": epoch, "elapsed_s": self.elapsed, "loss": mean_loss, "lr": lr,
                                       "val_psnr": val[0], "val_ssim": val[1], **self.window})

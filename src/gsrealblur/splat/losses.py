@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import torch
 import torch.nn.functional as F
 
@@ -12,12 +14,18 @@ def _gaussian_window(size: int = 11, sigma: float = 1.5, dtype=torch.float32) ->
     return w / w.sum()
 
 
+@lru_cache(maxsize=16)
+def _separable_windows(channels: int, size: int, sigma: float, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """The grouped-convolution weights (C, 1, 1, size) and (C, 1, size, 1) of the Gaussian window, made once per
+    device (no host-to-device copy per call). Read only."""
+    w = _gaussian_window(size, sigma, dtype).to(device)
+    return w.reshape(1, 1, 1, -1).repeat(channels, 1, 1, 1), w.reshape(1, 1, -1, 1).repeat(channels, 1, 1, 1)
+
+
 def ssim(img1: torch.Tensor, img2: torch.Tensor, window: int = 11, sigma: float = 1.5) -> torch.Tensor:
     """Mean SSIM (Wang et al. 2004, Gaussian 11x11 window, sigma 1.5, 'valid' region), images in [0, 1]."""
     c = img1.shape[1]
-    w = _gaussian_window(window, sigma, img1.dtype).to(img1.device)
-    wx = w.reshape(1, 1, 1, -1).repeat(c, 1, 1, 1)
-    wy = w.reshape(1, 1, -1, 1).repeat(c, 1, 1, 1)
+    wx, wy = _separable_windows(c, window, sigma, img1.dtype, img1.device)
 
     def blur(x):
         return F.conv2d(F.conv2d(x, wx, groups=c), wy, groups=c)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -181,6 +182,7 @@ class Trainer:
         self.order: list[int] = []
         self.step = 0
         self.log_rows: list[dict] = []
+        self._pending_losses: list[tuple[dict, torch.Tensor]] = []  # (log row, its loss still on the device)
         self.elapsed = 0.0
 
     # ------------------------------------------------------------------ checkpoints
@@ -204,6 +206,7 @@ class Trainer:
         return torch.cuda.get_rng_state(self.device) if self.device.type == "cuda" else torch.zeros(0, dtype=torch.uint8)
 
     def save_checkpoint(self, path: Path) -> None:
+        self.read_losses()  # every step's loss in the log (and none that is not finite kept)
         with atomic_path(path) as tmp:
             torch.save(self.state_dict(), tmp)
 
@@ -264,10 +267,27 @@ class Trainer:
             self.order = torch.randperm(len(self.data.train), generator=self.generator).tolist()
         return self.data.train[self.order.pop()]
 
+    def read_losses(self) -> list[float]:
+        """The losses of the steps since the last read, in one device-to-host copy, written into their log rows;
+        a :class:`TrainingError` at the first that is not finite."""
+        if not self._pending_losses:
+            return []
+        values = torch.stack([loss for _, loss in self._pending_losses]).tolist()
+        rows = [row for row, _ in self._pending_losses]
+        self._pending_losses = []
+        for row, value in zip(rows, values):
+            if not math.isfinite(value):
+                raise TrainingError(f"scene '{self.scene}': loss became {value} at step {row['step'] - 1}; lower the learning rates")
+            row["loss"] = value
+        return values
+
     def train(self, checkpoint: Path | None = None) -> None:
+        """Train to ``max_steps``. The losses stay on the device until the next log line, evaluation, checkpoint
+        or the end (one read for all of them, no host sync per step); a non-finite one then stops training with
+        a :class:`TrainingError` naming its step, before a checkpoint could keep it."""
         s = self.s
         gamma = s.means_lr_final_factor ** (1.0 / max(1, s.max_steps))
-        t_last, loss_acc, n_acc = time.perf_counter(), 0.0, 0
+        t_last, window = time.perf_counter(), []
         start_step = self.step
         while self.step < s.max_steps:
             t0 = time.perf_counter()
@@ -277,8 +297,6 @@ class Trainer:
             render, _, meta = self.render(view, sh_deg)
             self.strategy.step_pre_backward(meta)
             loss = photometric_loss(render.permute(2, 0, 1)[None], view.target(self.device, self.staging).permute(2, 0, 1)[None], s.ssim_lambda)
-            if not torch.isfinite(loss):
-                raise TrainingError(f"scene '{self.scene}': loss became {loss.item()} at step {step}; lower the learning rates")
             loss.backward()
             for k, opt in self.optimizers.items():
                 if k == "means":
@@ -288,20 +306,23 @@ class Trainer:
             self.strategy.step_post_backward(self.params, self.optimizers, meta, step + 1)
             self.step += 1
             self.elapsed += time.perf_counter() - t0
-            loss_value = loss.item()
-            loss_acc, n_acc = loss_acc + loss_value, n_acc + 1
-            row = {"step": self.step, "elapsed_s": self.elapsed, "loss": loss_value, "num_gaussians": int(self.params["means"].shape[0]), "holdout_psnr": None}
-            if self.step % s.eval_every == 0 or self.step == s.max_steps:
-                if self.data.holdout:
-                    row["holdout_psnr"] = float(self.evaluate().psnr.mean())
+            row = {"step": self.step, "elapsed_s": self.elapsed, "loss": None, "num_gaussians": int(self.params["means"].shape[0]), "holdout_psnr": None}
             self.log_rows.append(row)
+            self._pending_losses.append((row, loss.detach()))
+            evaluate = self.step % s.eval_every == 0 or self.step == s.max_steps
+            saving = checkpoint is not None and s.checkpoint_every > 0 and self.step % s.checkpoint_every == 0 and self.step < s.max_steps
+            if evaluate or saving or self.step % s.log_every == 0:
+                window += self.read_losses()
+            if evaluate and self.data.holdout:
+                row["holdout_psnr"] = float(self.evaluate().psnr.mean())
             if self.step % s.log_every == 0 or row["holdout_psnr"] is not None:
-                rate = n_acc / max(1e-9, time.perf_counter() - t_last)
+                rate = len(window) / max(1e-9, time.perf_counter() - t_last)
                 extra = f", held-out PSNR {row['holdout_psnr']:.2f} dB" if row["holdout_psnr"] is not None else ""
-                log.info("step %d/%d  %.2f steps/s  loss %.4f  %d Gaussians%s", self.step, s.max_steps, rate, loss_acc / n_acc, row["num_gaussians"], extra)
-                t_last, loss_acc, n_acc = time.perf_counter(), 0.0, 0
-            if checkpoint is not None and s.checkpoint_every > 0 and self.step % s.checkpoint_every == 0 and self.step < s.max_steps:
+                log.info("step %d/%d  %.2f steps/s  loss %.4f  %d Gaussians%s", self.step, s.max_steps, rate, sum(window) / len(window), row["num_gaussians"], extra)
+                t_last, window = time.perf_counter(), []
+            if saving:
                 self.save_checkpoint(checkpoint)
+        self.read_losses()
         log.info("trained %s: %d steps (%d this run) in %.0f s of training", self.scene, self.step, self.step - start_step, self.elapsed)
 
 
