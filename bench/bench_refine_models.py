@@ -6,8 +6,9 @@ registered pose by each model (``bpr.refine.refine_scene``, settings from the co
 ``model`` switched), its target rendered (``bpr.render``), and the alignment rule's measure applied
 (``analysis.alignment``: DIS optical flow median of the target against the exact sharp image at the
 frame's mean and mid exposure pose, on the pair's undistorted grid; PSNR / SSIM over covered pixels).
-Writes results/bench/refine_models.{json,md}: per model and reference, the median over pairs, and the
-seconds per frame of the refinement on this machine. Work files go to a temporary folder.
+Writes results/bench/refine_models.{json,md}: per model and reference, the median over the same pairs for
+every model (those every model refined; the count is in the table, each model's flagged frames are listed
+apart), and the seconds per frame of the refinement on this machine. Work files go to a temporary folder.
 
 The ``truth`` row renders every target at the frame's ground-truth mean exposure pose, carried into the
 model's frame by the similarity of the sharp cameras to their truth (``analysis.pose_accuracy``): the
@@ -86,6 +87,7 @@ def main(argv: list[str] | None = None) -> None:
              "Medians over pairs of the per-pair median DIS flow magnitude (covered, textured pixels) against the exact sharp image at the mean / mid "
              "exposure pose (the alignment rule's measure). The trajectory model's target is rendered at its fitted path's mean pose; truth's at the "
              "ground-truth mean exposure pose in the model's frame (the floor set by the 3DGS model and the SfM frame)."]
+    tables: dict[str, pd.DataFrame] = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for model in args.models:
@@ -97,21 +99,40 @@ def main(argv: list[str] | None = None) -> None:
                 refined = refine_scene(args.scene, todo, cameras, ply, built.gate, built.scene_scale, s, tmp / f"{model}_refined.parquet", num_threads=args.threads)
             seconds = time.perf_counter() - t0
             renders = render_scene(args.scene, refined, todo, cameras, ply, tmp / f"{model}_render", tmp / f"{model}_renders.parquet", num_threads=args.threads)
-            table = scene_alignment(args.scene, gt, frames, todo, refined, renders, cameras, ply, scene_dir / "sfm", demo,
-                                    AlignmentSettings(hole_alpha=cfg["score"]["hole_alpha"]), tmp / f"{model}_alignment.parquet")
-            summary = alignment_summary(table)
+            tables[model] = scene_alignment(args.scene, gt, frames, todo, refined, renders, cameras, ply, scene_dir / "sfm", demo,
+                                            AlignmentSettings(hole_alpha=cfg["score"]["hole_alpha"]), tmp / f"{model}_alignment.parquet")
             per_frame = refined.loc[refined.status != "skipped", "seconds"]
-            result["models"][model] = {"summary": summary, "seconds_total": seconds, "seconds_per_frame_mean": float(per_frame.mean()),
-                                       "refined": int((refined.status == "refined").sum()), "flagged": int((refined.status == "flagged").sum()),
+            flagged = refined[refined.status == "flagged"]
+            result["models"][model] = {"summary_own_pairs": alignment_summary(tables[model]), "seconds_total": seconds,
+                                       "seconds_per_frame_mean": float(per_frame.mean()),
+                                       "refined": int((refined.status == "refined").sum()), "flagged": int(len(flagged)),
+                                       "flagged_frames": [{"index": int(r["index"]), "flags": r.flags} for _, r in flagged.iterrows()],
                                        "settings": {"model": "truth"} if model == "truth" else
                                        {k: getattr(s, k) for k in ("model", "iterations", "trajectory_samples", "trajectory_iterations", "trajectory_downsample",
                                                                    "trajectory_lr_factor", "trajectory_order")}}
-            for ref in ("mean", "mid"):
-                for pose in ("initial", "refined"):
-                    e = summary[ref][pose]
-                    rows.append(f"| {model} | {ref} | {pose} | {e['pairs']} | {e['flow_median_px']:.3f} | {e['flow_p90_px']:.3f} | {e['psnr']:.2f} | {e['ssim']:.4f} | "
-                                f"{per_frame.mean():.1f} |")
-            write_results("refine_models", result, HEADER, rows, notes)  # after every model: a long run keeps what it measured
+            rows, same_notes = same_pairs_rows(tables, result["models"])
+            write_results("refine_models", result, HEADER, rows, notes + same_notes)  # after every model: a long run keeps what it measured
+
+
+def same_pairs_rows(tables: dict[str, pd.DataFrame], models: dict) -> tuple[list[str], list[str]]:
+    """Table rows of every model so far over the pairs all of them refined (like for like), each model's
+    ``summary`` (in ``models``) set to those; and notes with the count and each model's flagged frames."""
+    common = set.intersection(*(set(t["index"]) for t in tables.values()))
+    rows = []
+    for model, table in tables.items():
+        summary = alignment_summary(table[table["index"].isin(common)])
+        models[model]["summary"], models[model]["same_pairs"] = summary, len(common)
+        for ref in ("mean", "mid"):
+            for pose in ("initial", "refined"):
+                e = summary.get(ref, {}).get(pose)
+                if e:
+                    rows.append(f"| {model} | {ref} | {pose} | {e['pairs']} | {e['flow_median_px']:.3f} | {e['flow_p90_px']:.3f} | {e['psnr']:.2f} | "
+                                f"{e['ssim']:.4f} | {models[model]['seconds_per_frame_mean']:.1f} |")
+    notes = [f"Like for like: every row over the same {len(common)} pairs, those every model refined; "
+             + "; ".join(f"{m}: {v['refined']} refined, {v['flagged']} flagged"
+                         + (" (" + ", ".join(f"frame {f['index']}: {f['flags']}" for f in v["flagged_frames"]) + ")" if v["flagged_frames"] else "")
+                         for m, v in models.items()) + "."]
+    return rows, notes
 
 
 HEADER = ["model", "ground truth at", "target at", "pairs", "flow median (px)", "flow p90 (px)", "PSNR (dB)", "SSIM", "s per frame (refinement)"]

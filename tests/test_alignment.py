@@ -52,6 +52,12 @@ def test_summary_markdown_and_card_section():
     assert summary["mean"]["refined"]["flow_median_px"] == pytest.approx(0.3) and summary["mid"]["initial"]["pairs"] == 3
     md = alignment_markdown("s", summary)
     assert "| mean exposure pose | refined pose | 3 | 0.300 |" in md
+    from gsrealblur.analysis.alignment import refinement_outcome
+
+    refined = pd.DataFrame({"index": [0, 1, 2, 3, 4], "status": ["refined", "refined", "flagged", "refined", "skipped"], "flags": ["", "", "nan", "", "not_registered"]})
+    outcome = refinement_outcome(refined)
+    assert outcome == {"refined": 3, "skipped": 1, "flagged": [{"index": 2, "flags": "nan"}]}
+    assert "Initial and refined targets over the same 3 refined pairs. Left out: 1 frame(s) the refinement flagged (2: nan) and 1 skipped." in alignment_markdown("s", summary, outcome)
     sc = SceneInputs("s", *[pd.DataFrame()] * 5, gate={}, alignment=summary)
     lines = alignment_section([sc])
     assert any(line.startswith("| s | mean exposure pose | refined pose | 3 | 0.300 |") for line in lines)

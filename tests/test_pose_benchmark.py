@@ -117,13 +117,15 @@ def test_frame_counts_and_markdown_report_registered_frames():
     json.dumps(counts)  # the summary.json
     summary = summary_table(bench)
     by = summary.set_index(["start", "reference", "variant"])
-    assert by.loc[("registered", "midpoint", "centroid"), "frames"] == 1 and by.loc[("offset", "mean", "trajectory"), "translation_spacing_mean"] == pytest.approx(0.04)
+    assert (summary.frames == 1).all()  # like for like: only v0.png, the frame every variant scored (centroid lost v1.png)
+    assert by.loc[("offset", "mean", "trajectory"), "translation_spacing_mean"] == pytest.approx(0.04)
     assert by.loc[("offset", "mean", "both"), "misalignment_px_median"] == pytest.approx(0.2) and by.loc[("offset", "mean", "both"), "seconds_mean"] == pytest.approx(4.5)
     md = summary_markdown("s", summary, "cpu, rasterizer torch", counts, frames)
     assert "**2 of 3 synthetic frames registered** (paths sized to 4-20 px of blur; blur 4.1-19.1 px, median 9.1)" in md
     assert "none 2, appearance 2, centroid 1, both 2, trajectory 2" in md and "| v2.png | 000000.png | 19.0 | 19.1 | no: too few 2D-3D matches (3 < 25) / x |" in md
     assert "## From the offset start, against the path's mean pose" in md
-    assert "| both | 2 | 0.200 | 0.200 | 0.040 | 0.040 | 0.0500 | 0.0500 | +0% / +50% | 4.5 |" in md  # reduction against none
+    assert "| both | 1 | 0.200 | 0.200 | 0.040 | 0.040 | 0.0500 | 0.0500 | +0% / +50% | 4.5 |" in md  # reduction against none
+    assert "Like for like: every row over the same 1 frames, those every variant scored" in md
 
 
 def test_no_registered_frame_still_gives_a_summary():

@@ -139,8 +139,22 @@ def alignment_summary(table: pd.DataFrame) -> dict:
     return out
 
 
-def alignment_markdown(scene: str, summary: dict) -> str:
+def refinement_outcome(refined: pd.DataFrame) -> dict:
+    """How the frames of a refinement table ended: ``refined`` (measured above, initial and refined on the same
+    pairs), ``flagged`` (index and flags of each: not measured) and ``skipped``."""
+    flagged = refined[refined.status == "flagged"].sort_values("index")
+    return {"refined": int((refined.status == "refined").sum()), "skipped": int((refined.status == "skipped").sum()),
+            "flagged": [{"index": int(r["index"]), "flags": str(r["flags"])} for _, r in flagged.iterrows()]}
+
+
+def alignment_markdown(scene: str, summary: dict, outcome: dict | None = None) -> str:
+    """The rule's Markdown; ``outcome`` (:func:`refinement_outcome`) adds which frames the table leaves out."""
     lines = [f"# Alignment in pixels: {scene}", "",
              "Median over pairs of the per-pair median optical-flow magnitude (covered, textured pixels) between the sharp target and the "
              "exact ground-truth sharp image, and PSNR / SSIM over covered pixels.", "", *alignment_table({scene: summary}, with_scene=False)]
+    if outcome is not None:
+        flagged = outcome["flagged"]
+        lines += ["", f"Initial and refined targets over the same {outcome['refined']} refined pairs. Left out: {len(flagged)} frame(s) the "
+                  "refinement flagged" + (" (" + ", ".join(f"{f['index']}: {f['flags']}" for f in flagged) + ")" if flagged else "")
+                  + f" and {outcome['skipped']} skipped."]
     return "\n".join(lines) + "\n"

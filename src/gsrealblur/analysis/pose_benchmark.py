@@ -300,8 +300,15 @@ def view_points(rec: "pycolmap.Reconstruction", name: str) -> np.ndarray:
 
 
 def summary_table(bench: pd.DataFrame) -> pd.DataFrame:
-    """Errors per (start, reference, variant) over the registered frames; ``frames``: how many that variant scored."""
+    """Errors per (start, reference, variant), like for like: over the frames that every variant of that start
+    and reference scored (a finite error), so each row of a table is the same frames; ``frames`` is their count.
+    A variant that scored no frame at all is left out of that intersection (and of the table); what each
+    variant scored on its own is :func:`frame_counts`' ``per_variant``."""
     scored = bench[np.isfinite(bench.rotation_error_deg) & np.isfinite(bench.translation_error)]
+    if len(scored):
+        views = scored.groupby(["start", "reference", "variant"], sort=False).view.agg(frozenset)
+        common = {key: frozenset.intersection(*group.tolist()) for key, group in views.groupby(level=["start", "reference"], sort=False)}
+        scored = scored[[view in common[(start, ref)] for start, ref, view in zip(scored.start, scored.reference, scored.view)]]
     g = scored.groupby(["start", "reference", "variant"], sort=False)
     out = g.agg(frames=("view", "count"), translation_spacing_mean=("translation_error_spacing", "mean"), translation_spacing_median=("translation_error_spacing", "median"),
                 translation_mean=("translation_error", "mean"), rotation_deg_mean=("rotation_error_deg", "mean"), rotation_deg_median=("rotation_error_deg", "median"),
@@ -359,7 +366,8 @@ def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "", counts
                 continue
             base = part[part.variant == "none"]
             lines += [f"## From the {start} start, against the path's {ref} pose", "",
-                      "Reduction: of the mean translation / rotation error against no refinement (none).", "",
+                      f"Like for like: every row over the same {part.frames.iloc[0]} frames, those every variant scored (each variant's own count "
+                      "is above). Reduction: of the mean translation / rotation error against no refinement (none).", "",
                       "| refinement | frames | misalignment median (px) | misalignment mean (px) | translation mean (spacings) | translation median | rotation mean (deg) | rotation median | reduction transl. / rot. | s per frame |",
                       "|---|---|---|---|---|---|---|---|---|---|"]
             for _, r in part.iterrows():
