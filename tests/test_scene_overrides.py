@@ -164,6 +164,13 @@ def test_editing_one_scenes_override_reruns_only_that_scenes_jobs(two_scenes, ov
         assert planned_a.isdisjoint({"extract", "reconstruct", "estimate_pose", "train_3dgs"}), planned_a
     finally:
         path.unlink(missing_ok=True)
+
+
+@pytest.mark.slow
+def test_removing_each_override_again_leaves_nothing_to_do(two_scenes):
+    """After the cases above (this file runs in order, on one worker): each removed its override, so the built
+    targets plan nothing; one dry run for all of them (a case that leaked a change leaves it for this one)."""
+    work, targets = two_scenes
     assert dry_run_jobs(work, *targets) == []
 
 

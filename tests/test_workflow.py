@@ -220,6 +220,11 @@ def test_changing_one_setting_reruns_exactly_that_stage_and_downstream(built, ke
         assert set(planned_jobs(built)) == expected
     finally:
         path.write_text(original)
+
+
+def test_putting_each_setting_back_leaves_nothing_to_do(built):
+    """After the cases above (this file runs in order, on one worker): each put its config back, so the build
+    plans nothing; one dry run for all of them (a case that leaked a change leaves it for this one to see)."""
     assert planned_jobs(built) == {}
 
 

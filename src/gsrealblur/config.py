@@ -8,8 +8,10 @@ per-scene settings files (``<scene_overrides>/<scene>.yaml``, a subset of the co
 
 from __future__ import annotations
 
+import copy
 import re
 import zlib
+from functools import lru_cache
 from pathlib import Path
 
 import pandas as pd
@@ -74,20 +76,46 @@ def _describe(error) -> str:
     return f"key '{_key_path(error)}': {error.message}"
 
 
-def validate_config(config: dict, schema_path: str | Path, config_files: list[str]) -> None:
-    """Validate ``config`` (defaults filled in place by snakemake); raise :class:`ConfigError` naming the key."""
-    import jsonschema
+@lru_cache(maxsize=16)
+def _read_schema(path: str, mtime_ns: int) -> dict:
     import yaml
 
-    schema = yaml.safe_load(Path(schema_path).read_text())
-    validator = jsonschema.Draft202012Validator(schema)
+    return yaml.load(Path(path).read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))  # libyaml: ~8x faster
+
+
+def load_schema(path: str | Path) -> dict:
+    """A schema file (YAML), parsed once per process and file version. Read only: callers must not change it."""
+    path = Path(path).resolve()
+    return _read_schema(str(path), path.stat().st_mtime_ns)
+
+
+def _validator_filling_defaults(schema: dict):
+    """A Draft 2020-12 validator that also writes each missing property's ``default`` into the instance, as it
+    validates (the jsonschema FAQ's ``extend_with_default``, what ``snakemake.utils.validate`` does)."""
+    import jsonschema
+    from jsonschema import validators
+
+    base = jsonschema.Draft202012Validator
+    validate_properties = base.VALIDATORS["properties"]
+
+    def set_defaults(validator, properties, instance, subschema):
+        if isinstance(instance, dict):
+            for name, node in properties.items():
+                if "default" in node:
+                    instance.setdefault(name, copy.deepcopy(node["default"]))
+        yield from validate_properties(validator, properties, instance, subschema)
+
+    return validators.extend(base, {"properties": set_defaults})(schema)
+
+
+def validate_config(config: dict, schema_path: str | Path, config_files: list[str]) -> None:
+    """Validate ``config`` against the schema, filling its defaults in place (one pass); raise
+    :class:`ConfigError` naming the key."""
+    validator = _validator_filling_defaults(load_schema(schema_path))
     errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
     if errors:
         lines = "\n  ".join(_describe(e) for e in errors[:10])
         raise ConfigError(f"invalid configuration ({', '.join(config_files) or 'config'}):\n  {lines}")
-    from snakemake.utils import validate
-
-    validate(config, str(schema_path), set_default=True)
     problems = cross_checks(config)
     if problems:
         raise ConfigError(f"invalid configuration ({', '.join(config_files) or 'config'}):\n  " + "\n  ".join(problems))
@@ -129,7 +157,6 @@ def load_scene_sheet(path: str | Path, schema_path: str | Path, workdir: str | P
     the output of rule ``demo_capture`` and need not exist yet.
     """
     import jsonschema
-    import yaml
 
     path = Path(path)
     if not path.exists():
@@ -144,7 +171,7 @@ def load_scene_sheet(path: str | Path, schema_path: str | Path, workdir: str | P
         raise ConfigError(f"scene sheet {path}: columns {missing} missing; the header must be: scene<TAB>sharp<TAB>blurry<TAB>notes")
     if sheet.empty:
         raise ConfigError(f"scene sheet {path} has no rows; add one line per capture")
-    schema = yaml.safe_load(Path(schema_path).read_text())
+    schema = load_schema(schema_path)
     validator = jsonschema.Draft202012Validator(schema)
     problems = []
     for i, row in sheet.iterrows():
@@ -178,11 +205,10 @@ DEFAULT_SCENE_OVERRIDES = "config/scenes"
 
 def _schema_registry(config_schema_path: str | Path):
     """A registry holding config.schema.yaml, so the override schema's ``$ref: config.schema.yaml#/...`` resolve."""
-    import yaml
     from referencing import Registry, Resource
     from referencing.jsonschema import DRAFT202012
 
-    contents = yaml.safe_load(Path(config_schema_path).read_text())
+    contents = load_schema(config_schema_path)
     return contents, Registry().with_resource("config.schema.yaml", Resource.from_contents(contents, default_specification=DRAFT202012))
 
 
@@ -241,7 +267,7 @@ def load_scene_overrides(directory: str | Path, scenes: list[str], schema_path: 
     folder = Path(workdir) / directory
     if not folder.is_dir():
         return {}, []
-    schema = yaml.safe_load(Path(schema_path).read_text())
+    schema = load_schema(schema_path)
     config_schema, registry = _schema_registry(config_schema_path)
     validator = jsonschema.Draft202012Validator(schema, registry=registry)
     overrides, orphans, problems = {}, [], []
