@@ -62,6 +62,29 @@ def test_the_same_frames_give_the_same_model_to_the_bit_on_any_thread_count(demo
         assert np.array_equal(points, tables[0][2])
 
 
+def test_the_stages_that_are_not_reproducible_on_threads_get_one(demo_scene, tmp_path, monkeypatch):
+    """SIFT extraction, feature matching and the mappers run on one thread whatever the job was granted
+    (sfm.reconstruct's notes: on two, matching now and then lost matches of a pair, in one build of many under
+    load, too rarely for a repeat test to see); undistortion takes the job's threads."""
+    seen = {}
+
+    def spy(name, options_arg):
+        real = getattr(pycolmap, name)
+
+        def call(*args, **kwargs):
+            seen[name] = kwargs[options_arg].num_threads
+            return real(*args, **kwargs)
+        monkeypatch.setattr(pycolmap, name, call)
+
+    spy("extract_features", "extraction_options")
+    spy("match_exhaustive", "matching_options")
+    real_undistort = pycolmap.undistort_images
+    monkeypatch.setattr(pycolmap, "undistort_images", lambda *a, **k: (seen.__setitem__("undistort_images", k["num_threads"]), real_undistort(*a, **k))[1])
+    run = tmp_path / "r"
+    reconstruct_scene("demo", demo_scene["frames"], run / "sfm", run / "cameras.parquet", run / "sharp_poses.parquet", SfMSettings(), num_threads=2)
+    assert seen == {"extract_features": 1, "match_exhaustive": 1, "undistort_images": 2}
+
+
 def test_undistorted_pinhole_camera_and_frames(demo_scene):
     root = demo_scene["root"]
     cams = read_table(root / "cameras.parquet", CAMERAS_SCHEMA)

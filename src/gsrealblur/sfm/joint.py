@@ -39,7 +39,7 @@ import pycolmap
 from ..geometry import align_trajectory, mean_spacing, rotation_error_deg
 from ..io import NAN_POSE
 from .model import cam_from_world, image_reprojection_errors, pose_of
-from .reconstruct import SfMSettings, extract_sift, keep_largest_component, run_mapper
+from .reconstruct import MATCHING_THREADS, SfMSettings, extract_sift, keep_largest_component, run_mapper
 from .matching import ObservationBank, RegisterSettings, _normalised, retrieve_images
 
 log = logging.getLogger(__name__)
@@ -104,11 +104,11 @@ def _pairs(joint_db: Path, blurry_db_names: list[str], bank: ObservationBank, se
     return pairs, retrieved
 
 
-def _match_pairs(joint_db: Path, pairs: list[tuple[str, str]], work: Path, settings: RegisterSettings, num_threads: int) -> None:
+def _match_pairs(joint_db: Path, pairs: list[tuple[str, str]], work: Path, settings: RegisterSettings) -> None:
     pair_file = work / "pairs.txt"
     pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
     matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = num_threads
+    matching.num_threads = MATCHING_THREADS  # not reproducible on several threads (sfm.reconstruct's notes)
     pairing = pycolmap.ImportedPairingOptions()
     pairing.match_list_path = str(pair_file)
     verification = pycolmap.TwoViewGeometryOptions()
@@ -248,7 +248,7 @@ def localise_joint(scene: str, sharp: pd.DataFrame, blurry: pd.DataFrame, rec: p
         timings["features_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         pairs, retrieved = _pairs(joint_db, [db_names[n] for n in blurry_names], bank, settings)
-        _match_pairs(joint_db, pairs, work, settings, num_threads)
+        _match_pairs(joint_db, pairs, work, settings)
         sharp_matches = _sharp_matches(joint_db, db_names, retrieved)
         timings["matching_s"] = time.perf_counter() - t0
         mapper = SfMSettings(seed=settings.seed)

@@ -16,9 +16,12 @@ deterministic on several threads, and run on one:
 - The mappers (GLOMAP's global positioning and bundle adjustment, incremental mapping) sum in thread
   order; on one thread their result is fixed (on two the focal length wandered by 0.8% between runs).
 
-Matching with geometric verification keeps the job's threads: each image pair is verified with its own
-seeded RANSAC (``reconstruct.seed``), so the matches do not depend on which thread took the pair;
-undistortion is per image. Every RANSAC and mapper seed is ``reconstruct.seed``.
+- Feature matching: on two threads the raw matches of a pair now and then came out short (2 of 276 pairs of
+  the fast test build held 44 and 46 matches instead of 84 and 53, a subset, in one build of many, under
+  load), which moved the focal length by 0.2% and every pose after it; on one thread they are fixed.
+
+Undistortion keeps the job's threads (each image on its own). Every RANSAC and mapper seed is
+``reconstruct.seed``.
 """
 
 from __future__ import annotations
@@ -67,6 +70,9 @@ class SfMSettings:
         return settings_from_config(cls, cfg, "reconstruct")
 
 
+MATCHING_THREADS = 1  # feature matching on several threads is not reproducible (module notes)
+
+
 def _camera_mode():
     return pycolmap.CameraMode.SINGLE
 
@@ -95,13 +101,14 @@ def extract_sift(database: Path, image_dir: Path, names: list[str], settings: Sf
     )
 
 
-def match(database: Path, n_frames: int, settings: SfMSettings, num_threads: int = 2) -> str:
-    """Match features: exhaustive for small sets, sequential (with overlap) for video. Returns the method."""
+def match(database: Path, n_frames: int, settings: SfMSettings) -> str:
+    """Match features: exhaustive for small sets, sequential (with overlap) for video, on one thread (the module
+    notes). Returns the method."""
     method = settings.matching
     if method == "auto":
         method = "exhaustive" if n_frames <= settings.exhaustive_max_frames else "sequential"
     opts = pycolmap.FeatureMatchingOptions()
-    opts.num_threads = num_threads
+    opts.num_threads = MATCHING_THREADS
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = settings.seed
     if method == "exhaustive":
@@ -192,8 +199,8 @@ def reconstruct_scene(scene: str, frames: pd.DataFrame, sfm_dir: str | Path, cam
                       num_threads: int = 2) -> dict:
     """Reconstruct the sharp frames of ``frames`` (a frames.parquet table); see the module docstring.
 
-    ``num_threads``: COLMAP's threads for matching and undistortion (the job's granted threads); the model
-    does not depend on it (module notes), and changing it does not rerun the rule."""
+    ``num_threads``: COLMAP's threads for undistortion (the job's granted threads; extraction, matching and the
+    mappers run on one: module notes); the model does not depend on it, and changing it does not rerun the rule."""
     sfm_dir = Path(sfm_dir)
     sharp = frames[frames.role == "sharp"].sort_values("index")
     if len(sharp) < 3:
@@ -209,7 +216,7 @@ def reconstruct_scene(scene: str, frames: pd.DataFrame, sfm_dir: str | Path, cam
         extract_sift(database, image_dir, names, settings)
         timings["features_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        method = match(database, len(names), settings, num_threads)
+        method = match(database, len(names), settings)
         timings["matching_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         rec = run_mapper(settings.mapper, database, image_dir, work / "mapper" / settings.mapper, settings)
