@@ -68,21 +68,21 @@ def test_the_stages_that_are_not_reproducible_on_threads_get_one(demo_scene, tmp
     load, too rarely for a repeat test to see); undistortion takes the job's threads."""
     seen = {}
 
-    def spy(name, options_arg):
+    def spy(name, threads_of):
         real = getattr(pycolmap, name)
 
         def call(*args, **kwargs):
-            seen[name] = kwargs[options_arg].num_threads
+            seen[name] = threads_of(args, kwargs)
             return real(*args, **kwargs)
         monkeypatch.setattr(pycolmap, name, call)
 
-    spy("extract_features", "extraction_options")
-    spy("match_exhaustive", "matching_options")
-    real_undistort = pycolmap.undistort_images
-    monkeypatch.setattr(pycolmap, "undistort_images", lambda *a, **k: (seen.__setitem__("undistort_images", k["num_threads"]), real_undistort(*a, **k))[1])
+    spy("extract_features", lambda a, k: k["extraction_options"].num_threads)
+    spy("match_exhaustive", lambda a, k: k["matching_options"].num_threads)
+    spy("global_mapping", lambda a, k: (a[3].num_threads, a[3].mapper.num_threads))
+    spy("undistort_images", lambda a, k: k["num_threads"])
     run = tmp_path / "r"
     reconstruct_scene("demo", demo_scene["frames"], run / "sfm", run / "cameras.parquet", run / "sharp_poses.parquet", SfMSettings(), num_threads=2)
-    assert seen == {"extract_features": 1, "match_exhaustive": 1, "undistort_images": 2}
+    assert seen == {"extract_features": 1, "match_exhaustive": 1, "global_mapping": (1, 1), "undistort_images": 2}
 
 
 def test_undistorted_pinhole_camera_and_frames(demo_scene):

@@ -158,20 +158,21 @@ class HostSyncCounter:
 
         class _Mode(TorchDispatchMode):
             def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-                name = func.overloadpacket.__name__
-                if counter._paused:
-                    pass
-                elif name in HOST_SYNC_OPS:
-                    if name != "_local_scalar_dense" or not _inside_torch_optim():
-                        counter.counts[name] += 1
-                elif name in ("index", "index_put", "index_put_") and any(
-                        isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in (args[1] if len(args) > 1 else []) if i is not None):
-                    counter.counts[f"{name}[bool mask]"] += 1
+                if not counter._paused:
+                    counter._count(func.overloadpacket.__name__, args)
                 return func(*args, **(kwargs or {}))
 
         self.counts: Counter = Counter()
         self._paused = 0
         self._mode = _Mode()
+
+    def _count(self, name: str, args: tuple) -> None:
+        if name in HOST_SYNC_OPS:
+            if name != "_local_scalar_dense" or not _inside_torch_optim():
+                self.counts[name] += 1
+        elif name in ("index", "index_put", "index_put_") and len(args) > 1 and any(
+                isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in args[1] if i is not None):
+            self.counts[f"{name}[bool mask]"] += 1
 
     @property
     def total(self) -> int:

@@ -43,9 +43,9 @@ def minimise(evaluate: Callable[[torch.Tensor], dict], x0: torch.Tensor, units: 
     if float(first["coverage"]) < s.min_coverage:
         return {"x": x0.clone(), "first": first, "final": first, "flags": ["low_coverage"], "iterations": 0, "trace": []}
     best_loss, best_x = first["loss"].detach().clone(), x0.clone()
-    limit = s.divergence_factor * best_loss
+    limit = s.divergence_factor * best_loss.double()  # a loss above it diverged (compared in float64)
     stopped = torch.zeros((), dtype=torch.bool, device=x0.device)
-    losses, nan_at, diverged_at = [], [], []  # per iteration, on the device
+    losses, finite_at = [], []  # per iteration, on the device
     for it in range(1, iterations + 1):
         opt.zero_grad(set_to_none=True)
         x = origin + u * units
@@ -53,31 +53,25 @@ def minimise(evaluate: Callable[[torch.Tensor], dict], x0: torch.Tensor, units: 
         loss.backward()
         value = loss.detach()
         finite = torch.isfinite(value) & torch.isfinite(u.grad).all()
-        live = finite & ~stopped
-        improved = live & (value < best_loss)
+        improved = finite & ~stopped & (value < best_loss)
         best_loss, best_x = torch.where(improved, value, best_loss), torch.where(improved, x.detach(), best_x)
-        diverged = live & (value > limit)
         losses.append(value)
-        nan_at.append(~finite & ~stopped)
-        diverged_at.append(diverged)
-        stopped = stopped | ~finite | diverged
+        finite_at.append(finite)
+        stopped = stopped | ~finite | (value.double() > limit)
         opt.step()
         sched.step()
         if it % STOP_CHECK_EVERY == 0 and it < iterations and bool(stopped):
             break
+    first_loss, *trace = torch.stack([first["loss"].detach(), *losses]).tolist()  # one read: the first loss and the trace
     flags: list[str] = []
-    run = len(losses)
-    if losses:
-        trace, nans, divs = torch.stack(losses).tolist(), torch.stack(nan_at).tolist(), torch.stack(diverged_at).tolist()
-        for k in range(len(trace)):
-            if nans[k]:  # that iteration's loss or gradient was not finite: not in the trace
-                flags, run, trace = ["nan"], k + 1, trace[:k]
-                break
-            if divs[k]:
-                flags, run, trace = ["diverged"], k + 1, trace[: k + 1]
-                break
-    else:
-        trace = []
+    run = len(trace)
+    for k, ok in enumerate(torch.stack(finite_at).tolist() if finite_at else []):  # the first stop ends the run
+        if not ok:  # that iteration's loss or gradient was not finite: not in the trace
+            flags, run, trace = ["nan"], k + 1, trace[:k]
+            break
+        if trace[k] > s.divergence_factor * first_loss:  # the device's comparison, on the host
+            flags, run, trace = ["diverged"], k + 1, trace[: k + 1]
+            break
     with torch.no_grad():  # the best parameters once more (the stored value was before their step)
         final = evaluate(best_x)
     return {"x": best_x, "first": first, "final": final, "flags": flags, "iterations": run, "trace": trace}

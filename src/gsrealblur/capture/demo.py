@@ -203,25 +203,22 @@ def _quad_pixel_boxes(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarra
     eu, ev = scene.edge_u.double().numpy(), scene.edge_v.double().numpy()
     corners = np.stack([o, o + eu, o + eu + ev, o + ev], axis=1) @ rot.T + t  # (Q, 4, 3) camera frame, in order
     near = 1e-4
-    polygons: list[np.ndarray | None] = []
+    boxes: list[tuple[int, int, int, int] | None] = []
     for poly in corners:
         front = poly[:, 2] >= near
-        if front.all() or not front.any():
-            polygons.append(poly if front.all() else None)
-            continue
-        kept = []  # Sutherland-Hodgman against z >= near
-        for k in range(4):
-            a, b = poly[k], poly[(k + 1) % 4]
-            if front[k]:
-                kept.append(a)
-            if front[k] != front[(k + 1) % 4]:
-                kept.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
-        polygons.append(np.array(kept))
-    boxes: list[tuple[int, int, int, int] | None] = []
-    for pts in polygons:
-        if pts is None:
+        if not front.any():
             boxes.append(None)
             continue
+        pts = poly
+        if not front.all():  # Sutherland-Hodgman against z >= near
+            kept = []
+            for k in range(4):
+                a, b = poly[k], poly[(k + 1) % 4]
+                if front[k]:
+                    kept.append(a)
+                if front[k] != front[(k + 1) % 4]:
+                    kept.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
+            pts = np.array(kept)
         u = K[0, 0] * pts[:, 0] / pts[:, 2] + K[0, 2] - offset[0]
         v = K[1, 1] * pts[:, 1] / pts[:, 2] + K[1, 2] - offset[1]
         j0, j1 = max(0, int(np.floor(u.min())) - 1), min(width, int(np.ceil(u.max())) + 2)
