@@ -17,6 +17,11 @@ include: "workflow/rules/shards.smk"
 include: "workflow/rules/deblur.smk"
 
 
+# Under the SLURM executor (workflow/profiles/slurm): stop before the first submission when no controller answers.
+onstart:
+    refuse_without_controller(workflow)
+
+
 localrules:
     all,
     review,

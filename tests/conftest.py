@@ -116,7 +116,7 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
 # Under pytest-xdist (`make test`: 2 workers, one file at a time) the files that take longest start first, so that
 # no long file is left to run alone at the end; the first two also overlap the session's one fast build (made by
 # the first file that needs it) with the default demo's SfM. Measured on 2 cores (closing note of issue 22).
-HEAVY_FIRST = ("test_workflow_resume.py", "test_sfm.py", "test_workflow_scenes.py", "test_workflow.py", "test_scene_overrides.py",
+HEAVY_FIRST = ("test_cluster.py", "test_workflow_resume.py", "test_sfm.py", "test_workflow_scenes.py", "test_workflow.py", "test_scene_overrides.py",
                "test_splits.py", "test_capture_check.py", "test_deblur_ddp.py", "test_deblur.py", "test_bench.py", "test_rule_inputs.py")
 
 

@@ -33,7 +33,7 @@ PACKAGE = "gsrealblur"
 SRC = Path(gsrealblur.__file__).resolve().parent
 
 LAYERS = {
-    "": 0, "io": 0, "geometry": 0, "metrics": 0, "flow": 0, "tensors": 0, "photometric": 0, "config": 0, "logs": 0, "memory": 0, "shards": 0, "provenance": 0,
+    "": 0, "io": 0, "geometry": 0, "metrics": 0, "flow": 0, "tensors": 0, "photometric": 0, "config": 0, "logs": 0, "memory": 0, "shards": 0, "provenance": 0, "cluster": 0,
     "capture": 1,
     "sfm": 2,
     "splat": 3,

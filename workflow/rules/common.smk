@@ -6,6 +6,7 @@ import os
 from snakemake.logging import logger
 
 from gsrealblur import memory
+from gsrealblur.cluster import refuse_without_controller
 
 
 from gsrealblur.config import DEFAULT_SCENE_OVERRIDES, DEMO_PATH, ConfigError, joint_shards_problem, load_scene_overrides, load_scene_sheet, scene_section, scene_seed, stage_section, validate_config
