@@ -37,6 +37,11 @@ demo:
   fps: 30.0
   crf: 12               # H.264 quality (lower = better)
   texture_px_per_m: 80.0   # texel density of the photo textures
+  # real-camera effects, off by default (src/gsrealblur/capture/demo.py): rolling shutter, tone curve, clipping
+  rolling_shutter_ms: 0.0  # readout time of the handheld pass, top row to bottom row (phones: ~10-30); 0 = global
+  exposure_ms: 16.0        # the handheld exposure the shake spans (with rolling_shutter_ms)
+  tone_curve: srgb         # srgb | gamma22 | filmic (a phone-like S-curve)
+  highlight_gain: 1.0      # linear gain before the tone curve; above 1, highlights clip
 
 # The capture check (rule check_capture, `gsrealblur check-capture SHARP BLURRY`): a report per scene,
 # results/scenes/<scene>/capture_check.md, built first. Warnings only; it changes nothing downstream.

@@ -127,3 +127,104 @@ def test_blurry_frame_is_blurrier_than_sharp(tiny_demo):
             return np.mean([cv2.Laplacian(cv2.cvtColor(f.to_ndarray(format="rgb24"), cv2.COLOR_RGB2GRAY), cv2.CV_64F).var() for f in c.decode(video=0)])
 
     assert sharpness(tiny_demo / "blurry.mp4") < 0.7 * sharpness(tiny_demo / "sharp.mp4")
+
+
+# --------------------------------------------------------------------------------------------------
+# Real-camera effects (demo.rolling_shutter_ms, tone_curve, highlight_gain): off by default
+# --------------------------------------------------------------------------------------------------
+
+
+def _small_view():
+    import gsrealblur.capture.demo as demo
+
+    settings = DemoSettings.from_config({**TINY_DEMO, "width": 96, "height": 64})
+    scene = build_scene(settings.seed, settings.texture_px_per_m)
+    mid = demo.handheld_path(1, np.random.default_rng(5))[0]
+    return demo, settings, scene, intrinsics(settings), mid
+
+
+def test_a_band_of_rows_ray_cast_alone_gives_those_rows_of_the_full_image():
+    demo, settings, scene, K, (rot, t) = _small_view()
+    W, H = settings.width, settings.height
+    full = render(scene, rot, t, K, W, H, (0.3, 0.7)).rgb
+    for r0, r1 in ((0, 5), (20, 37), (60, 64)):
+        K_band = K.copy()
+        K_band[1, 2] -= r0
+        band = render(scene, rot, t, K_band, W, r1 - r0, (0.3, 0.7)).rgb
+        torch.testing.assert_close(band, full[r0:r1], atol=1e-5, rtol=0)
+
+
+def test_a_rolling_shutter_shears_a_panning_frame_by_each_rows_readout_time():
+    """A pan at a constant rate (rotation about the camera's y axis, one instant per frame): with the rows read out
+    over ``readout`` exposures, a band centred at row r is the global-shutter image shifted by fx * rate * (r/H - 0.5)
+    * readout pixels (small angles; times the mean of 1 + (x/fx)^2 over the columns), with opposite signs above and
+    below the centre; no readout gives the global-shutter frame."""
+    import cv2
+
+    demo, settings, scene, K, mid = _small_view()
+    W, H = settings.width, settings.height
+    rate = 0.05  # rad per exposure
+    shake = lambda ts: np.stack([np.zeros_like(ts), rate * (ts - 0.5), np.zeros_like(ts), *(np.zeros_like(ts),) * 3], -1)  # noqa: E731
+    ts, offsets = np.array([0.5]), [(0.5, 0.5)]
+    glob = demo.rolling_shutter_frame(scene, mid, shake, ts, 1.0, K, W, H, 0.0, offsets, bands=8).numpy()
+    torch.testing.assert_close(torch.from_numpy(glob), render(scene, *mid, K, W, H).rgb, atol=1e-5, rtol=0)
+    readout = 2.0  # the readout spans two exposures: +-1 exposure at the top and bottom rows
+    sheared = demo.rolling_shutter_frame(scene, mid, shake, ts, 1.0, K, W, H, readout, offsets, bands=8).numpy()
+    candidates = np.arange(-6.0, 6.0001, 0.05)
+    moved = [cv2.warpAffine(glob.astype(np.float32), np.float32([[1, 0, dx], [0, 1, 0]]), (W, H), flags=cv2.INTER_CUBIC) for dx in candidates]
+
+    def band_shift(r0: int, r1: int) -> float:  # the horizontal shift of the global frame that best explains the band
+        errors = [np.abs(m[r0:r1, 8:-8] - sheared[r0:r1, 8:-8]).mean() for m in moved]
+        return float(candidates[int(np.argmin(errors))])
+
+    off_axis = 1.0 + np.mean(((np.arange(W) + 0.5 - K[0, 2]) / K[0, 0]) ** 2)  # a pan moves pixel column x by fx*angle*(1 + (x/fx)^2)
+    shifts = []
+    for b, (r0, r1) in enumerate(zip(range(0, H, H // 8), range(H // 8, H + 1, H // 8))):
+        dx = band_shift(r0, r1)
+        expected = K[0, 0] * rate * ((r0 + r1) / 2 / H - 0.5) * readout * off_axis
+        shifts.append((dx, expected))
+    assert abs(shifts[0][1]) > 3.5 and shifts[0][1] * shifts[-1][1] < 0  # a shear worth measuring: 4 px, opposite at the bottom
+    for dx, expected in shifts:
+        assert abs(dx - expected) < 0.3, [(round(a, 2), round(b, 2)) for a, b in shifts]
+
+
+def test_the_camera_encoding_is_srgb_by_default_and_the_other_curves_and_gain_do_what_they_say():
+    from gsrealblur.capture.demo import display
+
+    x = np.linspace(0.0, 1.2, 241)
+    base = DemoSettings()
+    assert np.array_equal(display(x, base), linear_to_srgb(x))  # the default: exactly sRGB (the same demo bytes)
+    gamma = display(x, DemoSettings(tone_curve="gamma22"))
+    np.testing.assert_allclose(gamma, np.clip(x, 0, 1) ** (1 / 2.2))
+    filmic = display(x, DemoSettings(tone_curve="filmic"))
+    assert (np.diff(filmic) >= 0).all() and filmic[0] == 0.0
+    assert filmic[200] < linear_to_srgb(np.array([1.0]))[0] - 0.05  # highlights rolled off: 1.0 maps to ~0.9, not 1
+    clipped = display(x, DemoSettings(highlight_gain=2.0))
+    assert np.allclose(clipped[x >= 0.5], 1.0) and (clipped[x < 0.49] < 0.99).all()  # light above 1/gain blows out
+    np.testing.assert_allclose(clipped[x < 0.5], linear_to_srgb(2.0 * x[x < 0.5]))
+    import pytest
+
+    with pytest.raises(ValueError, match=r"demo.tone_curve: 'log' is not one of srgb, gamma22, filmic"):
+        display(x, DemoSettings(tone_curve="log"))
+
+
+def test_effects_change_the_videos_but_not_the_ground_truth(tiny_demo, tmp_path):
+    """A rolling-shutter capture keeps the same poses, trajectories and sharp video and changes only the handheld
+    frames; a gain of 4 blows out a quarter of the sharp video's pixels (none without), and the filmic curve then
+    rolls those highlights off below white."""
+    rs = tmp_path / "rs"
+    make_demo_capture(rs, DemoSettings.from_config({**TINY_DEMO, "rolling_shutter_ms": 12.0}), progress=False)
+    assert digest(rs / "sharp.mp4") == digest(tiny_demo / "sharp.mp4")
+    assert digest(rs / "ground_truth.parquet") == digest(tiny_demo / "ground_truth.parquet")
+    assert digest(rs / "blurry.mp4") != digest(tiny_demo / "blurry.mp4")
+    def share_at_least(path, level):
+        with av.open(str(path)) as container:
+            frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+        return float(np.mean([(f.max(-1) >= level).mean() for f in frames]))
+
+    lit, filmic = tmp_path / "lit", tmp_path / "filmic"
+    make_demo_capture(lit, DemoSettings.from_config({**TINY_DEMO, "highlight_gain": 4.0}), progress=False)
+    make_demo_capture(filmic, DemoSettings.from_config({**TINY_DEMO, "highlight_gain": 4.0, "tone_curve": "filmic"}), progress=False)
+    assert share_at_least(tiny_demo / "sharp.mp4", 250) < 0.001
+    assert share_at_least(lit / "sharp.mp4", 250) > 0.2  # measured 0.28
+    assert share_at_least(filmic / "sharp.mp4", 250) < 0.1 and share_at_least(filmic / "sharp.mp4", 225) > 0.3  # 0.04; 0.42

@@ -43,6 +43,10 @@ properties:
       fps: {type: number, exclusiveMinimum: 0}
       crf: {type: integer, minimum: 0, maximum: 51}
       texture_px_per_m: {type: number, exclusiveMinimum: 0}
+      rolling_shutter_ms: {type: number, minimum: 0, default: 0.0, description: "readout time of the handheld pass, top row to bottom (0: global shutter)"}
+      exposure_ms: {type: number, exclusiveMinimum: 0, default: 16.0, description: "the handheld exposure the shake spans (the readout's share of it)"}
+      tone_curve: {enum: [srgb, gamma22, filmic], default: srgb, description: "how linear light becomes the videos' 8-bit values"}
+      highlight_gain: {type: number, exclusiveMinimum: 0, default: 1.0, description: "linear gain before the tone curve; light above 1 clips"}
   extract:
     type: object
     additionalProperties: false

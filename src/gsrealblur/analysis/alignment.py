@@ -48,12 +48,13 @@ def compare(truth: np.ndarray, target: np.ndarray, covered: np.ndarray, settings
             "psnr": psnr(truth, target, cover), "ssim": ssim(truth, target, cover)}
 
 
-def ground_truth_image(scene, row: pd.Series, K: np.ndarray, width: int, height: int, supersample: int) -> np.ndarray:
+def ground_truth_image(scene, row: pd.Series, K: np.ndarray, width: int, height: int, supersample: int, camera=None) -> np.ndarray:
     """The exact sharp image of ground-truth pose ``row`` (linear ray cast averaged over ``supersample``^2 pixel
-    offsets, as the demo's sharp frames, without their noise), as float sRGB in [0, 1]."""
+    offsets, as the demo's sharp frames, without their noise), as float sRGB in [0, 1]; with ``camera`` (the
+    capture's ``DemoSettings``), encoded by its gain, clipping and tone curve (``capture.demo.display``) as its videos are."""
     import torch
 
-    from ..capture.demo import render
+    from ..capture.demo import display, render
 
     rot = quat_to_rotmat(np.array([row.qw, row.qx, row.qy, row.qz]))
     t = np.array([row.tx, row.ty, row.tz])
@@ -61,7 +62,7 @@ def ground_truth_image(scene, row: pd.Series, K: np.ndarray, width: int, height:
     offsets = [((a + 0.5) / ss, (b + 0.5) / ss) for b in range(ss) for a in range(ss)]
     with torch.no_grad():
         linear = torch.stack([render(scene, rot, t, K, width, height, o).rgb for o in offsets]).mean(0).numpy()
-    return linear_to_srgb(linear).astype(np.float32)
+    return (linear_to_srgb(linear) if camera is None else display(linear, camera)).astype(np.float32)
 
 
 def undistorter(sfm_dir: str | Path):
@@ -117,7 +118,7 @@ def scene_alignment(scene_name: str, gt: pd.DataFrame, frames: pd.DataFrame, pos
             image, alpha = frozen.render(viewmat(rot, torch.tensor([p0.tx, p0.ty, p0.tz], dtype=torch.float32)))
         targets["initial"] = (np.clip(image.cpu().numpy(), 0, 1), alpha.cpu().numpy())
         for ref in REFERENCES:
-            truth = undistort(ground_truth_image(truth_scene, references[ref].loc[source], K, width, height, demo_settings.sharp_supersample))
+            truth = undistort(ground_truth_image(truth_scene, references[ref].loc[source], K, width, height, demo_settings.sharp_supersample, demo_settings))
             for pose in POSES:
                 target, alpha = targets[pose]
                 if truth.shape != target.shape:

@@ -9,6 +9,20 @@ written, as a phone would film them:
   linear RGB, of ``blur_samples`` renders along the camera's motion during the exposure, plus shot and
   read noise, then converted to sRGB.
 
+Real-camera effects, each off by default (the settings below give the same bytes as before they existed):
+
+* ``rolling_shutter_ms``: the handheld pass is read out row by row over this many milliseconds (top row first);
+  each band of rows (:data:`ROLLING_SHUTTER_BANDS` bands) integrates its own exposure window, shifted along the
+  camera shake, of length ``exposure_ms``. The ground truth records the centre row's (the frame's mid) poses. The
+  gimbal pass moves slowly and stays global-shutter.
+* ``tone_curve``: how linear light becomes the 8-bit values of both videos: ``srgb`` (IEC 61966-2-1), ``gamma22``
+  (a pure 2.2 power) or ``filmic`` (a phone-like S-curve that compresses highlights: the ACES fit of Narkowicz,
+  then sRGB), see :func:`display`.
+* ``highlight_gain``: linear light is multiplied by this before the tone curve and clipped at 1, as a sensor
+  saturates: above 1, highlights clip (blow out) in both videos.
+* noise and compression already have their settings: ``shot_noise``, ``read_noise`` (linear, before the tone
+  curve) and ``crf``.
+
 ``ground_truth.parquet`` (schema :data:`gsrealblur.io.GROUND_TRUTH_SCHEMA`) records the intrinsics, the
 pose of every sharp frame, and for every blurry frame its mid-exposure pose and its whole exposure
 trajectory. Poses are world-to-camera (COLMAP convention), quaternions wxyz, OpenCV camera axes,
@@ -62,6 +76,10 @@ class DemoSettings:
     fps: float = 30.0
     crf: int = 12
     texture_px_per_m: float = 80.0
+    rolling_shutter_ms: float = 0.0  # readout time of the handheld pass, top row to bottom row; 0: global shutter
+    exposure_ms: float = 16.0  # the handheld exposure the shake trajectory spans (sets the readout's share of it)
+    tone_curve: str = "srgb"  # srgb | gamma22 | filmic (display)
+    highlight_gain: float = 1.0  # linear gain before the tone curve; light above 1 clips
 
     @classmethod
     def from_config(cls, cfg: dict) -> "DemoSettings":
@@ -337,18 +355,22 @@ def _bezier(ctrl: np.ndarray, ts: np.ndarray) -> np.ndarray:
     return basis @ ctrl
 
 
-def exposure_trajectory(n_samples: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Unit-scale camera shake during one exposure around the mid pose.
-
-    Returns the 6-vector offsets (n, 6) [rotation 3-vector (rad) | camera-centre shift (m)] with offset
-    zero at t = 0.5, and the sample times. The caller scales the offsets to a blur length.
-    """
+def exposure_shake(rng: np.random.Generator):
+    """Unit-scale camera shake around the mid pose, as a function of time ``ts`` (in exposures, mid-exposure at
+    0.5; a rolling shutter's rows also read it before 0 and after 1): the 6-vector offsets (n, 6) [rotation
+    3-vector (rad) | camera-centre shift (m)], zero at t = 0.5. The caller scales them to a blur length."""
     order = int(rng.integers(1, 4))  # Bézier order 1-3: straight, curved, S-shaped shake
     ctrl = rng.normal(0, 1, (order + 1, 6))
     ctrl[:, 3:] *= 0.05  # translation small against rotation (which dominates handheld shake)
+    centre = _bezier(ctrl, np.array([0.5]))
+    return lambda ts: _bezier(ctrl, np.asarray(ts, dtype=float)) - centre
+
+
+def exposure_trajectory(n_samples: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`exposure_shake` at ``n_samples`` evenly spread times of one exposure: the offsets (n, 6) and the times."""
+    shake = exposure_shake(rng)
     ts = (np.arange(n_samples) + 0.5) / n_samples
-    path = _bezier(ctrl, ts) - _bezier(ctrl, np.array([0.5]))
-    return path, ts
+    return shake(ts), ts
 
 
 def apply_offset(mid: tuple[np.ndarray, np.ndarray], offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -381,8 +403,46 @@ def _add_noise(linear: np.ndarray, settings: DemoSettings, rng: np.random.Genera
     return linear + rng.normal(0.0, 1.0, linear.shape) * sigma
 
 
-def _to_uint8_srgb(linear: np.ndarray) -> np.ndarray:
-    return np.clip(np.round(linear_to_srgb(linear) * 255.0), 0, 255).astype(np.uint8)
+TONE_CURVES = ("srgb", "gamma22", "filmic")
+ROLLING_SHUTTER_BANDS = 16  # rows read out at one time each (a band of height / 16 rows)
+
+
+def display(linear: np.ndarray, settings: DemoSettings) -> np.ndarray:
+    """The camera's encoding of linear light: ``highlight_gain``, clipping at 1 (sensor saturation), then the
+    ``tone_curve``; float values in [0, 1]. With the defaults (gain 1, srgb) exactly :func:`gsrealblur.io.linear_to_srgb`."""
+    if settings.tone_curve not in TONE_CURVES:
+        raise ValueError(f"demo.tone_curve: {settings.tone_curve!r} is not one of {', '.join(TONE_CURVES)}")
+    x = linear if settings.highlight_gain == 1.0 else np.clip(linear * settings.highlight_gain, 0.0, 1.0)
+    if settings.tone_curve == "gamma22":
+        return np.power(np.clip(x, 0.0, 1.0), 1.0 / 2.2)
+    if settings.tone_curve == "filmic":  # Narkowicz's ACES fit: lifts shadows less, rolls highlights off
+        x = np.clip(x, 0.0, 1.0)
+        x = np.clip(x * (2.51 * x + 0.03) / (x * (2.43 * x + 0.59) + 0.14), 0.0, 1.0)
+    return linear_to_srgb(x)
+
+
+def _to_uint8(linear: np.ndarray, settings: DemoSettings) -> np.ndarray:
+    return np.clip(np.round(display(linear, settings) * 255.0), 0, 255).astype(np.uint8)
+
+
+def rolling_shutter_frame(scene: Scene, mid: tuple[np.ndarray, np.ndarray], shake, ts: np.ndarray, scale: float, K: np.ndarray,
+                          width: int, height: int, readout: float, offsets: list[tuple[float, float]],
+                          bands: int = ROLLING_SHUTTER_BANDS) -> torch.Tensor:
+    """The linear mean of the exposure samples with the rows read out over ``readout`` exposures: a band of rows
+    centred at row r sees the shake at times ``ts + (r / height - 0.5) * readout`` (the centre row at ``ts``), each
+    band ray cast on its own (its rows of the full image: the intrinsics' cy moved by the band's first row)."""
+    acc = torch.zeros(height, width, 3)
+    edges = np.linspace(0, height, bands + 1).round().astype(int)
+    for r0, r1 in zip(edges[:-1], edges[1:]):
+        if r1 <= r0:
+            continue
+        delay = ((r0 + r1) / 2.0 / height - 0.5) * readout
+        K_band = K.copy()
+        K_band[1, 2] -= r0
+        for t_s, offset in zip(ts, offsets):
+            rot, t = apply_offset(mid, scale * shake(np.array([t_s + delay]))[0])
+            acc[r0:r1] += render(scene, rot, t, K_band, width, int(r1 - r0), offset).rgb
+    return acc / len(ts)
 
 
 class _VideoWriter:
@@ -451,7 +511,7 @@ def make_demo_capture(out_dir: str | Path, settings: DemoSettings, progress: boo
         offsets = [((a + 0.5) / ss, (b + 0.5) / ss) for b in range(ss) for a in range(ss)]
         for i, (rot, t) in enumerate(tqdm(sharp_path(settings.sharp_frames, rng), desc="demo sharp frames", disable=not progress, mininterval=5)):
             img = torch.stack([render(scene, rot, t, K, W, H, o).rgb for o in offsets]).mean(0).numpy()
-            writer.write(_to_uint8_srgb(_add_noise(img, settings, noise_rng)))
+            writer.write(_to_uint8(_add_noise(img, settings, noise_rng), settings))
             rows.append(_pose_row("sharp", i, rot, t, K, settings, 0.0, []))
         writer.close()
 
@@ -459,7 +519,9 @@ def make_demo_capture(out_dir: str | Path, settings: DemoSettings, progress: boo
         writer = _VideoWriter(tmp, settings)
         mids = handheld_path(settings.blurry_frames, rng)
         for i, mid in enumerate(tqdm(mids, desc="demo blurry frames", disable=not progress, mininterval=5)):
-            unit, _ = exposure_trajectory(settings.blur_samples, rng)
+            shake = exposure_shake(rng)
+            ts = (np.arange(settings.blur_samples) + 0.5) / settings.blur_samples
+            unit = shake(ts)
             target = rng.uniform(settings.blur_min_px, settings.blur_max_px)
             pts = _grid_points(scene, mid, K, W, H)
             scale = 0.01
@@ -468,11 +530,15 @@ def make_demo_capture(out_dir: str | Path, settings: DemoSettings, progress: boo
                 scale *= target / max(length, 1e-9)
             poses = [apply_offset(mid, scale * o) for o in unit]
             blur = blur_length_px(pts, poses, K[0, 0], K[1, 1])
-            acc = torch.zeros(H, W, 3)
-            for rot, t in poses:
-                acc += render(scene, rot, t, K, W, H, tuple(rng.uniform(0.0, 1.0, 2))).rgb
-            img = (acc / len(poses)).numpy()
-            writer.write(_to_uint8_srgb(_add_noise(img, settings, noise_rng)))
+            offsets = [tuple(rng.uniform(0.0, 1.0, 2)) for _ in poses]  # a pixel offset per sample
+            if settings.rolling_shutter_ms > 0:
+                img = rolling_shutter_frame(scene, mid, shake, ts, scale, K, W, H, settings.rolling_shutter_ms / settings.exposure_ms, offsets).numpy()
+            else:
+                acc = torch.zeros(H, W, 3)
+                for (rot, t), offset in zip(poses, offsets):
+                    acc += render(scene, rot, t, K, W, H, offset).rgb
+                img = (acc / len(poses)).numpy()
+            writer.write(_to_uint8(_add_noise(img, settings, noise_rng), settings))
             traj = [list(rotmat_to_quat(r)) + list(tt) for r, tt in poses]
             rows.append(_pose_row("blurry", i, mid[0], mid[1], K, settings, blur, traj))
         writer.close()
