@@ -8,7 +8,7 @@ the sheet and a second build finishes the dataset. The tests read what SLURM rec
 builds left: every job a SLURM job with the threads, memory, time limit and partition Snakemake planned for it and
 no GPU; the shards as 3 jobs each; the cancelled job retried and resumed; the broken scene's error in its logs and
 the other scene built; the dataset the local build's, to the bit. Last, a build with the controller stopped is
-refused at once with the reason.
+refused before its first submission with the reason.
 """
 
 from __future__ import annotations
@@ -97,13 +97,16 @@ def cancel_one_refine_bpr_after_its_first_frame(work: Path, proc: subprocess.Pop
             if shard not in SHARDS or shard in tried:
                 continue
             progress = scene / f"shards/{shard}/poses_refined.progress.parquet"
-            while not progress.exists() and job in running_jobs().values():
+            polls = 0
+            while not progress.exists() and (polls % 50 or job in running_jobs().values()):  # the file every 10 ms, squeue every 0.5 s
                 time.sleep(0.01)
+                polls += 1
             tried.add(shard)
             if subprocess.run(["scancel", "--signal=STOP", job], capture_output=True).returncode != 0:
                 continue  # finished meanwhile
             done = len(pd.read_parquet(progress)) if progress.exists() else 0
-            frames = len(pd.read_parquet(scene / f"shards/{shard}/poses_initial.parquet"))
+            initial = pd.read_parquet(scene / f"shards/{shard}/poses_initial.parquet")
+            frames = int((initial.status == "registered").sum())  # the frames BPR refines (the progress file's rows)
             if 0 < done < frames and subprocess.run(["scancel", job], capture_output=True).returncode == 0:
                 return {"shard": shard, "job": job, "done": done, "frames": frames}
             subprocess.run(["scancel", "--signal=CONT", job], capture_output=True)
@@ -186,6 +189,7 @@ def cluster_builds(tmp_path_factory):
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, 9)
+            subprocess.run(["scancel", "-u", os.environ.get("USER", "root")], capture_output=True)
     runs.append(proc.returncode)
     texts = [log.read_text() for log in logs]
     run_ids = [re.search(r"SLURM run ID: (\S+)", text).group(1) for text in texts]
@@ -223,7 +227,8 @@ def test_every_job_ran_as_a_slurm_job_with_the_threads_memory_time_and_partition
     rules = {job.rule for job in jobs}
     assert {"demo_capture", "extract", "reconstruct", "train_3dgs", "refine_bpr", "render", "score", "filter", "pack", "train_deblur", "evaluate"} <= rules
     threads = {job.rule: job.threads for job in jobs}
-    assert threads["train_3dgs"] == threads["refine_bpr"] == 2 and threads["filter"] == 1  # num_threads 16, capped at the node's 2 cores
+    node_cores = yaml.safe_load((builds["work"] / "profiles/slurm-test/config.yaml").read_text())["max-threads"]
+    assert threads["train_3dgs"] == threads["refine_bpr"] == min(16, node_cores) and threads["filter"] == 1  # num_threads 16, capped
 
 
 def test_three_frame_shards_ran_as_three_jobs_each_and_the_dataset_is_the_local_builds(cluster_builds, request):
@@ -231,10 +236,9 @@ def test_three_frame_shards_ran_as_three_jobs_each_and_the_dataset_is_the_local_
 
     builds = cluster_builds
     records = sacct([job.slurm_id for job in all_jobs(builds)])
-    for rule in SHARDED_RULES:
-        done = {row["Comment"]: job for job, row in records.items() if row["Comment"].startswith(f"rule_{rule}_wildcards_demo_") and row["State"] == "COMPLETED"}
-        assert sorted(done) == [f"rule_{rule}_wildcards_demo_{shard}" for shard in SHARDS], (rule, sorted(done))
-        assert len(set(done.values())) == 3
+    for rule in SHARDED_RULES:  # one completed SLURM job per shard, no more
+        done = sorted(row["Comment"] for row in records.values() if row["Comment"].startswith(f"rule_{rule}_wildcards_demo_") and row["State"] == "COMPLETED")
+        assert done == [f"rule_{rule}_wildcards_demo_{shard}" for shard in SHARDS], (rule, done)
     assert builds["returncodes"][1] == 0, builds["texts"][1][-3000:]
     local = request.getfixturevalue("fast_build")  # the same tiny demo built on this machine in one job per stage
     diff = dataset_diff(local, builds["work"])
@@ -254,7 +258,7 @@ def test_a_job_cancelled_mid_run_is_retried_and_resumes_from_its_progress(cluste
     assert f"resuming BPR, {cancelled['done']} frames already refined" in log, log[-2000:]
     # the retried job refined only the frames left: one "frame ... refined" line each after the resume
     after = log.split("resuming BPR", 1)[1]
-    assert len(re.findall(r"frame \S+: refined", after)) == cancelled["frames"] - cancelled["done"], after
+    assert len(re.findall(r"frame \S+: (?:refined|flagged)", after)) == cancelled["frames"] - cancelled["done"], after
 
 
 def test_keep_going_builds_the_good_scene_and_the_broken_scenes_error_reaches_its_logs(cluster_builds):
@@ -289,7 +293,7 @@ def test_starting_the_cluster_again_changes_nothing(cluster_builds):
     assert pids() == before and {p: p.stat().st_mtime_ns for p in conf} == conf
 
 
-def test_a_build_with_the_controller_stopped_is_refused_at_once_with_the_reason(cluster_builds):
+def test_a_build_with_the_controller_stopped_is_refused_before_submitting_with_the_reason(cluster_builds):
     if os.geteuid() != 0:
         pytest.skip("stopping slurmctld needs root (tests/cluster/start-slurm.sh runs as root)")
     work = cluster_builds["work"]

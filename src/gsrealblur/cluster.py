@@ -4,7 +4,8 @@ Without it, a build started while ``slurmctld`` is down (or on a machine whose S
 controller) submits its first jobs anyway, each ``sbatch`` fails after its connection retries, Snakemake retries
 them (``retries:`` in the profile) and stops some 45 s later with the reason buried in a page of ``sbatch``
 command lines. ``Snakefile``'s ``onstart`` hook calls :func:`slurm_controller_problem` when the executor is
-``slurm`` and stops the build at once with the reason and what to do.
+``slurm`` and stops the build before its first submission with the reason and what to do (the executor plugin's
+own start-up queries of the controller, 10 s timeouts each, come first: about 30 s in all with it down).
 """
 
 from __future__ import annotations
