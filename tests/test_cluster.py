@@ -77,6 +77,20 @@ def start_build(work: Path, profile: Path, log: Path) -> subprocess.Popen:
                             env=env, start_new_session=True, text=True)
 
 
+def run_build(work: Path, profile: Path, log: Path, during=None):
+    """A build under ``profile`` with its output in ``log``: ``during(proc)``'s result (None without it) and the exit
+    status. A build still running after BUILD_TIMEOUT_S is killed with its SLURM jobs."""
+    proc = start_build(work, profile, log)
+    try:
+        result = during(proc) if during is not None else None
+        proc.wait(timeout=BUILD_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, 9)
+            subprocess.run(["scancel", "-u", os.environ.get("USER", "root")], capture_output=True)
+    return result, proc.returncode
+
+
 def running_jobs() -> dict[str, str]:
     """{comment (rule_<rule>_wildcards_<wildcards>, as the executor plugin sets it): SLURM job id} of the running jobs."""
     out = subprocess.run(["squeue", "-h", "-t", "RUNNING", "-o", "%i|%k"], capture_output=True, text=True).stdout
@@ -170,27 +184,13 @@ def cluster_builds(tmp_path_factory):
     demo_sheet = sheet.read_text()  # the demo's row as the local build has it (its notes reach the manifest)
     sheet.write_text(demo_sheet.rstrip("\n") + f"\nbroken\t{BROKEN_VIDEO}\t{VIDEOS[1]}\tnot a video\n")
     profile = cluster_profile(work)
-    logs, runs = [work / "cluster-build-1.log", work / "cluster-build-2.log"], []
+    logs = [work / "cluster-build-1.log", work / "cluster-build-2.log"]
 
     (work / BROKEN_VIDEO).write_bytes(b"\x00" * 20_000)  # 20 kB of zeros under a video's name: extract cannot open it
-    proc = start_build(work, profile, logs[0])
-    try:
-        cancelled = cancel_one_refine_bpr_after_its_first_frame(work, proc)
-        proc.wait(timeout=BUILD_TIMEOUT_S)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, 9)
-            subprocess.run(["scancel", "-u", os.environ.get("USER", "root")], capture_output=True)
-    runs.append(proc.returncode)
+    cancelled, first = run_build(work, profile, logs[0], lambda proc: cancel_one_refine_bpr_after_its_first_frame(work, proc))
     sheet.write_text(demo_sheet)
-    proc = start_build(work, profile, logs[1])
-    try:
-        proc.wait(timeout=BUILD_TIMEOUT_S)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, 9)
-            subprocess.run(["scancel", "-u", os.environ.get("USER", "root")], capture_output=True)
-    runs.append(proc.returncode)
+    _, second = run_build(work, profile, logs[1])
+    runs = [first, second]
     texts = [log.read_text() for log in logs]
     run_ids = [re.search(r"SLURM run ID: (\S+)", text).group(1) for text in texts]
     return {"work": work, "texts": texts, "run_ids": run_ids, "returncodes": runs, "cancelled": cancelled}

@@ -26,7 +26,7 @@ import pandas as pd
 
 from ..flow import MIN_GRADIENT, MIN_PIXELS, POSES, REFERENCES, alignment_table, flow_stats
 from ..geometry import quat_to_rotmat
-from ..io import ALIGNMENT_SCHEMA, linear_to_srgb, read_image, to_uint8, write_table
+from ..io import ALIGNMENT_SCHEMA, read_image, to_uint8, write_table
 from ..metrics import psnr, ssim
 from .pose_accuracy import with_mean_exposure_poses
 
@@ -50,11 +50,11 @@ def compare(truth: np.ndarray, target: np.ndarray, covered: np.ndarray, settings
 
 def ground_truth_image(scene, row: pd.Series, K: np.ndarray, width: int, height: int, supersample: int, camera=None) -> np.ndarray:
     """The exact sharp image of ground-truth pose ``row`` (linear ray cast averaged over ``supersample``^2 pixel
-    offsets, as the demo's sharp frames, without their noise), as float sRGB in [0, 1]; with ``camera`` (the
-    capture's ``DemoSettings``), encoded by its gain, clipping and tone curve (``capture.demo.display``) as its videos are."""
+    offsets, as the demo's sharp frames, without their noise), encoded as the capture's videos are by ``camera``
+    (its ``DemoSettings``: gain, clipping, tone curve; ``capture.demo.display``; default: sRGB), float in [0, 1]."""
     import torch
 
-    from ..capture.demo import display, render
+    from ..capture.demo import DemoSettings, display, render
 
     rot = quat_to_rotmat(np.array([row.qw, row.qx, row.qy, row.qz]))
     t = np.array([row.tx, row.ty, row.tz])
@@ -62,7 +62,7 @@ def ground_truth_image(scene, row: pd.Series, K: np.ndarray, width: int, height:
     offsets = [((a + 0.5) / ss, (b + 0.5) / ss) for b in range(ss) for a in range(ss)]
     with torch.no_grad():
         linear = torch.stack([render(scene, rot, t, K, width, height, o).rgb for o in offsets]).mean(0).numpy()
-    return (linear_to_srgb(linear) if camera is None else display(linear, camera)).astype(np.float32)
+    return display(linear, camera if camera is not None else DemoSettings()).astype(np.float32)
 
 
 def undistorter(sfm_dir: str | Path):

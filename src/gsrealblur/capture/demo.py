@@ -366,13 +366,6 @@ def exposure_shake(rng: np.random.Generator):
     return lambda ts: _bezier(ctrl, np.asarray(ts, dtype=float)) - centre
 
 
-def exposure_trajectory(n_samples: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`exposure_shake` at ``n_samples`` evenly spread times of one exposure: the offsets (n, 6) and the times."""
-    shake = exposure_shake(rng)
-    ts = (np.arange(n_samples) + 0.5) / n_samples
-    return shake(ts), ts
-
-
 def apply_offset(mid: tuple[np.ndarray, np.ndarray], offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pose with the camera rotated by exp(offset[:3]) (in the camera frame) and its centre moved by offset[3:]."""
     rot0, t0 = mid
@@ -520,7 +513,7 @@ def make_demo_capture(out_dir: str | Path, settings: DemoSettings, progress: boo
         mids = handheld_path(settings.blurry_frames, rng)
         for i, mid in enumerate(tqdm(mids, desc="demo blurry frames", disable=not progress, mininterval=5)):
             shake = exposure_shake(rng)
-            ts = (np.arange(settings.blur_samples) + 0.5) / settings.blur_samples
+            ts = (np.arange(settings.blur_samples) + 0.5) / settings.blur_samples  # sample times, in exposures
             unit = shake(ts)
             target = rng.uniform(settings.blur_min_px, settings.blur_max_px)
             pts = _grid_points(scene, mid, K, W, H)
