@@ -15,7 +15,7 @@ model's frame by the similarity of the sharp cameras to their truth (``analysis.
 floor any pose estimate meets on this measure, set by the 3DGS model and the SfM frame.
 
     python bench/bench_refine_models.py                    # all 40 demo frames, bpr, trajectory and truth
-    python bench/bench_refine_models.py --frames 10 --models trajectory trajectory@30
+    python bench/bench_refine_models.py --frames 10 --models lm adam@30 lm@20
     python bench/bench_refine_models.py --quick      # 2 frames, bpr and truth (a check of the script)
 """
 
@@ -40,21 +40,36 @@ from gsrealblur.geometry import rotmat_to_quat
 from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSE_COLUMNS, read_table
 
 
+MODEL_KINDS = ("bpr", "trajectory", "adam", "lm", "lm+rs", "truth")
+
+
 def model_name(name: str) -> str:
-    """``--models`` entry: bpr, trajectory, trajectory@N or truth."""
-    kind, _, iterations = name.partition("@")
-    if kind not in ("bpr", "trajectory", "truth") or (iterations and (kind != "trajectory" or not iterations.isdigit() or int(iterations) < 1)):
-        raise argparse.ArgumentTypeError(f"'{name}': expected bpr, trajectory, trajectory@N (N iterations, N >= 1) or truth")
+    """``--models`` entry: bpr, trajectory (the config's solver), adam / trajectory@N (the trajectory model fitted by
+    Adam, N iterations), lm / lm@N (fitted by Levenberg-Marquardt, at most N loss evaluations), lm+rs (lm with the
+    rolling shutter modelled: ``--readout-ms``) or truth."""
+    kind, _, n = name.partition("@")
+    counted = kind in ("trajectory", "adam", "lm", "lm+rs")
+    if kind not in MODEL_KINDS or (n and (not counted or not n.isdigit() or int(n) < 1)):
+        raise argparse.ArgumentTypeError(f"'{name}': expected bpr, trajectory, trajectory@N or adam@N (Adam, N iterations), lm or lm@N "
+                                         "(Levenberg-Marquardt, at most N evaluations; N >= 1) or truth")
     return name
 
 
-def model_settings(name: str, base: BPRSettings) -> BPRSettings:
-    """The refinement settings of a ``--models`` entry (truth: the config's, unused)."""
-    kind, _, iterations = name.partition("@")
+def model_settings(name: str, base: BPRSettings, readout_ms: float = 0.0, exposure_ms: float | None = None) -> BPRSettings:
+    """The refinement settings of a ``--models`` entry (truth: the config's, unused); ``readout_ms`` and
+    ``exposure_ms`` (default the config's): lm+rs's ``rolling_shutter_ms`` and ``exposure_ms``."""
+    kind, _, n = name.partition("@")
     if kind == "truth":
         return base
-    s = replace(base, model=kind)
-    return replace(s, trajectory_iterations=int(iterations)) if iterations else s
+    if kind == "bpr":
+        return replace(base, model="bpr", rolling_shutter_ms=0.0)  # the paper's model has no read-out
+    solver = {"trajectory": "adam" if n else base.trajectory_solver, "adam": "adam", "lm": "lm", "lm+rs": "lm"}[kind]
+    s = replace(base, model="trajectory", trajectory_solver=solver)
+    if kind == "lm+rs":
+        s = replace(s, rolling_shutter_ms=readout_ms, exposure_ms=exposure_ms or base.exposure_ms)
+    if n:
+        s = replace(s, **({"trajectory_iterations": int(n)} if solver == "adam" else {"trajectory_evaluations": int(n)}))
+    return s
 
 
 def truth_poses(todo: pd.DataFrame, references: dict[int, dict]) -> pd.DataFrame:
@@ -69,9 +84,12 @@ def truth_poses(todo: pd.DataFrame, references: dict[int, dict]) -> pd.DataFrame
 def main(argv: list[str] | None = None) -> None:
     ap = build_arguments(__doc__, frames=0)
     ap.add_argument("--models", nargs="+", default=["bpr", "trajectory", "truth"], type=model_name,
-                    help="bpr, trajectory (the config's settings), trajectory@N (N iterations) or truth")
+                    help="bpr, trajectory (the config's settings), adam@N / trajectory@N (Adam, N iterations), lm@N (Levenberg-Marquardt, N evaluations) or truth")
     ap.add_argument("--quick", action="store_true", help="2 frames, bpr and truth (a check of the script, not a measurement)")
+    ap.add_argument("--readout-ms", type=float, default=0.0, help="lm+rs: the rolling shutter's read-out time (refine_bpr.rolling_shutter_ms)")
     args = ap.parse_args(argv)
+    if any(m.startswith("lm+rs") for m in args.models) and args.readout_ms <= 0:
+        ap.error("lm+rs needs --readout-ms > 0 (the capture's read-out time)")
     if args.quick:
         args.frames, args.models = 2, ["bpr", "truth"]
     scene_dir, cfg = start_on_build(args)
@@ -91,7 +109,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for model in args.models:
-            s = model_settings(model, base)
+            s = model_settings(model, base, args.readout_ms, cfg.get("demo", {}).get("exposure_ms"))  # lm+rs: the capture's exposure
             t0 = time.perf_counter()
             if model == "truth":
                 refined = truth_poses(todo, blurry_references_in_model(gt, frames, built.sharp_poses, todo))
@@ -108,8 +126,9 @@ def main(argv: list[str] | None = None) -> None:
                                        "refined": int((refined.status == "refined").sum()), "flagged": int(len(flagged)),
                                        "flagged_frames": [{"index": int(r["index"]), "flags": r.flags} for _, r in flagged.iterrows()],
                                        "settings": {"model": "truth"} if model == "truth" else
-                                       {k: getattr(s, k) for k in ("model", "iterations", "trajectory_samples", "trajectory_iterations", "trajectory_downsample",
-                                                                   "trajectory_lr_factor", "trajectory_order")}}
+                                       {k: getattr(s, k) for k in ("model", "iterations", "trajectory_samples", "trajectory_solver", "trajectory_iterations",
+                                                                   "trajectory_evaluations", "trajectory_downsample", "trajectory_lr_factor", "trajectory_order",
+                                                                   "rolling_shutter_ms", "exposure_ms")}}
             rows, same_notes = same_pairs_rows(tables, result["models"])
             write_results("refine_models", result, HEADER, rows, notes + same_notes)  # after every model: a long run keeps what it measured
 

@@ -164,15 +164,22 @@ refine_bpr:
   kernel_threshold: 0.05
   colour_model: gain_offset     # render -> blurry colour model (exposure, white balance): none | gain_offset | affine
   colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
-  # bpr: the paper's two terms at one pose | trajectory (beyond the paper): the blurry frame as the mean, in linear RGB,
-  # of renders along a fitted exposure path (start and end pose), the target rendered at the path's mean pose.
-  # Demo setting below: ~7.7 s per frame on 2 cores (bpr ~5.2 s); 30 iterations: 18 s, 0.20 px (docs/method.md, BPR).
-  model: bpr
-  trajectory_samples: 4         # full-resolution renders along the path per iteration
+  # trajectory (default, beyond the paper): the blurry frame as the mean, in linear RGB, of renders along a fitted
+  # exposure path (start and end pose), fitted by Levenberg-Marquardt, the target rendered at the path's mean pose |
+  # bpr: the paper's two terms at one pose (config/paper.yaml). Demo, 2 cores: trajectory 0.14 px at ~4.3 s per frame,
+  # bpr 0.39 px at ~5.5 s (python bench/bench_refine_models.py; docs/method.md, "The exposure-trajectory model").
+  model: trajectory
+  trajectory_samples: 4         # full-resolution renders along the path per loss evaluation
   trajectory_order: 1           # Bezier order of the path (1: start and end pose)
-  trajectory_iterations: 12
+  trajectory_iterations: 12    # adam: iterations
   trajectory_downsample: 4      # mean render vs blurry frame, both area-downsampled by this
-  trajectory_lr_factor: 4.0     # x lr_rotation / lr_translation for the path's control points
+  trajectory_lr_factor: 4.0     # adam: x lr_rotation / lr_translation for the path's control points
+  trajectory_solver: lm         # lm: Levenberg-Marquardt on the residual image, forward renders only | adam: trajectory_iterations Adam steps
+  trajectory_evaluations: 10    # lm: at most this many loss evaluations after the start's (trajectory_samples forward renders each)
+  trajectory_min_step_px: 0.01  # lm: stop once a kept step moves no sample's image by more than this (RMS px)
+  rolling_shutter_ms: 0.0       # trajectory: read-out time, top row to bottom row (phones ~10-30); rows in bands at their own time along the path; 0 = global
+  exposure_ms: 16.0             # the exposure the path spans (with rolling_shutter_ms)
+  rolling_shutter_bands: 8      # row bands rendered at one time each (rolling_shutter_ms > 0)
   min_coverage: 0.9
   divergence_factor: 3.0
   seed: 0
@@ -325,7 +332,7 @@ pose_benchmark:
   rotation_range: 0.0094248     # GS-Blur: 0.003 pi rad per axis (likewise)
   initial_offset_spacing: 0.0   # a worse start: > 0 also refines each registered pose after this random offset (x mean camera spacing)
   initial_offset_deg: 0.0       # and this random rotation (deg); config/pose_ablation.yaml runs 0.3 and 0.4 with 24 frames
-  trajectory_iterations: []     # more variants: trajectory@N, the trajectory model with N iterations
+  trajectory_iterations: []     # more variants: trajectory@N, the trajectory model fitted by Adam with N iterations
   noise: 0.0
   seed: 0
   device: auto

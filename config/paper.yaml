@@ -118,12 +118,18 @@ refine_bpr:
   kernel_threshold: 0.05
   colour_model: gain_offset     # render -> blurry colour model (exposure, white balance): none | gain_offset | affine
   colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
-  model: bpr                    # the paper's; trajectory: the exposure-path model (docs/method.md, BPR)
-  trajectory_samples: 8
+  model: bpr                    # the paper's; trajectory (this project's default): the exposure-path model (docs/method.md)
+  trajectory_samples: 8         # for model: trajectory (on a GPU)
   trajectory_order: 1
-  trajectory_iterations: 60
+  trajectory_solver: lm
+  trajectory_evaluations: 16
+  trajectory_min_step_px: 0.01
+  rolling_shutter_ms: 0.0       # set to the phone's read-out time (model trajectory; ~10-30 ms)
+  exposure_ms: 16.0
+  rolling_shutter_bands: 8
+  trajectory_iterations: 60     # solver adam only
   trajectory_downsample: 4
-  trajectory_lr_factor: 2.0
+  trajectory_lr_factor: 2.0     # solver adam only
   min_coverage: 0.9
   divergence_factor: 3.0
   seed: 0

@@ -44,7 +44,7 @@ THREADED_SECTIONS = ("reconstruct", "estimate_pose", "train_3dgs", "refine_bpr",
 FAST_WORKFLOW = {
     "train_3dgs.max_steps": 30, "train_3dgs.eval_every": 30, "train_3dgs.checkpoint_every": 10, "train_3dgs.gate_psnr": 10.0,
     "train_3dgs.densify.refine_start": 10, "train_3dgs.densify.refine_stop": 25, "train_3dgs.densify.refine_every": 10,
-    "refine_bpr.iterations": 3, "refine_bpr.trajectory_iterations": 2, "pose_benchmark.views": 1, "pose_benchmark.blurs_per_view": 1, "pose_benchmark.samples": 8,
+    "refine_bpr.iterations": 3, "refine_bpr.trajectory_iterations": 2, "refine_bpr.trajectory_evaluations": 3, "pose_benchmark.views": 1, "pose_benchmark.blurs_per_view": 1, "pose_benchmark.samples": 8,
     # a 30-step 3DGS renders too poorly for the quality/indicator gates: switch them off so pairs reach the model
     "filter.piqe_max": None, "filter.max_hole_share": None, "filter.max_camera_distance": None, "filter.max_centroid_offset_px": None,
     "filter.patches.size": 64, "filter.patches.stride": 64,

@@ -26,6 +26,7 @@ QUICK_RUNS = {
     "bench_device": ("device", ["--device", "cpu"]),
     "bench_train": ("train", ["--work", "{build}", "--config", "{build}/config/config.yaml", "--rerun"]),
     "bench_refine_models": ("refine_models", ["--work", "{build}", "--config", "{build}/config/config.yaml"]),
+    "bench_effects": ("effects", ["--work", "{build}", "--config", "{build}/config/config.yaml"]),
     "bench_scale": ("scale", []),
 }
 

@@ -38,7 +38,7 @@ def misalignment_px(ply_means, rot, t, rot_gt, t_gt):
 
 
 def settings(**kw):
-    base = dict(iterations=40, lr_rotation=1e-3, lr_translation=1e-3, kernel_size=21, kernel_render_scale=1.0, min_coverage=0.5)
+    base = dict(model="bpr", iterations=40, lr_rotation=1e-3, lr_translation=1e-3, kernel_size=21, kernel_render_scale=1.0, min_coverage=0.5)
     return BPRSettings(**{**base, **kw})
 
 

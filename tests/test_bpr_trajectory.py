@@ -5,19 +5,28 @@ import pandas as pd
 import pytest
 import torch
 
+from gsrealblur.bpr.levenberg import levenberg_marquardt
 from gsrealblur.bpr.objective import FrameObjective
 from gsrealblur.bpr.optimise import refine_frame
 from gsrealblur.bpr.refine import refine_scene
 from gsrealblur.bpr.scene import FrozenScene
 from gsrealblur.bpr.trajectory import TrajectoryObjective, refine_path, straight_path
 from gsrealblur.geometry import quat_to_rotmat, so3_exp
+from gsrealblur.geometry.lie import viewmat
 from gsrealblur.photometric import linear_to_srgb_torch, srgb_to_linear_torch
 from gsrealblur.io import linear_to_srgb, srgb_to_linear
 from test_bpr_refine import F_PX, H, W, blurry_frame, misalignment_px, registered_frames, settings
 
 
 def traj_settings(**kw):
-    return settings(**{"model": "trajectory", "trajectory_samples": 6, "trajectory_iterations": 80, "trajectory_downsample": 1, "trajectory_lr_factor": 2.0, **kw})
+    """The trajectory model fitted by Adam (``trajectory_solver: adam``) unless ``kw`` says otherwise."""
+    return settings(**{"model": "trajectory", "trajectory_samples": 6, "trajectory_iterations": 80, "trajectory_downsample": 1, "trajectory_lr_factor": 2.0,
+                       "trajectory_solver": "adam", **kw})
+
+
+def lm_settings(**kw):
+    """The trajectory model fitted by Levenberg-Marquardt (the config's default), on the demo's grid (4 samples, x4)."""
+    return traj_settings(**{"trajectory_solver": "lm", "trajectory_samples": 4, "trajectory_downsample": 4, **kw})
 
 
 def test_torch_srgb_conversions_match_the_array_ones_and_have_finite_gradients():
@@ -149,20 +158,155 @@ class PoisonedPath:
     def __getattr__(self, name):
         return getattr(self.objective, name)
 
-    def __call__(self, ctrl):
-        out = self.objective(ctrl)
+    def poisoned(self, out):
         self.calls += 1
         if self.calls > self.after:
             out["loss"] = out["loss"] * float("nan")
         return out
 
+    def __call__(self, ctrl):
+        return self.poisoned(self.objective(ctrl))
 
-def test_a_poisoned_path_is_flagged_keeps_its_best_pose_and_the_next_frame_refines(plane_scene, tmp_path):
+    def evaluate(self, ctrl):  # the Levenberg-Marquardt solver's entry
+        return self.poisoned(self.objective.evaluate(ctrl))
+
+
+@pytest.mark.parametrize("solver", ["adam", "lm"])
+def test_a_poisoned_path_is_flagged_keeps_its_best_pose_and_the_next_frame_refines(plane_scene, tmp_path, solver):
     ply, cam = plane_scene
     rows = registered_frames(FrozenScene(ply, cam, "torch"), tmp_path, [(3.0, [0.3, -0.4, 0.0])] * 2, samples=8)
     cams = pd.DataFrame([{"width": W, "height": H, "fx": F_PX, "fy": F_PX, "cx": W / 2, "cy": H / 2}])
-    hook = lambda index, objective: PoisonedPath(objective) if index == 0 else objective  # noqa: E731
-    table = refine_scene("plane", pd.DataFrame(rows), cams, ply, {"passed": True}, 1.0, traj_settings(trajectory_iterations=10), tmp_path / "r.parquet", render_hook=hook)
+    hook = lambda index, objective: PoisonedPath(objective, after=3 if solver == "adam" else 1) if index == 0 else objective  # noqa: E731
+    s = traj_settings(trajectory_iterations=10) if solver == "adam" else lm_settings()
+    table = refine_scene("plane", pd.DataFrame(rows), cams, ply, {"passed": True}, 1.0, s, tmp_path / "r.parquet", render_hook=hook)
     by = table.set_index("index")
     assert by.loc[0, "status"] == "flagged" and "nan" in by.loc[0, "flags"] and np.isfinite(by.loc[0, ["qw", "tx"]].astype(float)).all()
     assert by.loc[1, "status"] == "refined" and by.loc[1, "loss_final"] < by.loc[1, "loss_initial"]
+
+
+def test_the_levenberg_marquardt_jacobian_matches_finite_differences_of_the_residual(plane_scene):
+    """``TrajectoryObjective.jacobian`` (image-space linearisation of each sample render through its depth, no
+    backward pass) against central differences of ``evaluate``'s residual image, per control-point parameter: the
+    same direction (cosine > 0.9) and about the same size (the 2-px central differences of a sharp render
+    flatten its steepest edges, so the analytic column is up to ~25% shorter)."""
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    blurry = blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(6.0), samples=24)
+    s = lm_settings(colour_model="none")
+    obj = TrajectoryObjective(scene, blurry, torch.from_numpy(so3_exp(np.radians([0.6, -0.8, 0.1]))).float(), torch.tensor([0.01, -0.01, 0.0]), s)
+    ctrl = obj.start()[0]
+    jac, motions = obj.jacobian(obj.evaluate(ctrl))
+    assert jac.shape == (*obj.blurry_low.shape, 12) and motions.shape[0] == 4 and motions.shape[-2:] == (2, 12)
+    for p in range(12):
+        e = torch.zeros(12)
+        e[p] = 1e-3 if p % 6 < 3 else 3e-3
+        step = e.reshape(ctrl.shape)
+        fd = (obj.evaluate(ctrl + step)["residual"] - obj.evaluate(ctrl - step)["residual"]) / (2 * e[p])
+        col = jac[..., p]
+        cosine = float((fd * col).sum() / (fd.norm() * col.norm()))
+        assert cosine > 0.9 and 0.7 < float(col.norm() / fd.norm()) < 1.1, (p, cosine, float(col.norm() / fd.norm()))
+    # the pixel motion of a rotation about y by 1e-3 rad at the image centre: fx x 1e-3 px along x, for the start sample's column
+    centre = motions[0, motions.shape[1] // 2, motions.shape[2] // 2]
+    assert float(centre[0, 1]) == pytest.approx(F_PX * float(obj.basis[0, 0]), rel=0.05) and abs(float(centre[1, 1])) < 0.05 * F_PX
+
+
+def test_levenberg_marquardt_fits_the_exposure_in_a_few_evaluations_and_beats_adam(plane_scene):
+    """The straight 6 degree exposure from a pose ~1.5 px off: LM's path mean lands within 0.1 px of the
+    exposure's mean within 10 evaluations (4 forward renders each), closer than Adam's 30 iterations (4 renders
+    forward and backward each); its kept steps only lower the loss."""
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    blurry = blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(6.0), samples=24)
+    rot0, t0 = torch.from_numpy(so3_exp(np.radians([0.6, -0.8, 0.1]))).float(), torch.tensor([0.01, -0.01, 0.0])
+    means = scene.params["means"].double().numpy()
+    errors = {}
+    for name, s in {"lm": lm_settings(), "adam": lm_settings(trajectory_solver="adam", trajectory_iterations=30)}.items():
+        out = refine_path(TrajectoryObjective(scene, blurry, rot0, t0, s), s, scene_scale=1.0)
+        errors[name] = misalignment_px(means, *out["mean_pose"], np.eye(3), np.zeros(3))
+        assert out["loss_final"] < 0.5 * out["loss_initial"] and not out["flags"], (name, out["loss_initial"], out["loss_final"])
+        if name == "lm":
+            assert out["loss_final"] < 0.1 * out["loss_initial"]
+            assert out["iterations"] <= 10 and out["loss_final"] == pytest.approx(min(out["trace"]))
+            assert out["length_px"] == pytest.approx(F_PX * np.radians(6.0), rel=0.2)  # as the Adam fit's test
+    assert errors["lm"] < 0.1 and errors["lm"] < 0.5 * errors["adam"], errors
+
+
+def test_levenberg_marquardt_never_leaves_a_path_that_is_already_the_best(plane_scene):
+    """Started on the exposure itself (a blurry frame rendered from the model's own 4-sample path), every step
+    is either rejected or lowers the loss: the fitted path stays within 0.05 px of the start."""
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    s = lm_settings(colour_model="none")
+    probe = TrajectoryObjective(scene, torch.zeros(H, W, 3), torch.eye(3), torch.zeros(3), s)
+    ctrl = straight_path(F_PX * np.radians(5.0), 20.0, F_PX, F_PX, order=1)
+    renders = probe.scene.render_many(torch.stack([viewmat(r, t) for r, t in zip(*probe.poses(ctrl))]))[0]
+    blurry = torch.from_numpy(linear_to_srgb(srgb_to_linear(renders.numpy()).mean(0)).astype(np.float32))
+    obj = TrajectoryObjective(scene, blurry, torch.eye(3), torch.zeros(3), s)
+    out = levenberg_marquardt(obj, ctrl, 6, s, 0.01)
+    assert float(out["final"]["loss"]) <= float(out["first"]["loss"]) + 1e-6 and not out["flags"]
+    means = scene.params["means"].double().numpy()
+    moved = max(misalignment_px(means, *(x.double().numpy() for x in (r1, t1)), *(x.double().numpy() for x in (r0, t0)))
+                for (r0, t0), (r1, t1) in zip(zip(*obj.poses(ctrl)), zip(*obj.poses(out["x"]))))
+    assert moved < 0.05, moved
+
+
+def rolling_shutter_blurry(scene, ctrl, s, samples=12, bands=24):
+    """A blurry frame read out over ``s.rolling_shutter_ms`` by the trajectory model's own band renders, at a finer
+    sampling (``samples`` along the path, ``bands`` row bands) than the fits below use."""
+    from dataclasses import replace
+
+    fine = replace(s, trajectory_samples=samples, rolling_shutter_bands=bands)
+    renders = TrajectoryObjective(scene, torch.zeros(H, W, 3), torch.eye(3), torch.zeros(3), fine).render_samples(ctrl)[0]
+    return torch.from_numpy(linear_to_srgb(srgb_to_linear(renders.numpy()).mean(0)).astype(np.float32))
+
+
+def test_band_renders_read_the_rows_out_along_the_path(plane_scene):
+    """With a rolling shutter the top band is rendered at the path's earlier pose and the bottom band later: a pan
+    along x (rotation about y) shears the image, each band shifted by fx x rate x its delay; at read-out 0 the
+    bands are one render."""
+    from dataclasses import replace
+
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    ctrl = torch.zeros(2, 6)
+    ctrl[:, 1] = torch.tensor([-0.05, 0.05])  # 0.1 rad of pan over the exposure: 8 px of motion
+    s = lm_settings(rolling_shutter_ms=16.0, exposure_ms=16.0, rolling_shutter_bands=4, trajectory_samples=1)
+    obj = TrajectoryObjective(scene, torch.zeros(H, W, 3), torch.eye(3), torch.zeros(3), s)
+    rows, _, depths, ts = obj.render_samples(ctrl, depth=True)
+    assert rows.shape == (1, H, W, 3) and depths.shape == (1, H, W) and ts.shape == (1, H, 3)
+    rots, _ = obj.band_poses(ctrl)
+    angles = [float(torch.rad2deg(torch.atan2(r[0, 2], r[0, 0]))) for r in rots[0]]  # rotation about y of each band
+    delays = [((r0 + min(r0 + obj.band_height, H)) / 2 / H - 0.5) for r0 in obj.band_starts]
+    assert angles == pytest.approx([np.degrees(0.1 * d) for d in delays], abs=1e-3)  # centre sample tau 0.5 + delay, 0.1 rad per exposure
+    glob = TrajectoryObjective(scene, torch.zeros(H, W, 3), torch.eye(3), torch.zeros(3), replace(s, rolling_shutter_ms=0.0))
+    assert len(glob.band_starts) == 1
+    centre = glob.render_samples(ctrl)[0][0]
+    band = slice(obj.band_starts[1], obj.band_starts[2])  # the band just above the centre: its own pose's full render's rows
+    r, t = rots[0, 1], obj.t0
+    alone = scene.visible_from(viewmat(obj.rot0, obj.t0)).render(viewmat(r, t))[0]
+    assert torch.allclose(rows[0, band], alone[band], atol=2e-3)
+    assert not torch.allclose(rows[0, band], centre[band], atol=2e-2)
+
+
+def test_the_rolling_shutter_option_fits_a_rolled_out_exposure_better_than_a_global_shutter(plane_scene):
+    """A diagonal 6 degree exposure read out over 24 ms (1.5 exposures): fitted with the read-out modelled (8 bands),
+    the path's mean pose (the centre row's) is within 0.15 px of the truth and much closer than the fit that
+    assumes a global shutter."""
+    from dataclasses import replace
+
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    truth = straight_path(F_PX * np.radians(6.0), 35.0, F_PX, F_PX, order=1)
+    rs = lm_settings(rolling_shutter_ms=24.0, exposure_ms=16.0, trajectory_evaluations=12)
+    blurry = rolling_shutter_blurry(scene, truth, rs)
+    means = scene.params["means"].double().numpy()
+    probe = TrajectoryObjective(scene, blurry, torch.eye(3), torch.zeros(3), rs)
+    true_mean = probe.mean_pose(truth)
+    rot0, t0 = torch.from_numpy(so3_exp(np.radians([0.5, -0.6, 0.1]))).float(), torch.tensor([0.01, -0.01, 0.0])
+    errors = {}
+    for name, s in {"rolling": rs, "global": replace(rs, rolling_shutter_ms=0.0)}.items():
+        out = refine_path(TrajectoryObjective(scene, blurry, rot0, t0, s), s, scene_scale=1.0)
+        errors[name] = misalignment_px(means, *out["mean_pose"], *true_mean)
+    assert errors["rolling"] < 0.15 and errors["rolling"] < 0.5 * errors["global"], errors
+    with pytest.raises(ValueError, match="rolling_shutter_ms is 24.0 but model is 'bpr'"):
+        settings(rolling_shutter_ms=24.0)

@@ -186,7 +186,7 @@ def test_bpr_refines_a_pose_on_cuda_like_on_the_cpu(plane_ply):
     from gsrealblur.tensors import pick_backend
 
     cam = Camera(W, H, F_PX, F_PX, W / 2, H / 2)
-    s = BPRSettings(iterations=30, lr_rotation=1e-3, lr_translation=1e-3, kernel_size=21, kernel_render_scale=1.0, min_coverage=0.5)
+    s = BPRSettings(model="bpr", iterations=30, lr_rotation=1e-3, lr_translation=1e-3, kernel_size=21, kernel_render_scale=1.0, min_coverage=0.5)
     cpu_scene = FrozenScene(plane_ply, cam, "torch", "cpu")
     rot_gt, t_gt = so3_exp(np.array([0.0, 0.01, 0.0])), np.array([0.05, -0.03, 0.0])
     blurry = blurred_frame(cpu_scene, rot_gt, t_gt, extent=0.02)

@@ -180,7 +180,7 @@ def test_bpr_lowers_the_pose_error_of_a_small_scene_mean_over_frames(tmp_path):
     gt += [{**r, "role": "sharp", "trajectory": None} for r in sharp_rows]
     frames += [{"role": "sharp", "index": r["index"], "source_index": r["index"]} for r in sharp_rows]
     initial = pd.DataFrame(initial)
-    s = BPRSettings(iterations=80, lr_rotation=1e-3, lr_translation=4e-3, kernel_size=21, kernel_render_scale=1.0, min_coverage=0.5, device="cpu", backend="torch")
+    s = BPRSettings(model="bpr", iterations=80, lr_rotation=1e-3, lr_translation=4e-3, kernel_size=21, kernel_render_scale=1.0, min_coverage=0.5, device="cpu", backend="torch")
     refined = refine_scene("p", initial, CAMERAS, ply, {"passed": True}, 1.0, s, tmp_path / "refined.parquet")
     assert (refined.status == "refined").all()
     acc = refinement_accuracy(pd.DataFrame(gt), pd.DataFrame(frames), sharp, initial, refined)
@@ -227,7 +227,7 @@ def test_bpr_and_render_see_the_same_gaussians_with_a_large_one_near_the_camera(
     blurry = tmp_path / "blurry.png"
     write_image(blurry, whole.numpy())
     objective = FrameObjective(scene, torch.from_numpy(read_image(blurry)), torch.eye(3), torch.zeros(3),
-                               BPRSettings(iterations=1, kernel_size=21, kernel_render_scale=1.0, device="cpu", backend="torch"))
+                               BPRSettings(model="bpr", iterations=1, kernel_size=21, kernel_render_scale=1.0, device="cpu", backend="torch"))
     with torch.no_grad():
         bpr_view, _ = objective.scene.render(vm)
     rows = pd.DataFrame([pose_row(0, np.eye(3), [0.0, 0.0, 0.0], status="refined", flags="")])

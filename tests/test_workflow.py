@@ -32,7 +32,7 @@ PARAM_CHANGES = [
     ("blur_kernel.kernel_size", 31, AFTER_SCORE),  # the blur measure: score and blur_stats (downstream of score anyway)
     ("pose_benchmark.views", 2, {"pose_benchmark", "all"}),
     ("refine_bpr.alpha", 0.2, AFTER_BPR),
-    ("refine_bpr.model", "trajectory", AFTER_BPR),
+    ("refine_bpr.model", "bpr", AFTER_BPR),
     ("score.flow_downsample", 2, AFTER_SCORE),
     ("filter.max_flow_px", 1.0, {"filter"} | AFTER_PACK),
     ("train_3dgs.max_steps", 31, AFTER_3DGS),

@@ -168,12 +168,18 @@ properties:
       colour_model: {enum: [none, gain_offset, affine], description: "colour model render -> blurry frame (exposure / white balance), refitted each iteration"}
       colour_fit_downsample: {type: integer, minimum: 1, description: "the colour model is fitted on the x downsample appearance images averaged over this many more pixels per side"}
       step_px: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "per-direction optimiser steps: each pose parameter moves the image by this many pixels per step (null: lr_rotation / lr_translation)"}
-      model: {enum: [bpr, trajectory], default: bpr, description: "bpr: the paper's two terms at one pose | trajectory: the blurry frame as the mean of renders along a fitted exposure path, the target at its mean pose"}
-      trajectory_samples: {type: integer, minimum: 1, default: 4, description: "model trajectory: full-resolution renders along the path per iteration"}
+      model: {enum: [bpr, trajectory], default: trajectory, description: "trajectory (default): the blurry frame as the mean of renders along a fitted exposure path, the target at its mean pose | bpr: the paper's two terms at one pose (config/paper.yaml)"}
+      trajectory_samples: {type: integer, minimum: 1, default: 4, description: "model trajectory: full-resolution renders along the path per loss evaluation"}
       trajectory_order: {type: integer, minimum: 1, maximum: 3, default: 1, description: "model trajectory: Bezier order of the path (1: start and end pose)"}
-      trajectory_iterations: {type: integer, minimum: 1, default: 12}
+      trajectory_iterations: {type: integer, minimum: 1, default: 12, description: "solver adam: Adam iterations"}
       trajectory_downsample: {type: integer, minimum: 1, default: 4, description: "model trajectory: mean render and blurry frame compared area-downsampled by this"}
-      trajectory_lr_factor: {type: number, exclusiveMinimum: 0, default: 4.0, description: "model trajectory: x lr_rotation / lr_translation for the path's control points"}
+      trajectory_lr_factor: {type: number, exclusiveMinimum: 0, default: 4.0, description: "model trajectory, solver adam: x lr_rotation / lr_translation for the path's control points"}
+      trajectory_solver: {enum: [lm, adam], default: lm, description: "model trajectory: lm = Levenberg-Marquardt on the residual image (forward renders only, bpr.levenberg) | adam = trajectory_iterations Adam steps"}
+      trajectory_evaluations: {type: integer, minimum: 1, default: 10, description: "solver lm: at most this many loss evaluations after the start's (each trajectory_samples forward renders)"}
+      trajectory_min_step_px: {type: number, minimum: 0, default: 0.01, description: "solver lm: stop once a kept step moves no sample's image by more than this (RMS px)"}
+      rolling_shutter_ms: {type: number, minimum: 0, default: 0.0, description: "model trajectory: read-out time top row to bottom row (phones ~10-30 ms); each band of rows rendered at its own time along the path; 0 = global shutter"}
+      exposure_ms: {type: number, exclusiveMinimum: 0, default: 16.0, description: "the exposure the fitted path spans (sets the read-out's share of it)"}
+      rolling_shutter_bands: {type: integer, minimum: 1, default: 8, description: "row bands rendered at one time each (with rolling_shutter_ms > 0)"}
       min_coverage: {type: number, minimum: 0, maximum: 1}
       divergence_factor: {type: number, exclusiveMinimum: 1}
       seed: {type: integer, minimum: 0}
@@ -395,7 +401,7 @@ properties:
         type: array
         items: {type: integer, minimum: 1}
         default: []
-        description: "more variants: trajectory@N, the trajectory model with N iterations, one per entry (config/pose_ablation.yaml: [30])"
+        description: "more variants: trajectory@N, the trajectory model fitted by Adam with N iterations, one per entry (config/pose_ablation.yaml: [30])"
       seed: {type: integer, minimum: 0}
       device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
 $defs:

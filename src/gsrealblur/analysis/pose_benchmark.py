@@ -53,11 +53,11 @@ log = logging.getLogger(__name__)
 
 VARIANTS = {
     "none": None,
-    "appearance": {"model": "bpr", "appearance": True, "centroid": False},
-    "centroid": {"model": "bpr", "appearance": False, "centroid": True},
-    "both": {"model": "bpr", "appearance": True, "centroid": True},
-    "trajectory": {"model": "trajectory"},  # bpr.trajectory: the estimate is the fitted path's mean pose
-}
+    "appearance": {"model": "bpr", "appearance": True, "centroid": False, "rolling_shutter_ms": 0.0},
+    "centroid": {"model": "bpr", "appearance": False, "centroid": True, "rolling_shutter_ms": 0.0},
+    "both": {"model": "bpr", "appearance": True, "centroid": True, "rolling_shutter_ms": 0.0},
+    "trajectory": {"model": "trajectory", "rolling_shutter_ms": 0.0},  # bpr.trajectory: the estimate is the fitted path's mean pose
+}  # the synthetic blur has a global shutter: no variant models a read-out
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,8 @@ class BenchmarkSettings:
     # (the paper's starts). With either > 0 every frame is refined from both starts (``start`` column).
     initial_offset_spacing: float = 0.0  # camera-centre offset, x mean camera spacing (config/pose_ablation.yaml: 0.3)
     initial_offset_deg: float = 0.0  # rotation offset (config/pose_ablation.yaml: 0.4)
-    # More variants: trajectory@N, the trajectory model with N iterations (refine_bpr.trajectory_iterations = N)
+    # More variants: trajectory@N, the trajectory model fitted by Adam with N iterations (trajectory_solver adam,
+    # refine_bpr.trajectory_iterations = N)
     trajectory_iterations: tuple[int, ...] = ()
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
@@ -105,7 +106,7 @@ class BenchmarkSettings:
     def variants(self) -> dict[str, dict | None]:
         """The refinement variants this benchmark runs: ``VARIANTS`` and one ``trajectory@N`` per
         ``trajectory_iterations`` entry (name -> ``BPRSettings`` changes; None: no refinement)."""
-        extra = {f"trajectory@{n}": {"model": "trajectory", "trajectory_iterations": int(n)} for n in self.trajectory_iterations}
+        extra = {f"trajectory@{n}": {**VARIANTS["trajectory"], "trajectory_solver": "adam", "trajectory_iterations": int(n)} for n in self.trajectory_iterations}
         return {**VARIANTS, **extra}
 
 

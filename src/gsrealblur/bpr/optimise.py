@@ -1,7 +1,7 @@
 """BPR's optimiser: Adam with an exponential learning-rate decay, the best parameters seen kept, NaN/Inf and
 divergence stopping the frame with a flag, too little coverage skipping it. One loop (``minimise``) serves
-both refinement models: BPR's pose update (``refine_frame``) and the trajectory model's path
-(``bpr.trajectory.refine_path``)."""
+BPR's pose update (``refine_frame``) and the trajectory model's path with ``trajectory_solver: adam``
+(``bpr.trajectory.refine_path``; the default solver is ``bpr.levenberg``)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Blur-aware Pose Refinement of one scene's blurry frames inside its frozen 3DGS model.
+"""Pose refinement of one scene's blurry frames inside its frozen 3DGS model: the exposure-trajectory model
+(``model: trajectory``, the default: ``bpr.trajectory``, fitted by ``bpr.levenberg``) or the paper's
+Blur-aware Pose Refinement (``model: bpr``, below), one table for both.
 
 For each registered blurry frame with initial world-to-camera pose (R0, T0), optimise omega, dT with
 ``R = exp(omega) R0`` and ``T = T0 + dT`` (the paper's update) to minimise
@@ -108,7 +110,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
             final = kernel_at(frozen, blurry, torch.from_numpy(rot).float(), torch.from_numpy(t).float(), settings)
             res.update(centroid_initial=res["kernel_initial"]["centroid"], centroid_final=final["centroid"], kernel=final["kernel"])
             stats = kernel_stats(final["kernel"])
-            log.info("frame %s: exposure path %.1f px long", fr["name"], res["length_px"])
+            log.info("frame %s: exposure path %.1f px long, %s fit stopped: %s", fr["name"], res["length_px"], settings.trajectory_solver, res["stop"])
         else:
             objective = FrameObjective(frozen, blurry, rot0, torch.from_numpy(t0).float(), settings)
             if render_hook is not None:

@@ -66,11 +66,24 @@ class FrozenScene:
         colors, alphas = self.render_many(viewmat[None], scale, size)
         return colors[0], alphas[0]
 
-    def render_many(self, viewmats: torch.Tensor, scale: float = 1.0, size: tuple[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`render` of C poses (C, 4, 4) in one rasterizer call: renders (C, H, W, 3), alphas (C, H, W)."""
+    def render_many(self, viewmats: torch.Tensor, scale: float = 1.0, size: tuple[int, int] | None = None,
+                    Ks: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`render` of C poses (C, 4, 4) in one rasterizer call: renders (C, H, W, 3), alphas (C, H, W).
+        ``Ks`` (C, 3, 3): each camera's own intrinsics (e.g. a band of rows: cy moved), instead of ``scale``'s."""
+        colors, alphas, _ = self._rasterize(viewmats, scale, size, "RGB", Ks)
+        return colors, alphas
+
+    def render_many_with_depth(self, viewmats: torch.Tensor, scale: float = 1.0, size: tuple[int, int] | None = None,
+                               Ks: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`render_many` plus the expected depth (C, H, W) along each pixel's ray (camera z, scene units;
+        meaningless where alpha is near 0)."""
+        return self._rasterize(viewmats, scale, size, "RGB+ED", Ks)
+
+    def _rasterize(self, viewmats: torch.Tensor, scale: float, size: tuple[int, int] | None, mode: str, Ks: torch.Tensor | None = None):
         w, h = size if size is not None else self.camera.size(scale)
         p = self.params
-        K = self.camera.K(scale, self.device)[None].expand(len(viewmats), 3, 3).contiguous()
-        colors, alphas, _ = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], viewmats.to(self.device), K, w, h,
-                                      sh_degree=self.sh_degree, backend=self.backend)
-        return colors.clamp(0, 1), alphas[..., 0]
+        K = Ks.to(self.device).contiguous() if Ks is not None else self.camera.K(scale, self.device)[None].expand(len(viewmats), 3, 3).contiguous()
+        out, alphas, _ = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], viewmats.to(self.device), K, w, h,
+                                   sh_degree=self.sh_degree, backend=self.backend, render_mode=mode)
+        depth = out[..., 3] if mode == "RGB+ED" else None
+        return out[..., :3].clamp(0, 1), alphas[..., 0], depth

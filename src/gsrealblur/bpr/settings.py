@@ -39,15 +39,24 @@ class BPRSettings:
     # applied to the render in both terms: exposure / white-balance differences between the passes.
     colour_model: str = "gain_offset"  # none | gain_offset | affine
     colour_fit_downsample: int = 4
-    # The refinement model: bpr (the paper's two terms at one pose) | trajectory (the blurry frame as the mean
-    # of renders along a fitted exposure path, bpr.trajectory; the target at the path's mean pose).
-    model: str = "bpr"
-    # Demo setting: 4 samples x 12 iterations, ~7.7 s per 320x240 frame on 2 cores (BPR ~5.2 s; docs/method.md, BPR).
-    trajectory_samples: int = 4  # renders along the path per iteration (full resolution, forward and backward)
+    # The refinement model: trajectory (the default: the blurry frame as the mean of renders along a fitted exposure
+    # path, bpr.trajectory; the target at the path's mean pose) | bpr (the paper's two terms at one pose).
+    model: str = "trajectory"
+    trajectory_samples: int = 4  # renders along the path per loss evaluation (full resolution)
     trajectory_order: int = 1  # Bézier order of the path: 1 start/end, 2 also a middle control
     trajectory_iterations: int = 12
     trajectory_downsample: int = 4  # the mean render and the blurry frame are compared area-downsampled by this
     trajectory_lr_factor: float = 4.0  # x lr_rotation / lr_translation for the path's control points
+    # The path's fit (bpr.levenberg): lm (Levenberg-Marquardt on the residual image, forward renders only) | adam
+    # (bpr.optimise.minimise with trajectory_iterations and trajectory_lr_factor).
+    trajectory_solver: str = "lm"
+    trajectory_evaluations: int = 10  # lm: at most this many loss evaluations after the start's (each trajectory_samples forward renders)
+    trajectory_min_step_px: float = 0.01  # lm: stop when a kept step moves no sample's image by more than this (RMS px)
+    # Rolling shutter (model trajectory): the rows are read out top to bottom over rolling_shutter_ms, each band of
+    # rows (rolling_shutter_bands) rendered at its own time along the path, which spans exposure_ms (0: global shutter).
+    rolling_shutter_ms: float = 0.0
+    exposure_ms: float = 16.0
+    rolling_shutter_bands: int = 8
     min_coverage: float = 0.9
     divergence_factor: float = 3.0
     seed: int = 0
@@ -58,6 +67,16 @@ class BPRSettings:
         check_model(self.colour_model, "refine_bpr.colour_model")
         if self.model not in ("bpr", "trajectory"):
             raise ValueError(f"refine_bpr.model is {self.model!r}; use bpr or trajectory")
+        if self.rolling_shutter_ms > 0 and self.model != "trajectory":
+            raise ValueError(f"refine_bpr.rolling_shutter_ms is {self.rolling_shutter_ms} but model is {self.model!r}: the read-out is modelled "
+                             "along the exposure path only; set model: trajectory or rolling_shutter_ms: 0")
+        if self.trajectory_solver not in ("lm", "adam"):
+            raise ValueError(f"refine_bpr.trajectory_solver is {self.trajectory_solver!r}; use lm or adam")
+        for key in ("trajectory_evaluations", "trajectory_iterations", "trajectory_samples", "rolling_shutter_bands"):
+            if int(getattr(self, key)) < 1:
+                raise ValueError(f"refine_bpr.{key} is {getattr(self, key)}; it must be at least 1")
+        if self.rolling_shutter_ms < 0 or self.exposure_ms <= 0:
+            raise ValueError(f"refine_bpr.rolling_shutter_ms ({self.rolling_shutter_ms}) must be >= 0 and exposure_ms ({self.exposure_ms}) > 0")
 
     @classmethod
     def from_config(cls, cfg: dict) -> "BPRSettings":

@@ -7,7 +7,7 @@ in the same update as BPR's, ``R(tau) = exp(omega(tau)) R0``, ``T(tau) = T0 + dT
 ``(omega, dT)(tau) = sum_k b_k(tau) ctrl_k`` (Bernstein basis ``b_k``), sampled at the midpoints
 ``tau = (i + 0.5) / n``. The loss is ``|A(mean_i lin(S(tau_i)))_d - B_d|_1`` on the 0-255 scale: S the
 full-resolution renders, ``lin`` sRGB -> linear RGB, the mean converted back to sRGB, ``A`` the per-frame
-colour model (``refine_bpr.colour_model``, refitted every iteration, no gradient through the fit), and
+colour model (``refine_bpr.colour_model``, refitted at every loss evaluation, no gradient through the fit), and
 ``_d`` an area downsampling by ``trajectory_downsample``. Renders are made at full resolution and
 downsampled (a direct low-resolution splat is biased, see ``bpr.refine``).
 
@@ -19,7 +19,19 @@ is a saddle: the mean of renders at +/- a small offset does not change to first 
 
 The pose the sharp target is rendered at is the path's *mean pose* (chordal mean rotation and mean camera
 centre of the samples), the pose a blurry frame's content is centred on; its mid pose (tau = 0.5) is also
-returned. Cost: ``trajectory_samples`` full renders (forward and backward) per iteration.
+returned.
+
+The fit (``trajectory_solver``): ``lm`` (the default, ``bpr.levenberg``) takes Levenberg-Marquardt steps on the
+residual image with a Jacobian from the renders themselves (:meth:`TrajectoryObjective.jacobian`: image-space
+linearisation through each sample's expected depth), so one loss evaluation is ``trajectory_samples`` forward
+renders and no backward pass; ``adam`` takes ``trajectory_iterations`` Adam steps of BPR's loop
+(``bpr.optimise.minimise``), each ``trajectory_samples`` renders forward and backward.
+
+Rolling shutter (``rolling_shutter_ms`` > 0): the rows are read out top to bottom over that time while the path
+spans ``exposure_ms``; each of ``rolling_shutter_bands`` bands of rows is rendered at its own path parameter
+``tau_i + (row / H - 0.5) * rolling_shutter_ms / exposure_ms`` (its centre row's; the Bézier curve extends
+beyond [0, 1]), so the centre row sees the path itself and the target, at the path's mean pose, is the
+centre row's (as the demo's ground truth records it).
 
 Recorded as BPR's rows (``bpr.refine``): ``loss_initial`` / ``loss_final`` are this model's loss of the start
 and the fitted path (not comparable with BPR's values); the centroid offsets and kernel statistics are BPR's
@@ -38,6 +50,7 @@ from ..geometry import image_displacement_px, mean_pose
 from ..geometry.lie import so3_exp_torch, viewmat
 from ..photometric import apply_colour, fit_lowpassed, linear_to_srgb_torch, lowpass, srgb_to_linear_torch
 from .kernel import kernel_stats
+from .levenberg import levenberg_marquardt
 from .objective import kernel_at, pixel_steps
 from .optimise import minimise, step_units
 from .scene import FrozenScene
@@ -80,6 +93,22 @@ class TrajectoryObjective:
         self.ts = (torch.arange(n, dtype=torch.float32) + 0.5) / n
         self.basis = bernstein(int(s.trajectory_order), self.ts).to(self.device)
         self.colour_factor = max(1, int(s.colour_fit_downsample))
+        # rolling shutter: the rows are rendered in bands, band b at the path's parameter tau_i + delay_b
+        cam = self.scene.camera
+        readout = s.rolling_shutter_ms / s.exposure_ms if s.rolling_shutter_ms > 0 else 0.0
+        bands = max(1, int(s.rolling_shutter_bands)) if readout > 0 else 1
+        self.band_height = -(-cam.height // bands)
+        starts = list(range(0, cam.height, self.band_height))
+        delays = torch.tensor([((r0 + min(r0 + self.band_height, cam.height)) / 2.0 / cam.height - 0.5) * readout for r0 in starts])
+        self.band_starts = starts
+        taus = self.ts[:, None] + delays[None, :]  # (n, bands)
+        self.band_basis = bernstein(int(s.trajectory_order), taus.reshape(-1)).reshape(n, len(starts), -1).to(self.device)  # (n, bands, K + 1)
+        rows = torch.arange(cam.height)
+        self.row_band = (rows // self.band_height).to(self.device)  # (H,) the band of each row
+        band_K = [cam.K(1.0, self.device).clone() for _ in starts]
+        for K, r0 in zip(band_K, starts):
+            K[1, 2] -= r0
+        self.band_K = torch.stack(band_K)  # (bands, 3, 3)
 
     def start(self) -> tuple[torch.Tensor, dict]:
         """Control points of the straight starting path along BPR's kernel at the initial pose, and that
@@ -120,10 +149,41 @@ class TrajectoryObjective:
                  for k in range(len(rots) - 1)]
         return float(np.nansum(steps) * len(rots) / max(1, len(rots) - 1))
 
+    def band_poses(self, ctrl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rotations (n, bands, 3, 3) and translations (n, bands, 3) each sample's row bands are rendered at
+        (one band, the sample's pose, with a global shutter)."""
+        offsets = self.band_basis @ ctrl  # (n, bands, 6)
+        n, b = offsets.shape[:2]
+        rots = torch.stack([so3_exp_torch(o) for o in offsets.reshape(-1, 6)[:, :3]]).reshape(n, b, 3, 3) @ self.rot0
+        return rots, self.t0 + offsets[..., 3:]
+
+    def render_samples(self, ctrl: torch.Tensor, depth: bool = False):
+        """The sample renders (n, H, W, 3), alphas (n, H, W) and, with ``depth``, expected depths (n, H, W) and the
+        translation each row was rendered with (n, H, 3): each sample's row bands at their own read-out time."""
+        cam = self.scene.camera
+        rots, ts = self.band_poses(ctrl)
+        n, b = rots.shape[:2]
+        vms = torch.stack([viewmat(r, t) for r, t in zip(rots.reshape(-1, 3, 3), ts.reshape(-1, 3))])
+        if b == 1:
+            size = None
+        else:
+            size = (cam.width, self.band_height)
+        if depth:
+            colours, alphas, depths = self.scene.render_many_with_depth(vms, 1.0, size, self.band_K.repeat(n, 1, 1) if b > 1 else None)
+        else:
+            colours, alphas = self.scene.render_many(vms, 1.0, size, self.band_K.repeat(n, 1, 1) if b > 1 else None)
+            depths = None
+
+        def assemble(x):  # (n b, band_height, W, ...) -> (n, H, W, ...)
+            x = x.reshape(n, b * self.band_height, *x.shape[2:]) if b > 1 else x
+            return x[:, : cam.height]
+        out = (assemble(colours), assemble(alphas))
+        if depth:
+            return (*out, assemble(depths), ts[:, self.row_band])
+        return out
+
     def __call__(self, ctrl: torch.Tensor) -> dict:
-        rots, ts = self.poses(ctrl)
-        vms = torch.stack([viewmat(r, t) for r, t in zip(rots, ts)])
-        renders, alphas = self.scene.render_many(vms)
+        renders, alphas = self.render_samples(ctrl)
         blurred = linear_to_srgb_torch(srgb_to_linear_torch(renders).mean(0))
         alpha = alphas.min(0).values
         low, alpha_low = lowpass(blurred, self.factor), lowpass(alpha[..., None], self.factor)[..., 0]
@@ -135,17 +195,116 @@ class TrajectoryObjective:
         loss = (low - target).abs().mean() * self.s.appearance_intensity_scale
         return {"loss": loss, "colour": colour, "coverage": (alpha_low > 0.5).float().mean()}  # a 0-d tensor: no host read per iteration
 
+    @torch.no_grad()
+    def evaluate(self, ctrl: torch.Tensor) -> dict:
+        """The loss at ``ctrl`` (as :meth:`__call__`, no gradient) with what :meth:`jacobian` needs kept:
+        ``loss``, ``coverage``, ``colour``, ``residual`` (h, w, 3) on the loss's scale, and the renders."""
+        renders, alphas, depths, ts = self.render_samples(ctrl, depth=True)
+        mean = srgb_to_linear_torch(renders).mean(0)
+        blurred = linear_to_srgb_torch(mean)
+        alpha = alphas.min(0).values
+        low, alpha_low = lowpass(blurred, self.factor), lowpass(alpha[..., None], self.factor)[..., 0]
+        h, w = min(low.shape[0], self.blurry_low.shape[0]), min(low.shape[1], self.blurry_low.shape[1])
+        low, alpha_low, target = low[:h, :w], alpha_low[:h, :w], self.blurry_low[:h, :w]
+        colour = fit_lowpassed(low, target, self.s.colour_model, max(1, self.colour_factor * self.s.downsample // self.factor), alpha_low)
+        mapped = apply_colour(low, colour) if self.s.colour_model != "none" else low
+        residual = (mapped - target) * self.s.appearance_intensity_scale
+        return {"loss": residual.abs().mean(), "colour": colour, "coverage": (alpha_low > 0.5).float().mean(), "residual": residual,
+                "alpha_low": alpha_low, "renders": renders, "alphas": alphas, "depths": depths, "mean": mean, "translations": ts, "mapped": mapped}
+
+    @torch.no_grad()
+    def jacobian(self, state: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """The Jacobian (h, w, 3, P) of :meth:`evaluate`'s residual with respect to the flattened control points
+        (P = 6 (order + 1)), and the Jacobian (n, h, w, 2, P) of each sample's pixel motion, both on the loss's
+        low-resolution grid. Each sample render is linearised in image space (``S(u - du) ~ S - grad S . du``,
+        its pixel motion ``du`` from its expected depth: ``pixel_motion_jacobian``), carried through the mean
+        in linear RGB, the sRGB curve, the area downsampling and the colour model (held fixed, as in the loss)."""
+        cam, f = self.scene.camera, self.factor
+        n, k1 = self.basis.shape
+        h, w = state["residual"].shape[:2]
+        srgb_slope = linear_to_srgb_slope(state["mean"])  # (H, W, 3): d sRGB / d mean, at the mean
+        j_low = torch.zeros(h, w, 3, k1, 6, dtype=state["residual"].dtype, device=state["residual"].device)
+        motions = []
+        for i in range(n):
+            render = state["renders"][i]
+            rows = self.band_basis[i][self.row_band]  # (H, K + 1): each row's Bernstein weights (its read-out time)
+            alpha = state["alphas"][i]
+            # the expected depth means something wherever anything was splatted (an edge's faint pixels carry its
+            # gradient); the motion of the stop test is the covered pixels' (alpha > 0.5, as the coverage)
+            motion = pixel_motion_jacobian(state["depths"][i], state["translations"][i], cam.fx, cam.fy, cam.cx, cam.cy) * (alpha > 1e-3)[..., None, None]
+            covered = (alpha > 0.5).to(render)
+            slope = srgb_to_linear_slope(render) * ((render > 0) & (render < 1))
+            j_render = -torch.einsum("hwcd,hwdp->hwcp", image_gradient(render) * slope[..., None], motion)  # (H, W, 3, 6): d lin(S_i) / d pose_i
+            j_render = j_render * (srgb_slope / n)[..., None]  # through the mean and the sRGB curve
+            mask_low = lowpass(covered[..., None], f)[:h, :w]  # (h, w, 1) covered share of each block
+            per_sample = torch.zeros(h, w, 2, k1, 6, dtype=j_low.dtype, device=j_low.device)
+            for k in range(k1):  # area-downsampled at once per control point: nothing (H, W, 3, P) is kept
+                weight = rows[:, k, None, None, None]
+                j_low[..., k, :] += lowpass((j_render * weight).reshape(*render.shape[:2], 18), f)[:h, :w].reshape(h, w, 3, 6)
+                moved = lowpass((motion * weight * covered[..., None, None]).reshape(*render.shape[:2], 12), f)[:h, :w]
+                per_sample[..., k, :] = (moved / mask_low.clamp(min=1e-6)).reshape(h, w, 2, 6)  # the mean over the covered pixels
+            motions.append(per_sample)
+        j_low = j_low.reshape(h, w, 3, k1 * 6)
+        if self.s.colour_model != "none":
+            a = state["colour"][:, :3].to(j_low)
+            j_low = torch.einsum("cd,hwdp->hwcp", a, j_low)
+            inside = ((state["mapped"] > 0) & (state["mapped"] < 1)).to(j_low)
+            j_low = j_low * inside[..., None]
+        return j_low * self.s.appearance_intensity_scale, torch.stack(motions).reshape(n, h, w, 2, k1 * 6)
+
+
+def srgb_to_linear_slope(x: torch.Tensor) -> torch.Tensor:
+    """d srgb_to_linear / dx at sRGB values ``x`` in [0, 1]."""
+    return torch.where(x <= 0.04045, torch.full_like(x, 1 / 12.92), (2.4 / 1.055) * ((x.clamp(min=0.04045) + 0.055) / 1.055) ** 1.4)
+
+
+def linear_to_srgb_slope(x: torch.Tensor) -> torch.Tensor:
+    """d linear_to_srgb / dx at linear values ``x`` in [0, 1]."""
+    return torch.where(x <= 0.0031308, torch.full_like(x, 12.92), (1.055 / 2.4) * x.clamp(min=0.0031308) ** (1 / 2.4 - 1))
+
+
+def image_gradient(img: torch.Tensor) -> torch.Tensor:
+    """(H, W, C, 2) central differences d img / d(x, y) of an (H, W, C) image (zero on the border)."""
+    g = torch.zeros(*img.shape, 2, dtype=img.dtype, device=img.device)
+    g[:, 1:-1, :, 0] = 0.5 * (img[:, 2:] - img[:, :-2])
+    g[1:-1, :, :, 1] = 0.5 * (img[2:] - img[:-2])
+    return g
+
+
+def pixel_motion_jacobian(depth: torch.Tensor, t: torch.Tensor, fx: float, fy: float, cx: float, cy: float) -> torch.Tensor:
+    """(H, W, 2, 6) d(u, v) / d[omega | dT] of the scene point each pixel sees (at ``depth``, camera z) when a
+    camera with translation ``t`` ((3,), or (H, 3): one per row) is updated by ``R <- exp(omega) R``,
+    ``T <- T + dT`` at omega = dT = 0: the point moves by ``omega x (p - t) + dT`` in camera coordinates.
+    Pixel centres at (j + 0.5, i + 0.5)."""
+    h, w = depth.shape
+    ys, xs = torch.meshgrid(torch.arange(h, dtype=depth.dtype, device=depth.device) + 0.5,
+                            torch.arange(w, dtype=depth.dtype, device=depth.device) + 0.5, indexing="ij")
+    xn, yn, z = (xs - cx) / fx, (ys - cy) / fy, depth.clamp(min=1e-6)
+    p = torch.stack([xn * z, yn * z, z], -1)
+    q = p - (t.to(depth)[:, None, :] if t.dim() == 2 else t.to(depth))
+    zero = torch.zeros_like(z)
+    a = torch.stack([fx / z, zero, -fx * xn / z], -1)  # du / dp
+    b = torch.stack([zero, fy / z, -fy * yn / z], -1)  # dv / dp
+    du = torch.cat([torch.linalg.cross(q, a), a], -1)
+    dv = torch.cat([torch.linalg.cross(q, b), b], -1)
+    return torch.stack([du, dv], -2)
+
 
 def refine_path(objective: TrajectoryObjective, s: BPRSettings, scene_scale: float) -> dict:
-    """Fit one frame's path from its start (``TrajectoryObjective.start``) with BPR's loop
-    (``bpr.optimise.minimise``: Adam, best path kept, NaN / divergence / low coverage flagged); returns the
-    control points, the start and its kernel, the mean and mid poses and diagnostics."""
+    """Fit one frame's path from its start (``TrajectoryObjective.start``) with ``trajectory_solver``: ``lm``
+    (``bpr.levenberg``) or ``adam`` (BPR's loop, ``bpr.optimise.minimise``); either keeps the best path and flags
+    NaN / low coverage (Adam also divergence). Returns the control points, the start and its kernel, the mean
+    and mid poses and diagnostics (``stop``: why the fit ended)."""
     start, kernel_initial = objective.start()
-    # every control point's column moves by BPR's step of that pose parameter (step_px or the two learning
-    # rates) x trajectory_lr_factor per Adam step
-    units = step_units(lambda: pixel_steps(objective.scene, objective.rot0, objective.t0), s, scene_scale, start.device) * s.trajectory_lr_factor
-    out = minimise(objective, start, units, s.trajectory_iterations, s)
+    if s.trajectory_solver == "lm":
+        out = levenberg_marquardt(objective, start, s.trajectory_evaluations, s, s.trajectory_min_step_px)
+    else:
+        # every control point's column moves by BPR's step of that pose parameter (step_px or the two learning
+        # rates) x trajectory_lr_factor per Adam step
+        units = step_units(lambda: pixel_steps(objective.scene, objective.rot0, objective.t0), s, scene_scale, start.device) * s.trajectory_lr_factor
+        out = minimise(objective, start, units, s.trajectory_iterations, s)
     ctrl, first, final = out["x"], out["first"], out["final"]
     return {"ctrl": ctrl, "start": start, "kernel_initial": kernel_initial, "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]),
             "coverage": float(first["coverage"]), "flags": out["flags"], "iterations": out["iterations"], "trace": out["trace"], "colour": final.get("colour"),
+            "stop": out.get("stop", "flagged" if out["flags"] else "iterations"),
             "mean_pose": objective.mean_pose(ctrl), "mid_pose": objective.mid_pose(ctrl), "length_px": objective.length_px(ctrl)}

@@ -1,0 +1,132 @@
+"""Benchmark: the refinement models on demo scenes built under each real-camera effect of the demo capture
+(``demo.rolling_shutter_ms``, ``tone_curve``, ``highlight_gain``, noise and compression) alone and all together.
+
+Each effect's scene is a workflow build of its own (a folder under ``--out``: this clone's Snakefile, a copy of
+``--config`` with the effect's ``demo:`` keys, built through ``estimate_pose``, so capture, SfM and 3DGS are
+made under the effect); ``plain`` is the build in ``--work`` (this clone, after ``make demo``). On each,
+``bench_refine_models`` refines the same ``--frames`` registered blurry frames with every model and scores
+them like the alignment rule (flow median against the exact sharp image at the mean exposure pose, over the
+pairs every model refined). Models: ``initial`` (the registered pose, no refinement), ``bpr`` (the paper's),
+``adam`` (the trajectory model, Adam), ``lm`` (the trajectory model, Levenberg-Marquardt: the default), and on
+effects with a rolling shutter ``lm+rs`` (``lm`` with ``refine_bpr.rolling_shutter_ms`` set to the capture's
+read-out), then ``truth`` (targets at the true pose: the floor). Writes results/bench/effects.{json,md};
+each effect's own refine_models.{json,md} stay in its folder.
+
+    python bench/bench_effects.py                          # all effects, 12 frames each (~1 h on 2 cores)
+    python bench/bench_effects.py --effects rolling_shutter --frames 40
+    python bench/bench_effects.py --quick --work BUILD --config BUILD/config/config.yaml   # plain only, 2 frames
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+from output import ROOT, build_arguments, out_dir, write_results
+
+import bench_refine_models
+
+# effect -> demo: keys (each off by default in config/config.yaml)
+EFFECTS: dict[str, dict] = {
+    "plain": {},
+    "rolling_shutter": {"rolling_shutter_ms": 20.0},
+    "tone_curve": {"tone_curve": "filmic"},
+    "clipping": {"highlight_gain": 1.6},
+    "noise_compression": {"shot_noise": 0.008, "read_noise": 0.004, "crf": 28},
+}
+EFFECTS["all"] = {k: v for e in list(EFFECTS.values()) for k, v in e.items()}
+TARGETS = ["results/scenes/{scene}/poses_initial.parquet", "results/scenes/{scene}/3dgs/gate.json", "results/demo/{scene}/ground_truth.parquet"]
+
+
+def effect_workdir(folder: Path, config: dict, demo_keys: dict) -> Path:
+    """A workflow folder for one effect: ``config`` with ``demo_keys`` set, the clone's config folder (sheet,
+    reviews) and tests/data (the demo's photos) linked, run with this clone's Snakefile."""
+    folder.mkdir(parents=True, exist_ok=True)
+    if not (folder / "config").exists():
+        shutil.copytree(ROOT / "config", folder / "config")
+    (folder / "tests").mkdir(exist_ok=True)
+    if not (folder / "tests" / "data").exists():
+        (folder / "tests" / "data").symlink_to(ROOT / "tests" / "data")
+    cfg = {**config, "demo": {**config["demo"], **demo_keys}}
+    (folder / "config" / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return folder
+
+
+def build(folder: Path, scene: str, cores: int) -> None:
+    """Build ``folder``'s scene through estimate_pose (and its ground truth); its log in ``folder``/build.log."""
+    targets = [t.format(scene=scene) for t in TARGETS]
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"), "-d", str(folder), "--cores", str(cores), *targets]
+    with open(folder / "build.log", "w") as log:
+        proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the {folder.name} build failed (exit {proc.returncode}); see {folder / 'build.log'}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = build_arguments(__doc__, frames=12)
+    ap.add_argument("--effects", nargs="+", default=list(EFFECTS), choices=list(EFFECTS))
+    ap.add_argument("--out", type=Path, default=None, help="where the effects' builds go (default: results/bench/effects next to the results)")
+    ap.add_argument("--quick", action="store_true", help="plain only (the --work build), 2 frames: a check of the script, not a measurement")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.effects, args.frames = ["plain"], 2
+    config = yaml.safe_load(Path(args.config).resolve().read_text())
+    work = Path(args.work).resolve()
+    builds = (args.out or out_dir() / "effects").resolve()
+    results_dir = out_dir().resolve()
+    result = {"quick": args.quick, "frames": args.frames, "effects": {}}
+    rows: list[str] = []
+    here = Path.cwd()
+    for effect in args.effects:
+        keys = EFFECTS[effect]
+        folder = work if effect == "plain" else effect_workdir(builds / effect, config, keys)
+        if effect != "plain":
+            print(f"building the demo under {effect} ({keys}) in {folder}", flush=True)
+            build(folder, args.scene, args.threads)
+        models = ["bpr", "adam", "lm"] + (["lm+rs"] if keys.get("rolling_shutter_ms") else []) + ["truth"]
+        if args.quick:
+            models = ["lm", "truth"]
+        bench_out = folder / "bench" if effect != "plain" else builds / "plain"
+        os.environ["GSREALBLUR_BENCH_OUT"] = str(bench_out)
+        try:
+            bench_refine_models.main(["--work", str(folder), "--config", str(folder / "config" / "config.yaml" if effect != "plain" else Path(args.config).resolve()),
+                                      "--scene", args.scene, "--threads", str(args.threads), "--frames", str(args.frames), "--models", *models,
+                                      *(["--readout-ms", str(keys["rolling_shutter_ms"])] if keys.get("rolling_shutter_ms") else [])])
+        finally:
+            os.environ["GSREALBLUR_BENCH_OUT"] = str(results_dir)
+            os.chdir(here)
+        measured = json.loads((bench_out / "refine_models.json").read_text())
+        result["effects"][effect] = {"demo": keys, "refine_models": measured}
+        rows.append(effect_row(effect, keys, measured, models))
+        write_results("effects", result, HEADER, rows, NOTES)  # after every effect
+
+
+def effect_row(effect: str, keys: dict, measured: dict, models: list[str]) -> str:
+    """One table row: the pairs, then the mean-exposure flow median (px) and s/frame of every model."""
+    m = measured["models"]
+    pairs = m[models[0]]["same_pairs"]
+    initial = m[models[0]]["summary"].get("mean", {}).get("initial")
+    cells = [f"{initial['flow_median_px']:.3f}" if initial else "no pairs"]
+    for name in ("bpr", "adam", "lm", "lm+rs", "truth"):
+        e = m.get(name, {}).get("summary", {}).get("mean", {}).get("refined")
+        if e:
+            cells.append(f"{e['flow_median_px']:.3f}" + ("" if name == "truth" else f" ({m[name]['seconds_per_frame_mean']:.1f} s)"))
+        else:
+            cells.append("")
+    setting = ", ".join(f"{k} {v}" for k, v in keys.items()) or "none"
+    return f"| {effect} | {setting} | {pairs} | " + " | ".join(cells) + " |"
+
+
+HEADER = ["effect", "demo settings", "pairs", "initial (px)", "bpr (px, s/frame)", "trajectory adam", "trajectory lm (default)", "lm + rolling shutter", "truth (floor)"]
+NOTES = ["Flow median (px) of the target against the exact sharp image at the frame's mean exposure pose (the alignment rule's measure), "
+         "median over the same pairs for every model of a row (those all of them refined; each effect's refine_models.md lists flagged frames); "
+         "seconds per frame of the refinement, CPU. Each effect's scene is built from scratch under that effect (capture, SfM, 3DGS)."]
+
+
+if __name__ == "__main__":
+    main()
