@@ -8,8 +8,8 @@ made under the effect); ``plain`` is the build in ``--work`` (this clone, after 
 them like the alignment rule (flow median against the exact sharp image at the mean exposure pose, over the
 pairs every model refined). Models: ``initial`` (the registered pose, no refinement), ``bpr`` (the paper's),
 ``adam`` (the trajectory model, Adam), ``lm`` (the trajectory model, Levenberg-Marquardt: the default), and on
-effects with a rolling shutter ``lm+rs`` (``lm`` with ``refine_bpr.rolling_shutter_ms`` set to the capture's
-read-out), then ``truth`` (targets at the true pose: the floor). Writes results/bench/effects.{json,md};
+effects with a rolling shutter ``lm+rs@20`` (``lm`` with ``refine_bpr.rolling_shutter_ms`` set to the capture's
+read-out, a quadratic path and 20 evaluations), then ``truth`` (targets at the true pose: the floor). Writes results/bench/effects.{json,md};
 each effect's own refine_models.{json,md} stay in its folder.
 
     python bench/bench_effects.py                          # all effects, 12 frames each (~1 h on 2 cores)
@@ -40,6 +40,7 @@ EFFECTS: dict[str, dict] = {
     "noise_compression": {"shot_noise": 0.008, "read_noise": 0.004, "crf": 28},
 }
 EFFECTS["all"] = {k: v for e in list(EFFECTS.values()) for k, v in e.items()}
+RS_MODEL = "lm+rs@20"  # the read-out modelled, a quadratic path, 20 evaluations (docs/method.md, "Rolling shutter")
 TARGETS = ["results/scenes/{scene}/poses_initial.parquet", "results/scenes/{scene}/3dgs/gate.json", "results/demo/{scene}/ground_truth.parquet"]
 
 
@@ -80,7 +81,11 @@ def main(argv: list[str] | None = None) -> None:
     builds = (args.out or out_dir() / "effects").resolve()
     results_dir = out_dir().resolve()
     result = {"quick": args.quick, "frames": args.frames, "effects": {}}
-    rows: list[str] = []
+    earlier = results_dir / "effects.json"
+    if not args.quick and earlier.exists():  # a run over some effects updates theirs and keeps the others' (same frame count)
+        old = json.loads(earlier.read_text())
+        if old.get("frames") == args.frames and not old.get("quick"):
+            result["effects"] = {k: v for k, v in old.get("effects", {}).items() if k in EFFECTS and k not in args.effects}
     here = Path.cwd()
     for effect in args.effects:
         keys = EFFECTS[effect]
@@ -88,7 +93,7 @@ def main(argv: list[str] | None = None) -> None:
         if effect != "plain":
             print(f"building the demo under {effect} ({keys}) in {folder}", flush=True)
             build(folder, args.scene, args.threads)
-        models = ["bpr", "adam", "lm"] + (["lm+rs"] if keys.get("rolling_shutter_ms") else []) + ["truth"]
+        models = ["bpr", "adam", "lm"] + ([RS_MODEL] if keys.get("rolling_shutter_ms") else []) + ["truth"]
         if args.quick:
             models = ["lm", "truth"]
         bench_out = folder / "bench" if effect != "plain" else builds / "plain"
@@ -102,17 +107,19 @@ def main(argv: list[str] | None = None) -> None:
             os.chdir(here)
         measured = json.loads((bench_out / "refine_models.json").read_text())
         result["effects"][effect] = {"demo": keys, "refine_models": measured}
-        rows.append(effect_row(effect, keys, measured, models))
-        write_results("effects", result, HEADER, rows, NOTES)  # after every effect
+        ordered = {k: result["effects"][k] for k in EFFECTS if k in result["effects"]}
+        rows = [effect_row(k, v["demo"], v["refine_models"]) for k, v in ordered.items()]
+        write_results("effects", {**result, "effects": ordered}, HEADER, rows, NOTES)  # after every effect
 
 
-def effect_row(effect: str, keys: dict, measured: dict, models: list[str]) -> str:
+def effect_row(effect: str, keys: dict, measured: dict) -> str:
     """One table row: the pairs, then the mean-exposure flow median (px) and s/frame of every model."""
     m = measured["models"]
-    pairs = m[models[0]]["same_pairs"]
-    initial = m[models[0]]["summary"].get("mean", {}).get("initial")
+    first = next(iter(m.values()))
+    pairs = first["same_pairs"]
+    initial = first["summary"].get("mean", {}).get("initial")
     cells = [f"{initial['flow_median_px']:.3f}" if initial else "no pairs"]
-    for name in ("bpr", "adam", "lm", "lm+rs", "truth"):
+    for name in ("bpr", "adam", "lm", RS_MODEL, "truth"):
         e = m.get(name, {}).get("summary", {}).get("mean", {}).get("refined")
         if e:
             cells.append(f"{e['flow_median_px']:.3f}" + ("" if name == "truth" else f" ({m[name]['seconds_per_frame_mean']:.1f} s)"))
@@ -122,7 +129,7 @@ def effect_row(effect: str, keys: dict, measured: dict, models: list[str]) -> st
     return f"| {effect} | {setting} | {pairs} | " + " | ".join(cells) + " |"
 
 
-HEADER = ["effect", "demo settings", "pairs", "initial (px)", "bpr (px, s/frame)", "trajectory adam", "trajectory lm (default)", "lm + rolling shutter", "truth (floor)"]
+HEADER = ["effect", "demo settings", "pairs", "initial (px)", "bpr (px, s/frame)", "trajectory adam", "trajectory lm (default)", "lm + rolling shutter (order 2, 20 evaluations)", "truth (floor)"]
 NOTES = ["Flow median (px) of the target against the exact sharp image at the frame's mean exposure pose (the alignment rule's measure), "
          "median over the same pairs for every model of a row (those all of them refined; each effect's refine_models.md lists flagged frames); "
          "seconds per frame of the refinement, CPU. Each effect's scene is built from scratch under that effect (capture, SfM, 3DGS)."]

@@ -45,8 +45,8 @@ MODEL_KINDS = ("bpr", "trajectory", "adam", "lm", "lm+rs", "truth")
 
 def model_name(name: str) -> str:
     """``--models`` entry: bpr, trajectory (the config's solver), adam / trajectory@N (the trajectory model fitted by
-    Adam, N iterations), lm / lm@N (fitted by Levenberg-Marquardt, at most N loss evaluations), lm+rs (lm with the
-    rolling shutter modelled: ``--readout-ms``) or truth."""
+    Adam, N iterations), lm / lm@N (fitted by Levenberg-Marquardt, at most N loss evaluations), lm+rs / lm+rs@N (lm
+    with the rolling shutter modelled, ``--readout-ms``, and a quadratic path) or truth."""
     kind, _, n = name.partition("@")
     counted = kind in ("trajectory", "adam", "lm", "lm+rs")
     if kind not in MODEL_KINDS or (n and (not counted or not n.isdigit() or int(n) < 1)):
@@ -65,8 +65,8 @@ def model_settings(name: str, base: BPRSettings, readout_ms: float = 0.0, exposu
         return replace(base, model="bpr", rolling_shutter_ms=0.0)  # the paper's model has no read-out
     solver = {"trajectory": "adam" if n else base.trajectory_solver, "adam": "adam", "lm": "lm", "lm+rs": "lm"}[kind]
     s = replace(base, model="trajectory", trajectory_solver=solver)
-    if kind == "lm+rs":
-        s = replace(s, rolling_shutter_ms=readout_ms, exposure_ms=exposure_ms or base.exposure_ms)
+    if kind == "lm+rs":  # with the read-out modelled and a quadratic path: the rows span more than the exposure, along a curved shake
+        s = replace(s, rolling_shutter_ms=readout_ms, exposure_ms=exposure_ms or base.exposure_ms, trajectory_order=max(2, base.trajectory_order))
     if n:
         s = replace(s, **({"trajectory_iterations": int(n)} if solver == "adam" else {"trajectory_evaluations": int(n)}))
     return s

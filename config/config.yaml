@@ -333,6 +333,7 @@ pose_benchmark:
   initial_offset_spacing: 0.0   # a worse start: > 0 also refines each registered pose after this random offset (x mean camera spacing)
   initial_offset_deg: 0.0       # and this random rotation (deg); config/pose_ablation.yaml runs 0.3 and 0.4 with 24 frames
   trajectory_iterations: []     # more variants: trajectory@N, the trajectory model fitted by Adam with N iterations
+  blur_source: renders          # renders: frames from the 3DGS model (GS-Blur) | exact: ray cast from the demo's own scene (demo scenes) | both
   noise: 0.0
   seed: 0
   device: auto

@@ -96,7 +96,7 @@ def test_settings_check_their_values_and_match_the_schema_defaults():
 
 def test_frame_counts_and_markdown_report_registered_frames():
     frames = pd.DataFrame([
-        {"scene": "s", "view": f"v{i}.png", "source_view": "000000.png", "size_by": "pixels", "target_px": t, "blur_px": t + 0.1,
+        {"scene": "s", "view": f"v{i}.png", "source_view": "000000.png", "blur": "renders", "size_by": "pixels", "target_px": t, "blur_px": t + 0.1,
          "motion_scale": 0.2, "registered": ok, "reason": "" if ok else "too few 2D-3D matches (3 < 25) | x"}
         for i, (t, ok) in enumerate([(4.0, True), (9.0, True), (19.0, False)])
     ], columns=POSE_BENCH_FRAMES_SCHEMA.names)
@@ -106,7 +106,7 @@ def test_frame_counts_and_markdown_report_registered_frames():
             for variant in VARIANTS:
                 for ref in ("midpoint", "mean"):
                     err = np.nan if (view, variant) == ("v1.png", "centroid") else 0.1 if variant == "none" else 0.05
-                    rows.append({"scene": "s", "view": view, "start": start, "variant": variant, "reference": ref, "rotation_error_deg": err, "translation_error": 0.01,
+                    rows.append({"scene": "s", "view": view, "blur": "renders", "start": start, "variant": variant, "reference": ref, "rotation_error_deg": err, "translation_error": 0.01,
                                  "translation_error_spacing": 0.02 if start == "registered" else 0.04, "misalignment_px": 1.0 if variant == "none" else 0.2,
                                  "seconds": 0.0 if variant == "none" else 4.5, "blur_px": 4.0, "device": "cpu", "backend": "torch"})
     bench = pd.DataFrame(rows, columns=POSE_BENCH_ERRORS_SCHEMA.names)
@@ -116,14 +116,29 @@ def test_frame_counts_and_markdown_report_registered_frames():
     assert counts["blur_px_failed"]["max"] == pytest.approx(19.1) and counts["blur_px_range"] == [4.0, 20.0]
     json.dumps(counts)  # the summary.json
     summary = summary_table(bench)
-    by = summary.set_index(["start", "reference", "variant"])
+    by = summary.set_index(["blur", "start", "reference", "variant"])
     assert (summary.frames == 1).all()  # like for like: only v0.png, the frame every variant scored (centroid lost v1.png)
-    assert by.loc[("offset", "mean", "trajectory"), "translation_spacing_mean"] == pytest.approx(0.04)
-    assert by.loc[("offset", "mean", "both"), "misalignment_px_median"] == pytest.approx(0.2) and by.loc[("offset", "mean", "both"), "seconds_mean"] == pytest.approx(4.5)
+    assert by.loc[("renders", "offset", "mean", "trajectory"), "translation_spacing_mean"] == pytest.approx(0.04)
+    assert by.loc[("renders", "offset", "mean", "both"), "misalignment_px_median"] == pytest.approx(0.2)
+    assert by.loc[("renders", "offset", "mean", "both"), "seconds_mean"] == pytest.approx(4.5)
     md = summary_markdown("s", summary, "cpu, rasterizer torch", counts, frames)
     assert "**2 of 3 synthetic frames registered** (paths sized to 4-20 px of blur; blur 4.1-19.1 px, median 9.1)" in md
-    assert "none 2, appearance 2, centroid 1, both 2, trajectory 2" in md and "| v2.png | 000000.png | 19.0 | 19.1 | no: too few 2D-3D matches (3 < 25) / x |" in md
-    assert "## From the offset start, against the path's mean pose" in md
+    assert "none 2, appearance 2, centroid 1, both 2, trajectory 2" in md and "| v2.png | 000000.png | renders | 19.0 | 19.1 | no: too few 2D-3D matches (3 < 25) / x |" in md
+    assert "## Blur from 3DGS renders (GS-Blur style: the trajectory model's own forward model): from the offset start, against the path's mean pose" in md
+    assert "Blur: blur from 3DGS renders (GS-Blur style: the trajectory model's own forward model): 2 of 3 registered." in md
+    # the same frames again as exact-scene blur: a table of their own, like for like within it
+    exact_frames = frames.assign(view=frames.view.str.replace(".png", "_exact.png"), blur="exact")
+    exact_rows = bench.assign(view=bench.view.str.replace(".png", "_exact.png"), blur="exact", misalignment_px=bench.misalignment_px * 2)
+    both = BenchmarkSettings(blur_source="both")
+    all_frames, all_rows = pd.concat([frames, exact_frames]), pd.concat([bench, exact_rows])
+    counts = frame_counts(all_frames, all_rows, both)
+    assert counts["per_blur"] == {"renders": {"total": 3, "registered": 2}, "exact": {"total": 3, "registered": 2}} and counts["blur_source"] == "both"
+    two = summary_table(all_rows).set_index(["blur", "start", "reference", "variant"])
+    assert two.loc[("exact", "offset", "mean", "both"), "misalignment_px_median"] == pytest.approx(0.4) and two.loc[("exact", "offset", "mean", "both"), "frames"] == 1
+    md = summary_markdown("s", summary_table(all_rows), "", counts, all_frames)
+    assert "## Exact-scene blur (the demo's ray caster along the path carried into the true world): from the registered start, against the path's midpoint pose" in md
+    with pytest.raises(ValueError, match="blur_source is 'exact scene'; expected renders, exact or both"):
+        BenchmarkSettings(blur_source="exact scene")
     assert "| both | 1 | 0.200 | 0.200 | 0.040 | 0.040 | 0.0500 | 0.0500 | +0% / +50% | 4.5 |" in md  # reduction against none
     assert "Like for like: every row over the same 1 frames, those every variant scored" in md
 
@@ -132,7 +147,7 @@ def test_no_registered_frame_still_gives_a_summary():
     """A run where no synthetic frame registered (a 30-step 3DGS, a hard scene): typed empty tables, zero counts."""
     from gsrealblur.analysis.pose_benchmark import _typed
 
-    frames = _typed([{"scene": "s", "view": "v0.png", "source_view": "a.png", "size_by": "pixels", "target_px": 9.0, "blur_px": 9.0,
+    frames = _typed([{"scene": "s", "view": "v0.png", "source_view": "a.png", "blur": "renders", "size_by": "pixels", "target_px": 9.0, "blur_px": 9.0,
                       "motion_scale": 0.1, "registered": False, "reason": "too few features (3)"}], POSE_BENCH_FRAMES_SCHEMA)
     bench = _typed([], POSE_BENCH_ERRORS_SCHEMA)
     summary = summary_table(bench)
@@ -149,9 +164,9 @@ def test_trajectory_iterations_add_variants_and_the_offset_start_is_reported():
     assert BenchmarkSettings().variants() == VARIANTS
     with pytest.raises(ValueError, match=r"trajectory_iterations is \[0\]"):
         BenchmarkSettings.from_config({"trajectory_iterations": [0]})
-    frames = pd.DataFrame([{"scene": "s", "view": "v0.png", "source_view": "a.png", "size_by": "pixels", "target_px": 5.0, "blur_px": 5.0,
+    frames = pd.DataFrame([{"scene": "s", "view": "v0.png", "source_view": "a.png", "blur": "renders", "size_by": "pixels", "target_px": 5.0, "blur_px": 5.0,
                             "motion_scale": 0.1, "registered": True, "reason": ""}], columns=POSE_BENCH_FRAMES_SCHEMA.names)
-    bench = pd.DataFrame([{"scene": "s", "view": "v0.png", "start": "registered", "variant": v, "reference": "midpoint", "rotation_error_deg": 0.1,
+    bench = pd.DataFrame([{"scene": "s", "view": "v0.png", "blur": "renders", "start": "registered", "variant": v, "reference": "midpoint", "rotation_error_deg": 0.1,
                            "translation_error": 0.01, "translation_error_spacing": 0.02, "misalignment_px": 0.3, "seconds": 1.0, "blur_px": 5.0,
                            "device": "cpu", "backend": "torch"} for v in variants], columns=POSE_BENCH_ERRORS_SCHEMA.names)
     counts = frame_counts(frames, bench, settings)
@@ -176,3 +191,41 @@ def test_the_ablation_overlay_changes_only_the_pose_benchmark():
     settings = BenchmarkSettings.from_config(stage_section(merged, "pose_benchmark"))
     assert (settings.views, settings.blurs_per_view, settings.samples) == (8, 3, 64)
     assert "trajectory@30" in settings.variants() and settings.initial_offset_deg == 0.4
+
+
+def test_exact_scene_blur_is_the_demo_scene_seen_from_the_model_frames_pose_and_the_rule_reports_both(fast_build, tmp_path):
+    """blur_source: both on the fast build: ``ExactBlur`` at a held-out sharp view's own pose (a path of one pose)
+    ray casts the demo scene where that sharp frame was filmed (the similarity, the encoding and the undistortion
+    right: it matches the frame the pipeline undistorted, against a frame seen from 2 degrees off), and the rule
+    makes one frame of each source per path and reports both in its tables."""
+    from conftest import copy_build, edit_config, run_snakemake
+    from gsrealblur.analysis.pose_benchmark import ExactBlur
+    from gsrealblur.capture.demo import DemoSettings
+    from gsrealblur.config import scene_seed
+    from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, SHARP_POSES_SCHEMA, read_image, read_table
+    from gsrealblur.geometry import quat_to_rotmat
+
+    work = copy_build(fast_build, tmp_path)
+    scene = work / "results/scenes/demo"
+    cfg = yaml.safe_load((work / "config/config.yaml").read_text())
+    sharp = read_table(scene / "sharp_poses.parquet", SHARP_POSES_SCHEMA)
+    exact = ExactBlur(read_table(work / "results/demo/demo/ground_truth.parquet", GROUND_TRUTH_SCHEMA), read_table(scene / "frames.parquet", FRAMES_SCHEMA),
+                      sharp, scene / "sfm", {**cfg["demo"], "seed": scene_seed(cfg["demo"]["seed"], "demo")})
+    view = sharp[sharp.registered & sharp.held_out].iloc[0]
+    rot, t = quat_to_rotmat([view.qw, view.qx, view.qy, view.qz]), np.array([view.tx, view.ty, view.tz])
+    filmed = read_image(scene / "sfm/undistorted/images" / view["name"])
+    same, off = exact.frame([(rot, t)]), exact.frame([(so3_exp(np.radians([0.0, 2.0, 0.0])) @ rot, t)])
+    assert same.shape == filmed.shape and isinstance(exact.settings, DemoSettings)
+
+    def psnr(a, b):
+        return float(10 * np.log10(1.0 / np.mean((a - b) ** 2)))
+
+    assert psnr(same, filmed) > 25.0 and psnr(same, filmed) > psnr(off, filmed) + 5.0, (psnr(same, filmed), psnr(off, filmed))
+    edit_config(work, "pose_benchmark.blur_source", "both")
+    run_snakemake(work, "results/scenes/demo/pose_benchmark/summary.md")
+    frames = pd.read_parquet(scene / "pose_benchmark/frames.parquet")
+    assert sorted(frames.blur) == ["exact", "renders"] and frames.view.str.endswith("_exact.png").sum() == 1
+    md = (scene / "pose_benchmark/summary.md").read_text()
+    assert "Blur: blur from 3DGS renders" in md and "exact-scene blur (the demo's ray caster" in md
+    errors = pd.read_parquet(scene / "pose_benchmark/errors.parquet")
+    assert set(errors.blur) <= {"renders", "exact"} and set(errors.blur) == set(frames[frames.registered].blur)

@@ -464,6 +464,7 @@ POSE_BENCH_ERRORS_SCHEMA = pa.schema(
     [
         pa.field("scene", pa.string()),
         pa.field("view", pa.string()),
+        pa.field("blur", pa.string()),  # renders (3DGS, GS-Blur style) | exact (the demo's own scene): pose_benchmark.blur_source
         pa.field("start", pa.string()),  # registered | offset (the registered pose pushed by pose_benchmark.initial_offset_*)
         pa.field("variant", pa.string()),
         pa.field("reference", pa.string()),  # midpoint | mean
@@ -484,6 +485,7 @@ POSE_BENCH_FRAMES_SCHEMA = pa.schema(
         pa.field("scene", pa.string()),
         pa.field("view", pa.string()),  # the synthetic frame
         pa.field("source_view", pa.string()),  # the held-out sharp view it was made from
+        pa.field("blur", pa.string()),  # renders | exact: what the frame was made from
         pa.field("size_by", pa.string()),  # pixels | spacing
         pa.field("target_px", pa.float64()),  # the blur length drawn from blur_px (NaN with size_by spacing)
         pa.field("blur_px", pa.float64()),  # the blur length the path has (mean image path of the view's scene points)
@@ -495,6 +497,7 @@ POSE_BENCH_FRAMES_SCHEMA = pa.schema(
 
 POSE_BENCH_SUMMARY_SCHEMA = pa.schema(
     [
+        pa.field("blur", pa.string()),  # renders | exact
         pa.field("start", pa.string()),
         pa.field("reference", pa.string()),
         pa.field("variant", pa.string()),

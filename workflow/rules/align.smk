@@ -66,6 +66,9 @@ rule pose_benchmark:
         sharp_poses="results/scenes/{scene}/sharp_poses.parquet",
         cameras="results/scenes/{scene}/cameras.parquet",
         ply="results/scenes/{scene}/3dgs/scene.ply",
+        # blur_source exact / both: the demo scene's ground truth and frames (the exact scene's ray caster)
+        ground_truth=lambda w: demo_ground_truth(w.scene) if exact_pose_benchmark() else [],
+        frames=lambda w: f"results/scenes/{w.scene}/frames.parquet" if exact_pose_benchmark() else [],
     output:
         table="results/scenes/{scene}/pose_benchmark/errors.parquet",
         frames="results/scenes/{scene}/pose_benchmark/frames.parquet",  # every synthetic frame: blur px, registered or why not
@@ -77,6 +80,7 @@ rule pose_benchmark:
         settings=stage_settings("pose_benchmark"),
         bpr=stage_settings("refine_bpr"),
         register=scene_settings("estimate_pose"),
+        demo=lambda w: demo_settings(DEMO_PATH.match(SHEET.loc[w.scene, "sharp"])["name"]) if exact_pose_benchmark() and demo_ground_truth(w.scene) else {},
         work="results/scenes/{scene}/pose_benchmark/work",
     log:
         "results/logs/pose_benchmark/{scene}.log",

@@ -199,6 +199,12 @@ def demo_ground_truth(scene):
 DEMO_SCENES = [s for s in SCENES if demo_ground_truth(s)]
 
 
+def exact_pose_benchmark():
+    """Whether the pose benchmark ray casts exact-scene blur (pose_benchmark.blur_source exact or both): then its
+    rule reads the demo scene's ground truth."""
+    return config["pose_benchmark"].get("blur_source", "renders") != "renders"
+
+
 def frame_shards(scene):
     """Shard names ("1of3", ...) of a scene's per-frame stages: the sheet's frame_shards column, else the scene's
     override file (sharding.frame_shards), else the config's sharding.frame_shards."""

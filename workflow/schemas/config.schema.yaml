@@ -402,6 +402,7 @@ properties:
         items: {type: integer, minimum: 1}
         default: []
         description: "more variants: trajectory@N, the trajectory model fitted by Adam with N iterations, one per entry (config/pose_ablation.yaml: [30])"
+      blur_source: {enum: [renders, exact, both], default: renders, description: "renders: blurry frames from the 3DGS model (GS-Blur style; the trajectory model's own forward model) | exact: ray cast from the demo's own scene (demo scenes only) | both: one frame of each per path"}
       seed: {type: integer, minimum: 0}
       device: {enum: [auto, cpu, cuda], default: auto, description: "torch device of the stage; auto = CUDA when torch sees one, else the CPU"}
 $defs:

@@ -13,6 +13,15 @@ registration, while a blur in pixels is what the real handheld frames have (the 
 length, as the demo capture's ``blur_px``: the mean image-space path length, over the exposure, of the
 scene points the view observes (SfM points, at most one per cell of an 8 x 6 grid of the image).
 
+``blur_source``: ``renders`` (the default) makes the blurry frames from the 3DGS model, which is exactly the
+trajectory model's forward model, so that variant's advantage there is partly by construction; ``exact``
+(demo scenes only) ray casts the demo's own scene instead, at every path pose carried into the true world by
+the similarity of the sharp cameras to their ground truth (``ExactBlur``), encoded like the demo's videos and
+resampled onto the pipeline's undistorted grid; ``both`` makes one frame of each from every path. The
+errors stay measured against the path in the SfM frame, so an exact frame's truth also carries the SfM
+frame's own error (the ``truth`` floor of ``bench/bench_refine_models.py``, ~0.15 px on the demo); every
+table says which blur its rows are (``blur`` column).
+
 Ground truth: the path's midpoint pose (t = 0.5), and also the mean pose over the path (what the kernel
 centroid measures). The frames are localised like real blurry frames (2D-3D registration into the fixed
 model) and refined four ways: none, appearance only, centroid only, both. Errors are in the SfM frame:
@@ -60,6 +69,11 @@ VARIANTS = {
 }  # the synthetic blur has a global shutter: no variant models a read-out
 
 
+BLUR_SOURCES = ("renders", "exact", "both")
+BLUR_LABELS = {"renders": "blur from 3DGS renders (GS-Blur style: the trajectory model's own forward model)",
+               "exact": "exact-scene blur (the demo's ray caster along the path carried into the true world)"}
+
+
 @dataclass(frozen=True)
 class BenchmarkSettings:
     """Config key ``pose_benchmark``."""
@@ -80,10 +94,14 @@ class BenchmarkSettings:
     # More variants: trajectory@N, the trajectory model fitted by Adam with N iterations (trajectory_solver adam,
     # refine_bpr.trajectory_iterations = N)
     trajectory_iterations: tuple[int, ...] = ()
+    # renders: blurry frames from the 3DGS model (GS-Blur) | exact: from the demo's own scene (demo scenes) | both
+    blur_source: str = "renders"
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
 
     def __post_init__(self):
+        if self.blur_source not in BLUR_SOURCES:
+            raise ValueError(f"pose_benchmark.blur_source is {self.blur_source!r}; expected renders, exact or both")
         if self.size_by not in ("pixels", "spacing"):
             raise ValueError(f"pose_benchmark.size_by is {self.size_by!r}; expected pixels or spacing")
         if any(int(n) != n or n < 1 for n in self.trajectory_iterations):
@@ -103,11 +121,58 @@ class BenchmarkSettings:
             cfg["trajectory_iterations"] = tuple(cfg["trajectory_iterations"])
         return cls(**cfg)
 
+    def sources(self) -> list[str]:
+        """The blur sources this benchmark makes frames with: ``renders``, ``exact`` or both, in that order."""
+        return ["renders", "exact"] if self.blur_source == "both" else [self.blur_source]
+
     def variants(self) -> dict[str, dict | None]:
         """The refinement variants this benchmark runs: ``VARIANTS`` and one ``trajectory@N`` per
         ``trajectory_iterations`` entry (name -> ``BPRSettings`` changes; None: no refinement)."""
         extra = {f"trajectory@{n}": {**VARIANTS["trajectory"], "trajectory_solver": "adam", "trajectory_iterations": int(n)} for n in self.trajectory_iterations}
         return {**VARIANTS, **extra}
+
+
+class ExactBlur:
+    """Blurry frames ray cast from a demo scene's own geometry (``blur_source: exact``): the linear mean of the
+    demo's renderer at every pose of a path given in the SfM model's frame, carried into the true world by the
+    similarity of the registered sharp cameras to their ground truth (``analysis.pose_accuracy``), encoded as
+    the demo encodes its videos (``capture.demo.display``) and resampled onto the pipeline's undistorted grid
+    (``analysis.alignment.undistorter``): what the handheld pass would have recorded along that path, without
+    noise or compression."""
+
+    def __init__(self, gt: pd.DataFrame, frames: pd.DataFrame, sharp_poses: pd.DataFrame, sfm_dir: str | Path, demo: dict):
+        from ..capture.demo import DemoSettings, build_scene, intrinsics
+        from ..geometry.align import align_trajectory
+        from .alignment import undistorter
+        from .pose_accuracy import _gt_for, _poses
+
+        self.settings = DemoSettings.from_config(demo)
+        self.scene = build_scene(self.settings.seed, self.settings.texture_px_per_m)
+        blurry = frames[frames.role == "blurry"]
+        self.width, self.height = int(blurry.width.iloc[0]), int(blurry.height.iloc[0])
+        self.K = intrinsics(self.settings) * np.array([[self.width / self.settings.width], [self.height / self.settings.height], [1.0]])  # extract.downscale
+        ok = sharp_poses[sharp_poses.registered].reset_index(drop=True)
+        rots, centres = _poses(ok)
+        rots_gt, centres_gt = _poses(_gt_for("sharp", ok, frames, gt))
+        self.sim = align_trajectory(centres, centres_gt, rots, rots_gt)  # model -> ground truth
+        self.undistort = undistorter(sfm_dir)
+
+    def to_world(self, rot: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A world-to-camera pose of the SfM model's frame in the ground truth's: x_gt = s Ra x + ta, so the
+        camera's rotation is R Ra^T and its centre s Ra c + ta."""
+        rot_w = rot @ self.sim.rotation.T
+        centre = self.sim.scale * self.sim.rotation @ camera_center(rot, t) + self.sim.translation
+        return rot_w, -rot_w @ centre
+
+    def frame(self, poses: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """The sRGB float (H, W, 3) blurry frame of ``poses`` (model frame), on the undistorted grid."""
+        from ..capture.demo import display, render
+
+        acc = torch.zeros(self.height, self.width, 3)
+        with torch.no_grad():
+            for rot, t in poses:
+                acc += render(self.scene, *self.to_world(rot, t), self.K, self.width, self.height).rgb
+        return self.undistort(display((acc / len(poses)).numpy(), self.settings))
 
 
 def bezier(ctrl: np.ndarray, ts: np.ndarray) -> np.ndarray:
@@ -187,11 +252,15 @@ def misalignment_px(points: np.ndarray, pose: tuple[np.ndarray, np.ndarray], ref
 
 def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, bpr: BPRSettings,
                        register: RegisterSettings, settings: BenchmarkSettings, work_dir: str | Path, scene_scale: float, num_threads: int = 2,
-                       variants: dict[str, dict | None] | None = None) -> pd.DataFrame:
+                       variants: dict[str, dict | None] | None = None, exact: ExactBlur | None = None) -> pd.DataFrame:
     """Synthesise, register and refine the benchmark frames (see the module notes); ``num_threads``: COLMAP's
     threads for the registration (torch's are set by the caller); ``variants``: name -> ``BPRSettings``
-    changes (None: no refinement), default ``settings.variants()``."""
+    changes (None: no refinement), default ``settings.variants()``; ``exact``: the demo scene's ray caster,
+    needed when ``settings.blur_source`` is ``exact`` or ``both``."""
     variants = settings.variants() if variants is None else variants
+    if "exact" in settings.sources() and exact is None:
+        raise ValueError(f"scene {scene}: pose_benchmark.blur_source is {settings.blur_source!r}, but exact blur needs the scene's ground truth, "
+                         "which only demo scenes have; set pose_benchmark.blur_source: renders for this scene")
     work_dir = Path(work_dir)
     (work_dir / "frames").mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(settings.seed)
@@ -225,21 +294,27 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
                 target = float(rng.uniform(*settings.blur_px))
                 path, scale = size_path(path, rot0, t0, points, camera, target)
             poses = [offset_pose(rot0, t0, o) for o in path]
-            acc = torch.zeros(camera.height, camera.width, 3)
-            with torch.no_grad():
-                for r, t in poses:
-                    img, _ = frozen.render(viewmat(torch.from_numpy(r).float(), torch.from_numpy(t).float()))
-                    acc += torch.from_numpy(srgb_to_linear(img.cpu().numpy()).astype(np.float32))
-            lin = (acc / len(poses)).numpy()
-            if settings.noise > 0:
-                lin = lin + rng.normal(0, settings.noise, lin.shape)
-            name = f"{Path(v['name']).stem}_b{b}.png"
-            write_image(work_dir / "frames" / name, linear_to_srgb(lin))
             mid = poses[len(poses) // 2]
             blur = blur_length_px(points, poses, camera.fx, camera.fy)
-            truth[name] = {"view": v["name"], "midpoint": mid, "mean": mean_pose(poses), "blur_px": blur, "target_px": target, "scale": scale, "points": points}
-            log.info("benchmark frame %s: blur %.1f px (target %.1f, path x%.3g of GS-Blur's)", name, blur, target, scale)
-            names.append(name)
+            for source in settings.sources():
+                if source == "renders":
+                    acc = torch.zeros(camera.height, camera.width, 3)
+                    with torch.no_grad():
+                        for r, t in poses:
+                            img, _ = frozen.render(viewmat(torch.from_numpy(r).float(), torch.from_numpy(t).float()))
+                            acc += torch.from_numpy(srgb_to_linear(img.cpu().numpy()).astype(np.float32))
+                    lin = (acc / len(poses)).numpy()
+                else:
+                    lin = srgb_to_linear(exact.frame(poses))
+                if settings.noise > 0:
+                    lin = lin + rng.normal(0, settings.noise, lin.shape)
+                name = f"{Path(v['name']).stem}_b{b}{'' if source == 'renders' else '_exact'}.png"
+                write_image(work_dir / "frames" / name, linear_to_srgb(lin))
+                truth[name] = {"view": v["name"], "midpoint": mid, "mean": mean_pose(poses), "blur_px": blur, "target_px": target, "scale": scale, "points": points,
+                               "blur": source}
+                log.info("benchmark frame %s: blur %.1f px (target %.1f, path x%.3g of GS-Blur's), %s", name, blur, target, scale,
+                         "3DGS renders" if source == "renders" else "exact scene")
+                names.append(name)
     (_, pin_cam), = rec.cameras.items()
     bank = ObservationBank.build(pycolmap.Reconstruction(str(Path(sfm_dir) / "sparse")), Path(sfm_dir) / "database.db")
     reg = register_frames(work_dir / "frames", names, rec, bank, pin_cam, register, work_dir, num_threads)
@@ -247,7 +322,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
     for res in reg:
         name = res["name"]
         tr = truth[name]
-        frames.append({"scene": scene, "view": name, "source_view": tr["view"], "size_by": settings.size_by, "target_px": tr["target_px"],
+        frames.append({"scene": scene, "view": name, "source_view": tr["view"], "blur": tr["blur"], "size_by": settings.size_by, "target_px": tr["target_px"],
                        "blur_px": tr["blur_px"], "motion_scale": tr["scale"], "registered": res["status"] == "registered",
                        "reason": "" if res["status"] == "registered" else str(res.get("reason") or res["status"])})
         if res["status"] != "registered":
@@ -278,7 +353,7 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
                 seconds = time.perf_counter() - t_run
                 for ref in ("midpoint", "mean"):
                     er, et, es = _errors(rot, t, tr[ref], spacing)
-                    rows.append({"scene": scene, "view": name, "start": start, "variant": variant, "reference": ref, "rotation_error_deg": er, "translation_error": et,
+                    rows.append({"scene": scene, "view": name, "blur": tr["blur"], "start": start, "variant": variant, "reference": ref, "rotation_error_deg": er, "translation_error": et,
                                  "translation_error_spacing": es, "misalignment_px": misalignment_px(tr["points"], (rot, t), tr[ref], camera), "seconds": seconds,
                                  "blur_px": tr["blur_px"], "device": where, "backend": backend})
         log.info("benchmark frame %s: done", name)
@@ -301,16 +376,16 @@ def view_points(rec: "pycolmap.Reconstruction", name: str) -> np.ndarray:
 
 
 def summary_table(bench: pd.DataFrame) -> pd.DataFrame:
-    """Errors per (start, reference, variant), like for like: over the frames that every variant of that start
-    and reference scored (a finite error), so each row of a table is the same frames; ``frames`` is their count.
+    """Errors per (blur, start, reference, variant), like for like: over the frames that every variant of that
+    blur source, start and reference scored (a finite error), so each row of a table is the same frames; ``frames`` is their count.
     A variant that scored no frame at all is left out of that intersection (and of the table); what each
     variant scored on its own is :func:`frame_counts`' ``per_variant``."""
     scored = bench[np.isfinite(bench.rotation_error_deg) & np.isfinite(bench.translation_error)]
     if len(scored):
-        views = scored.groupby(["start", "reference", "variant"], sort=False).view.agg(frozenset)
-        common = {key: frozenset.intersection(*group.tolist()) for key, group in views.groupby(level=["start", "reference"], sort=False)}
-        scored = scored[[view in common[(start, ref)] for start, ref, view in zip(scored.start, scored.reference, scored.view)]]
-    g = scored.groupby(["start", "reference", "variant"], sort=False)
+        views = scored.groupby(["blur", "start", "reference", "variant"], sort=False).view.agg(frozenset)
+        common = {key: frozenset.intersection(*group.tolist()) for key, group in views.groupby(level=["blur", "start", "reference"], sort=False)}
+        scored = scored[[view in common[(blur, start, ref)] for blur, start, ref, view in zip(scored.blur, scored.start, scored.reference, scored.view)]]
+    g = scored.groupby(["blur", "start", "reference", "variant"], sort=False)
     out = g.agg(frames=("view", "count"), translation_spacing_mean=("translation_error_spacing", "mean"), translation_spacing_median=("translation_error_spacing", "median"),
                 translation_mean=("translation_error", "mean"), rotation_deg_mean=("rotation_error_deg", "mean"), rotation_deg_median=("rotation_error_deg", "median"),
                 misalignment_px_median=("misalignment_px", "median"), misalignment_px_mean=("misalignment_px", "mean"), seconds_mean=("seconds", "mean")).reset_index()
@@ -329,7 +404,8 @@ def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkS
 
     return {
         "size_by": settings.size_by, "blur_px_range": list(settings.blur_px) if settings.size_by == "pixels" else None,
-        "total": int(len(frames)), "registered": int(len(registered)),
+        "total": int(len(frames)), "registered": int(len(registered)), "blur_source": settings.blur_source,
+        "per_blur": {src: {"total": int((frames.blur == src).sum()), "registered": int((registered.blur == src).sum())} for src in settings.sources()},
         "per_variant": {variant: int((scored.variant == variant).sum()) for variant in (settings.variants() if variants is None else variants)},
         "blur_px": px(frames.blur_px), "blur_px_registered": px(registered.blur_px), "blur_px_failed": px(frames.blur_px[~frames.registered]),
         "offset_start": ({"spacing": settings.initial_offset_spacing, "deg": settings.initial_offset_deg}
@@ -341,6 +417,8 @@ def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "", counts
     """The summary as Markdown; ``ran_on`` (e.g. "cpu, rasterizer torch") is stated under the title, ``counts``
     (:func:`frame_counts`) and the ``frames`` table below it."""
     lines = [f"# Pose benchmark: {scene}", "", "Errors of the localised synthetic blurry frames (GS-Blur-style paths) after each refinement variant.", ""]
+    if counts is not None and counts.get("per_blur"):
+        lines += ["Blur: " + "; ".join(f"{BLUR_LABELS[src]}: {c['registered']} of {c['total']} registered" for src, c in counts["per_blur"].items()) + ".", ""]
     if ran_on:
         lines += [f"Ran on {ran_on}.", ""]
     if counts is not None:
@@ -355,28 +433,25 @@ def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "", counts
             lines += [f"The offset start: each registered pose rotated by {off['deg']:g} deg and its centre moved by {off['spacing']:g} mean camera "
                       "spacings, in random directions, then refined like the registered one.", ""]
     if frames is not None and len(frames):
-        lines += ["| frame | from view | target blur (px) | blur (px) | registered |", "|---|---|---|---|---|"]
+        lines += ["| frame | from view | made by | target blur (px) | blur (px) | registered |", "|---|---|---|---|---|---|"]
         for _, f in frames.iterrows():
             target = "—" if np.isnan(f.target_px) else f"{f.target_px:.1f}"
-            lines.append(f"| {f.view} | {f.source_view} | {target} | {f.blur_px:.1f} | {'yes' if f.registered else 'no: ' + f.reason.replace('|', '/')} |")
+            lines.append(f"| {f.view} | {f.source_view} | {f.blur} | {target} | {f.blur_px:.1f} | {'yes' if f.registered else 'no: ' + f.reason.replace('|', '/')} |")
         lines.append("")
-    for start in summary.start.unique():
-        for ref in summary.reference.unique():
-            part = summary[(summary.start == start) & (summary.reference == ref)]
-            if part.empty:
-                continue
-            base = part[part.variant == "none"]
-            lines += [f"## From the {start} start, against the path's {ref} pose", "",
-                      f"Like for like: every row over the same {part.frames.iloc[0]} frames, those every variant scored (each variant's own count "
-                      "is above). Reduction: of the mean translation / rotation error against no refinement (none).", "",
-                      "| refinement | frames | misalignment median (px) | misalignment mean (px) | translation mean (spacings) | translation median | rotation mean (deg) | rotation median | reduction transl. / rot. | s per frame |",
-                      "|---|---|---|---|---|---|---|---|---|---|"]
-            for _, r in part.iterrows():
-                red = "—"
-                if len(base) and r.variant != "none":
-                    b = base.iloc[0]
-                    red = f"{1 - r.translation_spacing_mean / b.translation_spacing_mean:+.0%} / {1 - r.rotation_deg_mean / b.rotation_deg_mean:+.0%}"
-                lines.append(f"| {r.variant} | {r.frames} | {r.misalignment_px_median:.3f} | {r.misalignment_px_mean:.3f} | {r.translation_spacing_mean:.3f} | {r.translation_spacing_median:.3f} | "
-                             f"{r.rotation_deg_mean:.4f} | {r.rotation_deg_median:.4f} | {red} | {r.seconds_mean:.1f} |")
-            lines.append("")
+    for blur, start, ref in summary[["blur", "start", "reference"]].drop_duplicates().itertuples(index=False):
+        part = summary[(summary.blur == blur) & (summary.start == start) & (summary.reference == ref)]
+        base = part[part.variant == "none"]
+        lines += [f"## {BLUR_LABELS[blur][0].upper() + BLUR_LABELS[blur][1:]}: from the {start} start, against the path's {ref} pose", "",
+                  f"Like for like: every row over the same {part.frames.iloc[0]} frames, those every variant scored (each variant's own count "
+                  "is above). Reduction: of the mean translation / rotation error against no refinement (none).", "",
+                  "| refinement | frames | misalignment median (px) | misalignment mean (px) | translation mean (spacings) | translation median | rotation mean (deg) | rotation median | reduction transl. / rot. | s per frame |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for _, r in part.iterrows():
+            red = "—"
+            if len(base) and r.variant != "none":
+                b = base.iloc[0]
+                red = f"{1 - r.translation_spacing_mean / b.translation_spacing_mean:+.0%} / {1 - r.rotation_deg_mean / b.rotation_deg_mean:+.0%}"
+            lines.append(f"| {r.variant} | {r.frames} | {r.misalignment_px_median:.3f} | {r.misalignment_px_mean:.3f} | {r.translation_spacing_mean:.3f} | {r.translation_spacing_median:.3f} | "
+                         f"{r.rotation_deg_mean:.4f} | {r.rotation_deg_median:.4f} | {red} | {r.seconds_mean:.1f} |")
+        lines.append("")
     return "\n".join(lines)
