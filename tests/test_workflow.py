@@ -71,9 +71,10 @@ def test_demo_build_outputs(built):
     # (a 30-step 3DGS renders too poorly for its synthetic frames to register reliably: only the table's form is checked here;
     # the benchmark's numbers come from the demo build)
     bench = pd.read_parquet(built / "results/scenes/demo/pose_benchmark/errors.parquet")
-    assert list(bench.columns) == ["scene", "view", "start", "variant", "reference", "rotation_error_deg", "translation_error", "translation_error_spacing",
+    assert list(bench.columns) == ["scene", "view", "blur", "start", "variant", "reference", "rotation_error_deg", "translation_error", "translation_error_spacing",
                                    "misalignment_px", "seconds", "blur_px", "device", "backend"]
-    assert bench.empty or (set(bench.start) == {"registered"} and set(bench.variant) == {"none", "appearance", "centroid", "both", "trajectory"})
+    assert bench.empty or (set(bench.start) == {"registered"} and set(bench.variant) == {"none", "appearance", "centroid", "both", "trajectory"}
+                           and set(bench.blur) == {"renders"})  # blur_source renders by default
     # every torch stage records where it ran (this machine: the CPU and the project's rasterizer)
     done = refined[refined.status != "skipped"]
     assert len(done) and (done.device == "cpu").all() and (done.backend == "torch").all()
