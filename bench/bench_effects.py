@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
         os.environ["GSREALBLUR_BENCH_OUT"] = str(bench_out)
         try:
             bench_refine_models.main(["--work", str(folder), "--config", str(folder / "config" / "config.yaml" if effect != "plain" else Path(args.config).resolve()),
-                                      "--scene", args.scene, "--threads", str(args.threads), "--frames", str(args.frames), "--models", *models,
+                                      "--scene", args.scene, "--threads", str(args.threads), "--frames", str(args.frames), "--models", *models, "--ignore-gate",
                                       *(["--readout-ms", str(keys["rolling_shutter_ms"])] if keys.get("rolling_shutter_ms") else [])])
         finally:
             os.environ["GSREALBLUR_BENCH_OUT"] = str(results_dir)
@@ -126,13 +126,16 @@ def effect_row(effect: str, keys: dict, measured: dict) -> str:
         else:
             cells.append("")
     setting = ", ".join(f"{k} {v}" for k, v in keys.items()) or "none"
-    return f"| {effect} | {setting} | {pairs} | " + " | ".join(cells) + " |"
+    gate = measured.get("gate") or {}
+    held = f"{gate['mean_holdout_psnr']:.2f}" + ("" if gate.get("passed") else f" (under the {gate['gate_psnr']:g} dB gate)") if gate.get("mean_holdout_psnr") else ""
+    return f"| {effect} | {setting} | {held} | {pairs} | " + " | ".join(cells) + " |"
 
 
-HEADER = ["effect", "demo settings", "pairs", "initial (px)", "bpr (px, s/frame)", "trajectory adam", "trajectory lm (default)", "lm + rolling shutter (order 2, 20 evaluations)", "truth (floor)"]
+HEADER = ["effect", "demo settings", "3DGS held-out PSNR (dB)", "pairs", "initial (px)", "bpr (px, s/frame)", "trajectory adam", "trajectory lm (default)", "lm + rolling shutter (order 2, 20 evaluations)", "truth (floor)"]
 NOTES = ["Flow median (px) of the target against the exact sharp image at the frame's mean exposure pose (the alignment rule's measure), "
          "median over the same pairs for every model of a row (those all of them refined; each effect's refine_models.md lists flagged frames); "
-         "seconds per frame of the refinement, CPU. Each effect's scene is built from scratch under that effect (capture, SfM, 3DGS)."]
+         "seconds per frame of the refinement, CPU. Each effect's scene is built from scratch under that effect (capture, SfM, 3DGS) and refined "
+         "even when its 3DGS falls under the scene gate (the workflow would discard it; its held-out PSNR is in the table)."]
 
 
 if __name__ == "__main__":

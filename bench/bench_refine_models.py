@@ -86,6 +86,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--models", nargs="+", default=["bpr", "trajectory", "truth"], type=model_name,
                     help="bpr, trajectory (the config's settings), adam@N / trajectory@N (Adam, N iterations), lm@N (Levenberg-Marquardt, N evaluations) or truth")
     ap.add_argument("--quick", action="store_true", help="2 frames, bpr and truth (a check of the script, not a measurement)")
+    ap.add_argument("--ignore-gate", action="store_true", help="refine even when the scene failed its 3DGS gate (its held-out PSNR is recorded)")
     ap.add_argument("--readout-ms", type=float, default=0.0, help="lm+rs: the rolling shutter's read-out time (refine_bpr.rolling_shutter_ms)")
     args = ap.parse_args(argv)
     if any(m.startswith("lm+rs") for m in args.models) and args.readout_ms <= 0:
@@ -100,7 +101,8 @@ def main(argv: list[str] | None = None) -> None:
     frames = read_table(scene_dir / "frames.parquet", FRAMES_SCHEMA)
     gt = read_table(Path("results") / "demo" / args.scene / "ground_truth.parquet", GROUND_TRUTH_SCHEMA)
     demo = {**cfg["demo"], "seed": scene_seed(cfg["demo"]["seed"], args.scene)}
-    result, rows = {"scene": args.scene, "quick": args.quick, "frames": int(len(todo)), "models": {}}, []
+    result, rows = {"scene": args.scene, "quick": args.quick, "frames": int(len(todo)), "models": {},
+                    "gate": {k: built.gate.get(k) for k in ("passed", "mean_holdout_psnr", "gate_psnr")}, "gate_ignored": args.ignore_gate}, []
     notes = [f"Scene {args.scene}: {len(todo)} registered blurry frames, refined from their registered poses; CPU, {args.threads} threads. "
              "Medians over pairs of the per-pair median DIS flow magnitude (covered, textured pixels) against the exact sharp image at the mean / mid "
              "exposure pose (the alignment rule's measure). The trajectory model's target is rendered at its fitted path's mean pose; truth's at the "
@@ -114,7 +116,8 @@ def main(argv: list[str] | None = None) -> None:
             if model == "truth":
                 refined = truth_poses(todo, blurry_references_in_model(gt, frames, built.sharp_poses, todo))
             else:
-                refined = refine_scene(args.scene, todo, cameras, ply, built.gate, built.scene_scale, s, tmp / f"{model}_refined.parquet", num_threads=args.threads)
+                gate = {**built.gate, "passed": True} if args.ignore_gate else built.gate
+                refined = refine_scene(args.scene, todo, cameras, ply, gate, built.scene_scale, s, tmp / f"{model}_refined.parquet", num_threads=args.threads)
             seconds = time.perf_counter() - t0
             renders = render_scene(args.scene, refined, todo, cameras, ply, tmp / f"{model}_render", tmp / f"{model}_renders.parquet", num_threads=args.threads)
             tables[model] = scene_alignment(args.scene, gt, frames, todo, refined, renders, cameras, ply, scene_dir / "sfm", demo,
