@@ -80,12 +80,12 @@ def main(argv: list[str] | None = None) -> None:
     work = Path(args.work).resolve()
     builds = (args.out or out_dir() / "effects").resolve()
     results_dir = out_dir().resolve()
-    result = {"quick": args.quick, "frames": args.frames, "effects": {}}
+    result = {"quick": args.quick, "scene": args.scene, "frames": args.frames, "effects": {}}
     earlier = results_dir / "effects.json"
     if not args.quick and earlier.exists():  # a run over some effects updates theirs and keeps the others' (same frame count)
         old = json.loads(earlier.read_text())
-        if old.get("frames") == args.frames and not old.get("quick"):
-            result["effects"] = {k: v for k, v in old.get("effects", {}).items() if k in EFFECTS and k not in args.effects}
+        if old.get("frames") == args.frames and not old.get("quick") and old.get("scene", args.scene) == args.scene:
+            result["effects"] = {k: v for k, v in old.get("effects", {}).items() if k in EFFECTS and k not in args.effects and v.get("demo") == EFFECTS[k]}
     here = Path.cwd()
     for effect in args.effects:
         keys = EFFECTS[effect]
@@ -120,9 +120,10 @@ def effect_row(effect: str, keys: dict, measured: dict) -> str:
     initial = first["summary"].get("mean", {}).get("initial")
     cells = [f"{initial['flow_median_px']:.3f}" if initial else "no pairs"]
     for name in ("bpr", "adam", "lm", RS_MODEL, "truth"):
-        e = m.get(name, {}).get("summary", {}).get("mean", {}).get("refined")
+        entry = m.get(name) or (m.get("lm+rs") if name == RS_MODEL else None) or {}  # lm+rs: measured before the quadratic path and 20 evaluations
+        e = entry.get("summary", {}).get("mean", {}).get("refined")
         if e:
-            cells.append(f"{e['flow_median_px']:.3f}" + ("" if name == "truth" else f" ({m[name]['seconds_per_frame_mean']:.1f} s)"))
+            cells.append(f"{e['flow_median_px']:.3f}" + ("" if name == "truth" else f" ({entry['seconds_per_frame_mean']:.1f} s)"))
         else:
             cells.append("")
     setting = ", ".join(f"{k} {v}" for k, v in keys.items()) or "none"

@@ -51,7 +51,7 @@ def model_name(name: str) -> str:
     counted = kind in ("trajectory", "adam", "lm", "lm+rs")
     if kind not in MODEL_KINDS or (n and (not counted or not n.isdigit() or int(n) < 1)):
         raise argparse.ArgumentTypeError(f"'{name}': expected bpr, trajectory, trajectory@N or adam@N (Adam, N iterations), lm or lm@N "
-                                         "(Levenberg-Marquardt, at most N evaluations; N >= 1) or truth")
+                                         "(Levenberg-Marquardt, at most N evaluations; N >= 1), lm+rs or lm+rs@N (with --readout-ms) or truth")
     return name
 
 

@@ -125,17 +125,22 @@ def test_frame_counts_and_markdown_report_registered_frames():
     assert "**2 of 3 synthetic frames registered** (paths sized to 4-20 px of blur; blur 4.1-19.1 px, median 9.1)" in md
     assert "none 2, appearance 2, centroid 1, both 2, trajectory 2" in md and "| v2.png | 000000.png | renders | 19.0 | 19.1 | no: too few 2D-3D matches (3 < 25) / x |" in md
     assert "## Blur from 3DGS renders (GS-Blur style: the trajectory model's own forward model): from the offset start, against the path's mean pose" in md
-    assert "Blur: blur from 3DGS renders (GS-Blur style: the trajectory model's own forward model): 2 of 3 registered." in md
+    assert ("Frames made as blur from 3DGS renders (GS-Blur style: the trajectory model's own forward model): 2 of 3 registered; scored per variant: "
+            "none 2, appearance 2, centroid 1, both 2, trajectory 2.") in md
     # the same frames again as exact-scene blur: a table of their own, like for like within it
     exact_frames = frames.assign(view=frames.view.str.replace(".png", "_exact.png"), blur="exact")
     exact_rows = bench.assign(view=bench.view.str.replace(".png", "_exact.png"), blur="exact", misalignment_px=bench.misalignment_px * 2)
     both = BenchmarkSettings(blur_source="both")
     all_frames, all_rows = pd.concat([frames, exact_frames]), pd.concat([bench, exact_rows])
     counts = frame_counts(all_frames, all_rows, both)
-    assert counts["per_blur"] == {"renders": {"total": 3, "registered": 2}, "exact": {"total": 3, "registered": 2}} and counts["blur_source"] == "both"
+    per_variant = {"none": 2, "appearance": 2, "centroid": 1, "both": 2, "trajectory": 2}
+    assert counts["per_blur"] == {"renders": {"total": 3, "registered": 2, "per_variant": per_variant},
+                                  "exact": {"total": 3, "registered": 2, "per_variant": per_variant}} and counts["blur_source"] == "both"
+    assert counts["per_variant"]["centroid"] == 2  # over both sources
     two = summary_table(all_rows).set_index(["blur", "start", "reference", "variant"])
     assert two.loc[("exact", "offset", "mean", "both"), "misalignment_px_median"] == pytest.approx(0.4) and two.loc[("exact", "offset", "mean", "both"), "frames"] == 1
-    md = summary_markdown("s", summary_table(all_rows), "", counts, all_frames)
+    md = summary_markdown("s", summary_table(pd.concat([exact_rows, bench])), "", counts, all_frames)  # sections in source order, whatever the rows' order
+    assert md.index("## Blur from 3DGS renders") < md.index("## Exact-scene blur") and md.index("registered start, against the path's midpoint") < md.index("offset start")
     assert "## Exact-scene blur (the demo's ray caster along the path carried into the true world): from the registered start, against the path's midpoint pose" in md
     with pytest.raises(ValueError, match="blur_source is 'exact scene'; expected renders, exact or both"):
         BenchmarkSettings(blur_source="exact scene")
@@ -214,7 +219,8 @@ def test_exact_scene_blur_is_the_demo_scene_seen_from_the_model_frames_pose_and_
     view = sharp[sharp.registered & sharp.held_out].iloc[0]
     rot, t = quat_to_rotmat([view.qw, view.qx, view.qy, view.qz]), np.array([view.tx, view.ty, view.tz])
     filmed = read_image(scene / "sfm/undistorted/images" / view["name"])
-    same, off = exact.frame([(rot, t)]), exact.frame([(so3_exp(np.radians([0.0, 2.0, 0.0])) @ rot, t)])
+    rng = np.random.default_rng(0)
+    same, off = exact.frame([(rot, t)] * 4, rng), exact.frame([(so3_exp(np.radians([0.0, 2.0, 0.0])) @ rot, t)] * 4, rng)
     assert same.shape == filmed.shape and isinstance(exact.settings, DemoSettings)
 
     def psnr(a, b):
@@ -226,6 +232,6 @@ def test_exact_scene_blur_is_the_demo_scene_seen_from_the_model_frames_pose_and_
     frames = pd.read_parquet(scene / "pose_benchmark/frames.parquet")
     assert sorted(frames.blur) == ["exact", "renders"] and frames.view.str.endswith("_exact.png").sum() == 1
     md = (scene / "pose_benchmark/summary.md").read_text()
-    assert "Blur: blur from 3DGS renders" in md and "exact-scene blur (the demo's ray caster" in md
+    assert "Frames made as blur from 3DGS renders" in md and "Frames made as exact-scene blur (the demo's ray caster" in md
     errors = pd.read_parquet(scene / "pose_benchmark/errors.parquet")
     assert set(errors.blur) <= {"renders", "exact"} and set(errors.blur) == set(frames[frames.registered].blur)

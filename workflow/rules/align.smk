@@ -67,7 +67,7 @@ rule pose_benchmark:
         cameras="results/scenes/{scene}/cameras.parquet",
         ply="results/scenes/{scene}/3dgs/scene.ply",
         # blur_source exact / both: the demo scene's ground truth and frames (the exact scene's ray caster)
-        ground_truth=lambda w: demo_ground_truth(w.scene) if exact_pose_benchmark() else [],
+        ground_truth=lambda w: exact_blur_truth(w.scene),
         frames=lambda w: f"results/scenes/{w.scene}/frames.parquet" if exact_pose_benchmark() else [],
     output:
         table="results/scenes/{scene}/pose_benchmark/errors.parquet",

@@ -205,6 +205,18 @@ def exact_pose_benchmark():
     return config["pose_benchmark"].get("blur_source", "renders") != "renders"
 
 
+def exact_blur_truth(scene):
+    """The pose benchmark's ground-truth input: the demo scene's ground truth with exact-scene blur, none without;
+    a scene that is not a demo capture cannot have exact blur, and its job is refused when the workflow is planned."""
+    if not exact_pose_benchmark():
+        return []
+    truth = demo_ground_truth(scene)
+    if not truth:
+        raise WorkflowError(f"pose_benchmark.blur_source is {config['pose_benchmark']['blur_source']!r}, but scene '{scene}' is not a demo capture: "
+                            "exact-scene blur ray casts the demo's own scene; set pose_benchmark.blur_source: renders to benchmark this scene")
+    return truth
+
+
 def frame_shards(scene):
     """Shard names ("1of3", ...) of a scene's per-frame stages: the sheet's frame_shards column, else the scene's
     override file (sharding.frame_shards), else the config's sharding.frame_shards."""

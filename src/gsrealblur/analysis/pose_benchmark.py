@@ -164,14 +164,16 @@ class ExactBlur:
         centre = self.sim.scale * self.sim.rotation @ camera_center(rot, t) + self.sim.translation
         return rot_w, -rot_w @ centre
 
-    def frame(self, poses: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-        """The sRGB float (H, W, 3) blurry frame of ``poses`` (model frame), on the undistorted grid."""
+    def frame(self, poses: list[tuple[np.ndarray, np.ndarray]], rng: np.random.Generator) -> np.ndarray:
+        """The sRGB float (H, W, 3) blurry frame of ``poses`` (model frame), on the undistorted grid; each pose's
+        rays through a random point of their pixels (``rng``), as the demo's blurry frames, so fine texture is
+        averaged rather than aliased."""
         from ..capture.demo import display, render
 
         acc = torch.zeros(self.height, self.width, 3)
         with torch.no_grad():
             for rot, t in poses:
-                acc += render(self.scene, *self.to_world(rot, t), self.K, self.width, self.height).rgb
+                acc += render(self.scene, *self.to_world(rot, t), self.K, self.width, self.height, tuple(rng.uniform(0.0, 1.0, 2))).rgb
         return self.undistort(display((acc / len(poses)).numpy(), self.settings))
 
 
@@ -282,7 +284,8 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
     rec = pycolmap.Reconstruction(str(Path(sfm_dir) / "undistorted" / "sparse"))
     truth = {}
     names = []
-    for _, v in held.iterrows():
+    noise_rng = np.random.default_rng([settings.seed, 1])  # apart from the paths' draws: a source's noise does not shift the next path
+    for k_view, (_, v) in enumerate(held.iterrows()):
         rot0, t0 = quat_to_rotmat([v.qw, v.qx, v.qy, v.qz]), np.array([v.tx, v.ty, v.tz])
         points = grid_points(view_points(rec, v["name"]), rot0, t0, camera)
         if not len(points):
@@ -295,6 +298,11 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
                 path, scale = size_path(path, rot0, t0, points, camera, target)
             poses = [offset_pose(rot0, t0, o) for o in path]
             mid = poses[len(poses) // 2]
+            offset_draw = None  # the worse start's push, drawn once per path: a path's frames of every blur source start alike
+            if settings.initial_offset_spacing > 0 or settings.initial_offset_deg > 0:
+                u, w = rng.normal(size=3), rng.normal(size=3)
+                offset_draw = np.concatenate([np.deg2rad(settings.initial_offset_deg) * u / np.linalg.norm(u),
+                                              settings.initial_offset_spacing * spacing * w / np.linalg.norm(w)])
             blur = blur_length_px(points, poses, camera.fx, camera.fy)
             for source in settings.sources():
                 if source == "renders":
@@ -305,13 +313,13 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
                             acc += torch.from_numpy(srgb_to_linear(img.cpu().numpy()).astype(np.float32))
                     lin = (acc / len(poses)).numpy()
                 else:
-                    lin = srgb_to_linear(exact.frame(poses))
+                    lin = srgb_to_linear(exact.frame(poses, np.random.default_rng([settings.seed, 2, k_view, b])))
                 if settings.noise > 0:
-                    lin = lin + rng.normal(0, settings.noise, lin.shape)
+                    lin = lin + noise_rng.normal(0, settings.noise, lin.shape)
                 name = f"{Path(v['name']).stem}_b{b}{'' if source == 'renders' else '_exact'}.png"
                 write_image(work_dir / "frames" / name, linear_to_srgb(lin))
                 truth[name] = {"view": v["name"], "midpoint": mid, "mean": mean_pose(poses), "blur_px": blur, "target_px": target, "scale": scale, "points": points,
-                               "blur": source}
+                               "blur": source, "offset": offset_draw}
                 log.info("benchmark frame %s: blur %.1f px (target %.1f, path x%.3g of GS-Blur's), %s", name, blur, target, scale,
                          "3DGS renders" if source == "renders" else "exact scene")
                 names.append(name)
@@ -330,10 +338,8 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
             continue
         rot_r, t_r = quat_to_rotmat([res["qw"], res["qx"], res["qy"], res["qz"]]), np.array([res["tx"], res["ty"], res["tz"]])
         starts = {"registered": (rot_r, t_r)}
-        if settings.initial_offset_spacing > 0 or settings.initial_offset_deg > 0:
-            u, v = rng.normal(size=3), rng.normal(size=3)
-            off = np.concatenate([np.deg2rad(settings.initial_offset_deg) * u / np.linalg.norm(u), settings.initial_offset_spacing * spacing * v / np.linalg.norm(v)])
-            starts["offset"] = offset_pose(rot_r, t_r, off)
+        if tr["offset"] is not None:
+            starts["offset"] = offset_pose(rot_r, t_r, tr["offset"])
         blurry = torch.from_numpy(read_image(work_dir / "frames" / name)).to(device)
         for start, (rot_i, t_i) in starts.items():
             for variant, switch in variants.items():
@@ -405,7 +411,9 @@ def frame_counts(frames: pd.DataFrame, bench: pd.DataFrame, settings: BenchmarkS
     return {
         "size_by": settings.size_by, "blur_px_range": list(settings.blur_px) if settings.size_by == "pixels" else None,
         "total": int(len(frames)), "registered": int(len(registered)), "blur_source": settings.blur_source,
-        "per_blur": {src: {"total": int((frames.blur == src).sum()), "registered": int((registered.blur == src).sum())} for src in settings.sources()},
+        "per_blur": {src: {"total": int((frames.blur == src).sum()), "registered": int((registered.blur == src).sum()),
+                           "per_variant": {variant: int(((scored.variant == variant) & (scored.blur == src)).sum())
+                                           for variant in (settings.variants() if variants is None else variants)}} for src in settings.sources()},
         "per_variant": {variant: int((scored.variant == variant).sum()) for variant in (settings.variants() if variants is None else variants)},
         "blur_px": px(frames.blur_px), "blur_px_registered": px(registered.blur_px), "blur_px_failed": px(frames.blur_px[~frames.registered]),
         "offset_start": ({"spacing": settings.initial_offset_spacing, "deg": settings.initial_offset_deg}
@@ -418,7 +426,9 @@ def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "", counts
     (:func:`frame_counts`) and the ``frames`` table below it."""
     lines = [f"# Pose benchmark: {scene}", "", "Errors of the localised synthetic blurry frames (GS-Blur-style paths) after each refinement variant.", ""]
     if counts is not None and counts.get("per_blur"):
-        lines += ["Blur: " + "; ".join(f"{BLUR_LABELS[src]}: {c['registered']} of {c['total']} registered" for src, c in counts["per_blur"].items()) + ".", ""]
+        for src, c in counts["per_blur"].items():
+            lines += [f"Frames made as {BLUR_LABELS[src]}: {c['registered']} of {c['total']} registered; scored per variant: "
+                      + ", ".join(f"{k} {n}" for k, n in c.get("per_variant", {}).items()) + ".", ""]
     if ran_on:
         lines += [f"Ran on {ran_on}.", ""]
     if counts is not None:
@@ -438,7 +448,9 @@ def summary_markdown(scene: str, summary: pd.DataFrame, ran_on: str = "", counts
             target = "—" if np.isnan(f.target_px) else f"{f.target_px:.1f}"
             lines.append(f"| {f.view} | {f.source_view} | {f.blur} | {target} | {f.blur_px:.1f} | {'yes' if f.registered else 'no: ' + f.reason.replace('|', '/')} |")
         lines.append("")
-    for blur, start, ref in summary[["blur", "start", "reference"]].drop_duplicates().itertuples(index=False):
+    order = {**{b: i for i, b in enumerate(BLUR_SOURCES)}, "registered": 0, "offset": 1, "midpoint": 0, "mean": 1}
+    keys = sorted(summary[["blur", "start", "reference"]].drop_duplicates().itertuples(index=False), key=lambda k: tuple(order.get(x, 9) for x in k))
+    for blur, start, ref in keys:
         part = summary[(summary.blur == blur) & (summary.start == start) & (summary.reference == ref)]
         base = part[part.variant == "none"]
         lines += [f"## {BLUR_LABELS[blur][0].upper() + BLUR_LABELS[blur][1:]}: from the {start} start, against the path's {ref} pose", "",
