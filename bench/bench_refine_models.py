@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> None:
             result["models"][model] = {"summary_own_pairs": alignment_summary(tables[model]), "seconds_total": seconds,
                                        "seconds_per_frame_mean": float(per_frame.mean()),
                                        "refined": int((refined.status == "refined").sum()), "flagged": int(len(flagged)),
-                                       "flagged_frames": [{"index": int(r["index"]), "flags": r.flags} for _, r in flagged.iterrows()],
+                                       "flagged_frames": [{"index": int(r["index"]), "flags": str(r["flags"])} for _, r in flagged.iterrows()],
                                        "settings": {"model": "truth"} if model == "truth" else
                                        {k: getattr(s, k) for k in ("model", "iterations", "trajectory_samples", "trajectory_solver", "trajectory_iterations",
                                                                    "trajectory_evaluations", "trajectory_downsample", "trajectory_lr_factor", "trajectory_order",
