@@ -139,14 +139,20 @@ def refinement_markdown(scene: str, m: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def model_to_truth(gt: pd.DataFrame, frames: pd.DataFrame, sharp_poses: pd.DataFrame):
+    """The similarity (``geometry.align.Sim3``) from the SfM model's frame to the ground truth's that aligns the
+    registered sharp cameras to their true poses (as :func:`pose_accuracy`)."""
+    sharp_ok = sharp_poses[sharp_poses.registered].reset_index(drop=True)
+    rots, centres = _poses(sharp_ok)
+    rots_gt, centres_gt = _poses(_gt_for("sharp", sharp_ok, frames, gt))
+    return align_trajectory(centres, centres_gt, rots, rots_gt)
+
+
 def blurry_references_in_model(gt: pd.DataFrame, frames: pd.DataFrame, sharp_poses: pd.DataFrame, blurry_poses: pd.DataFrame) -> dict[int, dict]:
     """Ground-truth poses of the ``blurry_poses`` frames (by ``index``) in the SfM model's frame: the
     similarity that aligns the registered sharp cameras to their ground truth (as :func:`pose_accuracy`),
     inverted. Per frame: ``{"mid": (R, t), "mean": (R, t)}``, world-to-camera (the mean: the exposure's mean pose)."""
-    sharp_ok = sharp_poses[sharp_poses.registered].reset_index(drop=True)
-    rots, centres = _poses(sharp_ok)
-    rots_gt, centres_gt = _poses(_gt_for("sharp", sharp_ok, frames, gt))
-    sim = align_trajectory(centres, centres_gt, rots, rots_gt)  # model -> ground truth
+    sim = model_to_truth(gt, frames, sharp_poses)
     rows = blurry_poses.reset_index(drop=True)
     out: dict[int, dict] = {int(i): {} for i in rows["index"]}
     for name, table in (("mid", gt), ("mean", with_mean_exposure_poses(gt))):

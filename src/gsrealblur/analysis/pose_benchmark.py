@@ -142,27 +142,21 @@ class ExactBlur:
 
     def __init__(self, gt: pd.DataFrame, frames: pd.DataFrame, sharp_poses: pd.DataFrame, sfm_dir: str | Path, demo: dict):
         from ..capture.demo import DemoSettings, build_scene, intrinsics
-        from ..geometry.align import align_trajectory
         from .alignment import undistorter
-        from .pose_accuracy import _gt_for, _poses
+        from .pose_accuracy import model_to_truth
 
         self.settings = DemoSettings.from_config(demo)
         self.scene = build_scene(self.settings.seed, self.settings.texture_px_per_m)
         blurry = frames[frames.role == "blurry"]
         self.width, self.height = int(blurry.width.iloc[0]), int(blurry.height.iloc[0])
         self.K = intrinsics(self.settings) * np.array([[self.width / self.settings.width], [self.height / self.settings.height], [1.0]])  # extract.downscale
-        ok = sharp_poses[sharp_poses.registered].reset_index(drop=True)
-        rots, centres = _poses(ok)
-        rots_gt, centres_gt = _poses(_gt_for("sharp", ok, frames, gt))
-        self.sim = align_trajectory(centres, centres_gt, rots, rots_gt)  # model -> ground truth
+        self.sim = model_to_truth(gt, frames, sharp_poses)
         self.undistort = undistorter(sfm_dir)
 
     def to_world(self, rot: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A world-to-camera pose of the SfM model's frame in the ground truth's: x_gt = s Ra x + ta, so the
-        camera's rotation is R Ra^T and its centre s Ra c + ta."""
-        rot_w = rot @ self.sim.rotation.T
-        centre = self.sim.scale * self.sim.rotation @ camera_center(rot, t) + self.sim.translation
-        return rot_w, -rot_w @ centre
+        """A world-to-camera pose of the SfM model's frame in the ground truth's (``Sim3.transform_pose``: the
+        camera's rotation R Ra^T, its centre s Ra c + ta)."""
+        return self.sim.transform_pose(rot, t)
 
     def frame(self, poses: list[tuple[np.ndarray, np.ndarray]], rng: np.random.Generator) -> np.ndarray:
         """The sRGB float (H, W, 3) blurry frame of ``poses`` (model frame), on the undistorted grid; each pose's

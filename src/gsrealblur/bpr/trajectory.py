@@ -182,35 +182,35 @@ class TrajectoryObjective:
             return (*out, assemble(depths), ts[:, self.row_band])
         return out
 
-    def __call__(self, ctrl: torch.Tensor) -> dict:
-        renders, alphas = self.render_samples(ctrl)
-        blurred = linear_to_srgb_torch(srgb_to_linear_torch(renders).mean(0))
-        alpha = alphas.min(0).values
-        low, alpha_low = lowpass(blurred, self.factor), lowpass(alpha[..., None], self.factor)[..., 0]
-        h, w = min(low.shape[0], self.blurry_low.shape[0]), min(low.shape[1], self.blurry_low.shape[1])
-        low, alpha_low, target = low[:h, :w], alpha_low[:h, :w], self.blurry_low[:h, :w]
-        colour = fit_lowpassed(low.detach(), target, self.s.colour_model, max(1, self.colour_factor * self.s.downsample // self.factor), alpha_low.detach())
-        if self.s.colour_model != "none":
-            low = apply_colour(low, colour)
-        loss = (low - target).abs().mean() * self.s.appearance_intensity_scale
-        return {"loss": loss, "colour": colour, "coverage": (alpha_low > 0.5).float().mean()}  # a 0-d tensor: no host read per iteration
-
-    @torch.no_grad()
-    def evaluate(self, ctrl: torch.Tensor) -> dict:
-        """The loss at ``ctrl`` (as :meth:`__call__`, no gradient) with what :meth:`jacobian` needs kept:
-        ``loss``, ``coverage``, ``colour``, ``residual`` (h, w, 3) on the loss's scale, and the renders."""
-        renders, alphas, depths, ts = self.render_samples(ctrl, depth=True)
+    def _compare(self, renders: torch.Tensor, alphas: torch.Tensor) -> dict:
+        """The samples' mean in linear RGB (H, W, 3), and on the loss's grid the mean back in sRGB through the
+        colour model fitted to the frame (``mapped``, no gradient through the fit), the frame (``target``), the
+        coverage (``alpha_low``) and the colour coefficients."""
         mean = srgb_to_linear_torch(renders).mean(0)
         blurred = linear_to_srgb_torch(mean)
         alpha = alphas.min(0).values
         low, alpha_low = lowpass(blurred, self.factor), lowpass(alpha[..., None], self.factor)[..., 0]
         h, w = min(low.shape[0], self.blurry_low.shape[0]), min(low.shape[1], self.blurry_low.shape[1])
         low, alpha_low, target = low[:h, :w], alpha_low[:h, :w], self.blurry_low[:h, :w]
-        colour = fit_lowpassed(low, target, self.s.colour_model, max(1, self.colour_factor * self.s.downsample // self.factor), alpha_low)
+        colour = fit_lowpassed(low.detach(), target, self.s.colour_model, max(1, self.colour_factor * self.s.downsample // self.factor), alpha_low.detach())
         mapped = apply_colour(low, colour) if self.s.colour_model != "none" else low
-        residual = (mapped - target) * self.s.appearance_intensity_scale
-        return {"loss": residual.abs().mean(), "colour": colour, "coverage": (alpha_low > 0.5).float().mean(), "residual": residual,
-                "alpha_low": alpha_low, "renders": renders, "alphas": alphas, "depths": depths, "mean": mean, "translations": ts, "mapped": mapped}
+        return {"mean": mean, "mapped": mapped, "target": target, "alpha_low": alpha_low, "colour": colour}
+
+    def __call__(self, ctrl: torch.Tensor) -> dict:
+        c = self._compare(*self.render_samples(ctrl))
+        loss = (c["mapped"] - c["target"]).abs().mean() * self.s.appearance_intensity_scale
+        return {"loss": loss, "colour": c["colour"], "coverage": (c["alpha_low"] > 0.5).float().mean()}  # a 0-d tensor: no host read per iteration
+
+    @torch.no_grad()
+    def evaluate(self, ctrl: torch.Tensor) -> dict:
+        """The loss at ``ctrl`` (as :meth:`__call__`, no gradient) with what :meth:`jacobian` needs kept:
+        ``loss``, ``coverage``, ``colour``, ``residual`` (h, w, 3) on the loss's scale, and the renders."""
+        renders, alphas, depths, ts = self.render_samples(ctrl, depth=True)
+        c = self._compare(renders, alphas)
+        residual = (c["mapped"] - c["target"]) * self.s.appearance_intensity_scale
+        return {"loss": residual.abs().mean(), "colour": c["colour"], "coverage": (c["alpha_low"] > 0.5).float().mean(), "residual": residual,
+                "alpha_low": c["alpha_low"], "renders": renders, "alphas": alphas, "depths": depths, "mean": c["mean"], "translations": ts,
+                "mapped": c["mapped"]}
 
     @torch.no_grad()
     def jacobian(self, state: dict) -> tuple[torch.Tensor, torch.Tensor]:
