@@ -9,7 +9,7 @@ them like the alignment rule (flow median against the exact sharp image at the m
 pairs every model refined). Models: ``initial`` (the registered pose, no refinement), ``bpr`` (the paper's),
 ``adam`` (the trajectory model, Adam), ``lm`` (the trajectory model, Levenberg-Marquardt: the default), and on
 effects with a rolling shutter ``lm+rs@20`` (``lm`` with ``refine_bpr.rolling_shutter_ms`` set to the capture's
-read-out, a quadratic path and 20 evaluations), then ``truth`` (targets at the true pose: the floor). Writes results/bench/effects.{json,md};
+read-out, a quadratic path and 20 evaluations) and ``lm+rse@20`` (the same, the read-out estimated within [0, 40] ms), then ``truth`` (targets at the true pose: the floor). Writes results/bench/effects.{json,md};
 each effect's own refine_models.{json,md} stay in its folder.
 
     python bench/bench_effects.py                          # all effects, 12 frames each (~1 h on 2 cores)
@@ -41,6 +41,7 @@ EFFECTS: dict[str, dict] = {
 }
 EFFECTS["all"] = {k: v for e in list(EFFECTS.values()) for k, v in e.items()}
 RS_MODEL = "lm+rs@20"  # the read-out modelled, a quadratic path, 20 evaluations (docs/method.md, "Rolling shutter")
+RSE_MODEL = "lm+rse@20"  # the same with the read-out estimated within [0, 40] ms (refine_bpr.rolling_shutter_range_ms)
 TARGETS = ["results/scenes/{scene}/poses_initial.parquet", "results/scenes/{scene}/3dgs/gate.json", "results/demo/{scene}/ground_truth.parquet"]
 
 
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
         if effect != "plain":
             print(f"building the demo under {effect} ({keys}) in {folder}", flush=True)
             build(folder, args.scene, args.threads)
-        models = ["bpr", "adam", "lm"] + ([RS_MODEL] if keys.get("rolling_shutter_ms") else []) + ["truth"]
+        models = ["bpr", "adam", "lm"] + ([RS_MODEL, RSE_MODEL] if keys.get("rolling_shutter_ms") else []) + ["truth"]
         if args.quick:
             models = ["lm", "truth"]
         bench_out = folder / "bench" if effect != "plain" else builds / "plain"
@@ -119,7 +120,7 @@ def effect_row(effect: str, keys: dict, measured: dict) -> str:
     pairs = first["same_pairs"]
     initial = first["summary"].get("mean", {}).get("initial")
     cells = [f"{initial['flow_median_px']:.3f}" if initial else "no pairs"]
-    for name in ("bpr", "adam", "lm", RS_MODEL, "truth"):
+    for name in ("bpr", "adam", "lm", RS_MODEL, RSE_MODEL, "truth"):
         entry = m.get(name) or (m.get("lm+rs") if name == RS_MODEL else None) or {}  # lm+rs: measured before the quadratic path and 20 evaluations
         e = entry.get("summary", {}).get("mean", {}).get("refined")
         if e:
@@ -132,7 +133,7 @@ def effect_row(effect: str, keys: dict, measured: dict) -> str:
     return f"| {effect} | {setting} | {held} | {pairs} | " + " | ".join(cells) + " |"
 
 
-HEADER = ["effect", "demo settings", "3DGS held-out PSNR (dB)", "pairs", "initial (px)", "bpr (px, s/frame)", "trajectory adam", "trajectory lm (default)", "lm + rolling shutter (order 2, 20 evaluations)", "truth (floor)"]
+HEADER = ["effect", "demo settings", "3DGS held-out PSNR (dB)", "pairs", "initial (px)", "bpr (px, s/frame)", "trajectory adam", "trajectory lm (default)", "lm + rolling shutter (order 2, 20 evaluations)", "lm + read-out estimated (0-40 ms)", "truth (floor)"]
 NOTES = ["Flow median (px) of the target against the exact sharp image at the frame's mean exposure pose (the alignment rule's measure), "
          "median over the same pairs for every model of a row (those all of them refined; each effect's refine_models.md lists flagged frames); "
          "seconds per frame of the refinement, CPU. Each effect's scene is built from scratch under that effect (capture, SfM, 3DGS) and refined "

@@ -40,33 +40,39 @@ from gsrealblur.geometry import rotmat_to_quat
 from gsrealblur.io import FRAMES_SCHEMA, GROUND_TRUTH_SCHEMA, POSE_COLUMNS, read_table
 
 
-MODEL_KINDS = ("bpr", "trajectory", "adam", "lm", "lm+rs", "truth")
+MODEL_KINDS = ("bpr", "trajectory", "adam", "lm", "lm+rs", "lm+rse", "truth")
 
 
 def model_name(name: str) -> str:
     """``--models`` entry: bpr, trajectory (the config's solver), adam / trajectory@N (the trajectory model fitted by
     Adam, N iterations), lm / lm@N (fitted by Levenberg-Marquardt, at most N loss evaluations), lm+rs / lm+rs@N (lm
-    with the rolling shutter modelled, ``--readout-ms``, and a quadratic path) or truth."""
+    with the rolling shutter modelled, ``--readout-ms``, and a quadratic path), lm+rse / lm+rse@N (as lm+rs with the read-out
+    estimated within [0, ``--readout-max-ms``], ``refine_bpr.rolling_shutter_range_ms``) or truth."""
     kind, _, n = name.partition("@")
-    counted = kind in ("trajectory", "adam", "lm", "lm+rs")
+    counted = kind in ("trajectory", "adam", "lm", "lm+rs", "lm+rse")
     if kind not in MODEL_KINDS or (n and (not counted or not n.isdigit() or int(n) < 1)):
         raise argparse.ArgumentTypeError(f"'{name}': expected bpr, trajectory, trajectory@N or adam@N (Adam, N iterations), lm or lm@N "
-                                         "(Levenberg-Marquardt, at most N evaluations; N >= 1), lm+rs or lm+rs@N (with --readout-ms) or truth")
+                                         "(Levenberg-Marquardt, at most N evaluations; N >= 1), lm+rs or lm+rs@N (with --readout-ms), lm+rse or lm+rse@N "
+                                         "(read-out estimated) or truth")
     return name
 
 
-def model_settings(name: str, base: BPRSettings, readout_ms: float = 0.0, exposure_ms: float | None = None) -> BPRSettings:
+def model_settings(name: str, base: BPRSettings, readout_ms: float = 0.0, exposure_ms: float | None = None, readout_max_ms: float = 40.0) -> BPRSettings:
     """The refinement settings of a ``--models`` entry (truth: the config's, unused); ``readout_ms`` and
-    ``exposure_ms`` (default the config's): lm+rs's ``rolling_shutter_ms`` and ``exposure_ms``."""
+    ``exposure_ms`` (default the config's): lm+rs's ``rolling_shutter_ms`` and ``exposure_ms``; ``readout_max_ms``:
+    the top of lm+rse's read-out range."""
     kind, _, n = name.partition("@")
     if kind == "truth":
         return base
     if kind == "bpr":
-        return replace(base, model="bpr", rolling_shutter_ms=0.0)  # the paper's model has no read-out
-    solver = {"trajectory": "adam" if n else base.trajectory_solver, "adam": "adam", "lm": "lm", "lm+rs": "lm"}[kind]
+        return replace(base, model="bpr", rolling_shutter_ms=0.0, rolling_shutter_range_ms=None)  # the paper's model has no read-out
+    solver = {"trajectory": "adam" if n else base.trajectory_solver, "adam": "adam", "lm": "lm", "lm+rs": "lm", "lm+rse": "lm"}[kind]
     s = replace(base, model="trajectory", trajectory_solver=solver)
     if kind == "lm+rs":  # with the read-out modelled and a quadratic path: the rows span more than the exposure, along a curved shake
         s = replace(s, rolling_shutter_ms=readout_ms, exposure_ms=exposure_ms or base.exposure_ms, trajectory_order=max(2, base.trajectory_order))
+    if kind == "lm+rse":  # the same, the read-out estimated from 0 within [0, readout_max_ms]
+        s = replace(s, rolling_shutter_ms=0.0, rolling_shutter_range_ms=(0.0, readout_max_ms), exposure_ms=exposure_ms or base.exposure_ms,
+                    trajectory_order=max(2, base.trajectory_order))
     if n:
         s = replace(s, **({"trajectory_iterations": int(n)} if solver == "adam" else {"trajectory_evaluations": int(n)}))
     return s
@@ -88,8 +94,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="2 frames, bpr and truth (a check of the script, not a measurement)")
     ap.add_argument("--ignore-gate", action="store_true", help="refine even when the scene failed its 3DGS gate (its held-out PSNR is recorded)")
     ap.add_argument("--readout-ms", type=float, default=0.0, help="lm+rs: the rolling shutter's read-out time (refine_bpr.rolling_shutter_ms)")
+    ap.add_argument("--readout-max-ms", type=float, default=40.0, help="lm+rse: the read-out is estimated within [0, this] ms")
     args = ap.parse_args(argv)
-    if any(m.startswith("lm+rs") for m in args.models) and args.readout_ms <= 0:
+    if any(m.partition("@")[0] == "lm+rs" for m in args.models) and args.readout_ms <= 0:
         ap.error("lm+rs needs --readout-ms > 0 (the capture's read-out time)")
     if args.quick:
         args.frames, args.models = 2, ["bpr", "truth"]
@@ -111,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for model in args.models:
-            s = model_settings(model, base, args.readout_ms, cfg.get("demo", {}).get("exposure_ms"))  # lm+rs: the capture's exposure
+            s = model_settings(model, base, args.readout_ms, cfg.get("demo", {}).get("exposure_ms"), args.readout_max_ms)  # lm+rs(e): the capture's exposure
             t0 = time.perf_counter()
             if model == "truth":
                 refined = truth_poses(todo, blurry_references_in_model(gt, frames, built.sharp_poses, todo))
@@ -131,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
                                        "settings": {"model": "truth"} if model == "truth" else
                                        {k: getattr(s, k) for k in ("model", "iterations", "trajectory_samples", "trajectory_solver", "trajectory_iterations",
                                                                    "trajectory_evaluations", "trajectory_downsample", "trajectory_lr_factor", "trajectory_order",
-                                                                   "rolling_shutter_ms", "exposure_ms")}}
+                                                                   "rolling_shutter_ms", "exposure_ms", "rolling_shutter_range_ms")}}
             rows, same_notes = same_pairs_rows(tables, result["models"])
             write_results("refine_models", result, HEADER, rows, notes + same_notes)  # after every model: a long run keeps what it measured
 

@@ -180,6 +180,7 @@ refine_bpr:
   rolling_shutter_ms: 0.0       # trajectory: read-out time, top row to bottom row (phones ~10-30); rows in bands at their own time along the path; 0 = global
   exposure_ms: 16.0             # the exposure the path spans (with rolling_shutter_ms)
   rolling_shutter_bands: 8      # row bands rendered at one time each (rolling_shutter_ms > 0)
+  rolling_shutter_range_ms: null  # [min, max] ms: estimate the read-out in this range (trajectory + lm), e.g. [0, 33] for phone video
   min_coverage: 0.9
   divergence_factor: 3.0
   seed: 0

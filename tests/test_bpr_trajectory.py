@@ -310,3 +310,55 @@ def test_the_rolling_shutter_option_fits_a_rolled_out_exposure_better_than_a_glo
     assert errors["rolling"] < 0.15 and errors["rolling"] < 0.5 * errors["global"], errors
     with pytest.raises(ValueError, match="rolling_shutter_ms is 24.0 but model is 'bpr'"):
         settings(rolling_shutter_ms=24.0)
+
+
+def test_the_read_out_column_of_the_jacobian_matches_finite_differences(plane_scene):
+    """With ``rolling_shutter_range_ms`` the parameters are the flattened controls and the read-out share; the
+    analytic read-out column (every row moving along the path by its band's share) points as central
+    differences of the residual in the read-out do (cosine > 0.9) and is about their size."""
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    truth = straight_path(F_PX * np.radians(6.0), 35.0, F_PX, F_PX, order=1)
+    s = lm_settings(rolling_shutter_ms=8.0, exposure_ms=16.0, rolling_shutter_range_ms=[0.0, 40.0], colour_model="none")
+    obj = TrajectoryObjective(scene, rolling_shutter_blurry(scene, truth, s), torch.eye(3), torch.zeros(3), s)
+    x = torch.cat([truth.reshape(-1) * 0.9, torch.tensor([0.5])])
+    jac, motions = obj.jacobian(obj.evaluate(x))
+    assert jac.shape[-1] == 13 and motions.shape[-1] == 13
+    step = torch.zeros(13)
+    step[-1] = 0.05
+    fd = (obj.evaluate(x + step)["residual"] - obj.evaluate(x - step)["residual"]) / 0.1
+    col = jac[..., -1]
+    cosine = float((fd * col).sum() / (fd.norm() * col.norm()))
+    assert cosine > 0.9 and 0.6 < float(col.norm() / fd.norm()) < 1.2, (cosine, float(col.norm() / fd.norm()))
+    assert obj.project(torch.cat([truth.reshape(-1), torch.tensor([9.0])]))[-1] == pytest.approx(40.0 / 16.0)  # kept inside the range
+
+
+def test_an_estimated_read_out_finds_the_rolled_out_exposure_and_stays_near_zero_on_a_global_one(plane_scene):
+    """The 24 ms read-out of the test above, now estimated within [0, 40] ms from 0: the fit recovers it (within
+    4 ms) and the centre row's mean pose as well as with the read-out given; on a global-shutter exposure the same
+    option leaves the read-out near 0 and the pose as good as the global fit's."""
+    from dataclasses import replace
+
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    truth = straight_path(F_PX * np.radians(6.0), 35.0, F_PX, F_PX, order=1)
+    known = lm_settings(rolling_shutter_ms=24.0, exposure_ms=16.0, trajectory_evaluations=12)
+    estimated = replace(known, rolling_shutter_ms=0.0, rolling_shutter_range_ms=(0.0, 40.0))
+    means = scene.params["means"].double().numpy()
+    rot0, t0 = torch.from_numpy(so3_exp(np.radians([0.5, -0.6, 0.1]))).float(), torch.tensor([0.01, -0.01, 0.0])
+    rolled = rolling_shutter_blurry(scene, truth, known)
+    true_mean = TrajectoryObjective(scene, rolled, torch.eye(3), torch.zeros(3), known).mean_pose(truth)
+    errors, readouts = {}, {}
+    for name, s, blurry in (("known", known, rolled), ("estimated", estimated, rolled),
+                            ("global", replace(known, rolling_shutter_ms=0.0), blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(6.0), samples=24)),
+                            ("global estimated", estimated, blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(6.0), samples=24))):
+        out = refine_path(TrajectoryObjective(scene, blurry, rot0, t0, s), s, scene_scale=1.0)
+        reference = true_mean if name in ("known", "estimated") else (np.eye(3), np.zeros(3))
+        errors[name], readouts[name] = misalignment_px(means, *out["mean_pose"], *reference), out["readout_ms"]
+        assert not out["flags"], (name, out["flags"])
+    assert readouts["estimated"] == pytest.approx(24.0, abs=4.0) and readouts["global estimated"] < 3.0, readouts
+    assert errors["estimated"] < 0.15 and errors["global estimated"] < max(0.05, 1.5 * errors["global"]), errors
+    with pytest.raises(ValueError, match="rolling_shutter_range_ms is set but model is 'trajectory' and trajectory_solver 'adam'"):
+        replace(estimated, trajectory_solver="adam")
+    with pytest.raises(ValueError, match=r"give \[min, max\] ms"):
+        replace(estimated, rolling_shutter_range_ms=(30.0, 10.0))

@@ -17,6 +17,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +36,7 @@ SHARDS = ("1of3", "2of3", "3of3")
 VIDEOS = ("results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4")
 BROKEN_VIDEO = "captures/broken/sharp.mp4"
 BUILD_TIMEOUT_S = 1200
+QUICK_POLLS = ROOT / "tests/cluster/snakemake_quick_polls.py"  # snakemake with the plugin's status polls at most 2 s apart
 
 
 def slurm_up() -> str | None:
@@ -73,7 +75,7 @@ def cluster_profile(work: Path) -> Path:
 
 def start_build(work: Path, profile: Path, log: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([SNAKEMAKE, "--profile", str(profile)], cwd=work, stdout=log.open("w"), stderr=subprocess.STDOUT,
+    return subprocess.Popen([sys.executable, str(QUICK_POLLS), "--profile", str(profile)], cwd=work, stdout=log.open("w"), stderr=subprocess.STDOUT,
                             env=env, start_new_session=True, text=True)
 
 

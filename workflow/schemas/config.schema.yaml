@@ -180,6 +180,12 @@ properties:
       rolling_shutter_ms: {type: number, minimum: 0, default: 0.0, description: "model trajectory: read-out time top row to bottom row (phones ~10-30 ms); each band of rows rendered at its own time along the path; 0 = global shutter"}
       exposure_ms: {type: number, exclusiveMinimum: 0, default: 16.0, description: "the exposure the fitted path spans (sets the read-out's share of it)"}
       rolling_shutter_bands: {type: integer, minimum: 1, default: 8, description: "row bands rendered at one time each (with rolling_shutter_ms > 0)"}
+      rolling_shutter_range_ms:
+        description: "model trajectory, solver lm: estimate the read-out within [min, max] ms (started at rolling_shutter_ms clamped into it) instead of fixing it; null = fixed at rolling_shutter_ms"
+        default: null
+        oneOf:
+          - {type: "null"}
+          - {type: array, items: {type: number, minimum: 0}, minItems: 2, maxItems: 2}
       min_coverage: {type: number, minimum: 0, maximum: 1}
       divergence_factor: {type: number, exclusiveMinimum: 1}
       seed: {type: integer, minimum: 0}

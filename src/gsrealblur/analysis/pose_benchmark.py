@@ -62,10 +62,10 @@ log = logging.getLogger(__name__)
 
 VARIANTS = {
     "none": None,
-    "appearance": {"model": "bpr", "appearance": True, "centroid": False, "rolling_shutter_ms": 0.0},
-    "centroid": {"model": "bpr", "appearance": False, "centroid": True, "rolling_shutter_ms": 0.0},
-    "both": {"model": "bpr", "appearance": True, "centroid": True, "rolling_shutter_ms": 0.0},
-    "trajectory": {"model": "trajectory", "rolling_shutter_ms": 0.0},  # bpr.trajectory: the estimate is the fitted path's mean pose
+    "appearance": {"model": "bpr", "appearance": True, "centroid": False, "rolling_shutter_ms": 0.0, "rolling_shutter_range_ms": None},
+    "centroid": {"model": "bpr", "appearance": False, "centroid": True, "rolling_shutter_ms": 0.0, "rolling_shutter_range_ms": None},
+    "both": {"model": "bpr", "appearance": True, "centroid": True, "rolling_shutter_ms": 0.0, "rolling_shutter_range_ms": None},
+    "trajectory": {"model": "trajectory", "rolling_shutter_ms": 0.0, "rolling_shutter_range_ms": None},  # bpr.trajectory: the estimate is the fitted path's mean pose
 }  # the synthetic blur has a global shutter: no variant models a read-out
 
 

@@ -34,9 +34,11 @@ def step_motion_px(motions: torch.Tensor, delta: torch.Tensor, covered: torch.Te
 
 
 def levenberg_marquardt(objective, x0: torch.Tensor, evaluations: int, s: BPRSettings, min_step_px: float) -> dict:
-    """Fit ``objective``'s control points (K + 1, 6) from ``x0``; returns what ``bpr.optimise.minimise`` returns
+    """Fit ``objective``'s parameters (its control points (K + 1, 6), or a vector with a bounded read-out that
+    ``objective.project`` clamps) from ``x0``; returns what ``bpr.optimise.minimise`` returns
     (``x``, ``first``, ``final``, ``flags``, ``iterations`` = loss evaluations after the first, ``trace`` = the
     loss of every evaluation after the first), with ``steps`` (kept steps) and ``stop`` (why it stopped)."""
+    project = getattr(objective, "project", lambda v: v)
     x = x0.detach().clone()
     current = objective.evaluate(x)
     first = current
@@ -60,7 +62,9 @@ def levenberg_marquardt(objective, x0: torch.Tensor, evaluations: int, s: BPRSet
             flags, stop = ["nan"], "nan"
             break
         delta = torch.linalg.solve(jtj + lam * torch.diag(damp), -jtr).to(x)
-        candidate = objective.evaluate(x + delta.reshape(x.shape))
+        moved = project(x + delta.reshape(x.shape))  # a bounded parameter (the read-out) kept inside its range
+        delta = (moved - x).reshape(-1)
+        candidate = objective.evaluate(moved)
         value = float(candidate["loss"])
         if not torch.isfinite(torch.tensor(value)):  # a render gave NaN / Inf: flagged, the best path so far kept
             flags, stop = ["nan"], "nan"
@@ -68,7 +72,7 @@ def levenberg_marquardt(objective, x0: torch.Tensor, evaluations: int, s: BPRSet
         trace.append(value)
         if value < float(current["loss"]):
             motion = step_motion_px(motions, delta, covered)
-            x, current, jac = x + delta.reshape(x.shape), candidate, None
+            x, current, jac = moved, candidate, None
             lam, steps, rejections = max(lam / LAMBDA_DOWN, LAMBDA_MIN), steps + 1, 0
             if motion < min_step_px:
                 stop = "converged"

@@ -115,7 +115,7 @@ def pixel_steps(scene: FrozenScene, rot0: torch.Tensor, t0: torch.Tensor, eps: f
 def kernel_at(scene: FrozenScene, blurry: torch.Tensor, rot: torch.Tensor, t: torch.Tensor, settings: BPRSettings) -> dict:
     """BPR's centroid term at one pose, no optimisation: ``{"centroid": offset (full-resolution px), "kernel":
     (k, k) at kernel_render_scale}``, with ``settings``' kernel and colour model (whatever its model and terms)."""
-    s = replace(settings, model="bpr", appearance=False, centroid=True, rolling_shutter_ms=0.0)  # one pose: no read-out
+    s = replace(settings, model="bpr", appearance=False, centroid=True, rolling_shutter_ms=0.0, rolling_shutter_range_ms=None)  # one pose: no read-out
     with torch.no_grad():
         zero = torch.zeros(3, device=scene.device)
         out = FrameObjective(scene, blurry, rot, t, s)(zero, zero)

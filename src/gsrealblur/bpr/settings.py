@@ -57,6 +57,9 @@ class BPRSettings:
     rolling_shutter_ms: float = 0.0
     exposure_ms: float = 16.0
     rolling_shutter_bands: int = 8
+    # [min, max] ms: the read-out is estimated within this range (solver lm: one more parameter of the fit, started at
+    # rolling_shutter_ms clamped into the range) instead of fixed at rolling_shutter_ms; None: fixed.
+    rolling_shutter_range_ms: tuple[float, float] | None = None
     min_coverage: float = 0.9
     divergence_factor: float = 3.0
     seed: int = 0
@@ -75,6 +78,15 @@ class BPRSettings:
         for key in ("trajectory_evaluations", "trajectory_iterations", "trajectory_samples", "rolling_shutter_bands"):
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"refine_bpr.{key} is {getattr(self, key)}; it must be at least 1")
+        if self.rolling_shutter_range_ms is not None:
+            bounds = list(self.rolling_shutter_range_ms)
+            if len(bounds) != 2 or not 0 <= float(bounds[0]) <= float(bounds[1]):
+                raise ValueError(f"refine_bpr.rolling_shutter_range_ms is {self.rolling_shutter_range_ms}; give [min, max] ms with 0 <= min <= max, or null")
+            object.__setattr__(self, "rolling_shutter_range_ms", (float(bounds[0]), float(bounds[1])))
+            if self.model != "trajectory" or self.trajectory_solver != "lm":
+                raise ValueError(f"refine_bpr.rolling_shutter_range_ms is set but model is {self.model!r} and trajectory_solver {self.trajectory_solver!r}: "
+                                 "the read-out is estimated by the Levenberg-Marquardt fit of the trajectory model only; set model: trajectory and "
+                                 "trajectory_solver: lm, or rolling_shutter_range_ms: null")
         if self.rolling_shutter_ms < 0 or self.exposure_ms <= 0:
             raise ValueError(f"refine_bpr.rolling_shutter_ms ({self.rolling_shutter_ms}) must be >= 0 and exposure_ms ({self.exposure_ms}) > 0")
 

@@ -31,7 +31,10 @@ Rolling shutter (``rolling_shutter_ms`` > 0): the rows are read out top to botto
 spans ``exposure_ms``; each of ``rolling_shutter_bands`` bands of rows is rendered at its own path parameter
 ``tau_i + (row / H - 0.5) * rolling_shutter_ms / exposure_ms`` (its centre row's; the Bézier curve extends
 beyond [0, 1]), so the centre row sees the path itself and the target, at the path's mean pose, is the
-centre row's (as the demo's ground truth records it).
+centre row's (as the demo's ground truth records it). With ``rolling_shutter_range_ms`` the read-out is a
+parameter of the fit (solver lm), kept inside that range: the parameter vector is then the flattened control
+points and the read-out's share of the exposure (:meth:`TrajectoryObjective.unpack`), its Jacobian column the
+image change of every row moving along the path by its own share of the read-out.
 
 Recorded as BPR's rows (``bpr.refine``): ``loss_initial`` / ``loss_final`` are this model's loss of the start
 and the fitted path (not comparable with BPR's values); the centroid offsets and kernel statistics are BPR's
@@ -60,6 +63,15 @@ from .settings import BPRSettings
 def bernstein(order: int, ts: torch.Tensor) -> torch.Tensor:
     """(n, order + 1) Bernstein basis of a Bézier curve at parameters ``ts`` (n,)."""
     return torch.stack([comb(order, k) * ts**k * (1 - ts) ** (order - k) for k in range(order + 1)], -1)
+
+
+def bernstein_derivative(order: int, ts: torch.Tensor) -> torch.Tensor:
+    """(n, order + 1) d/dtau of :func:`bernstein` at ``ts`` (n,): ``order (b_{k-1, order-1} - b_{k, order-1})``."""
+    if order == 0:
+        return torch.zeros(len(ts), 1, dtype=ts.dtype)
+    lower = bernstein(order - 1, ts)
+    zero = torch.zeros(len(ts), 1, dtype=ts.dtype)
+    return order * (torch.cat([zero, lower], -1) - torch.cat([lower, zero], -1))
 
 
 def straight_path(length_px: float, orientation_deg: float, fx: float, fy: float, order: int, t0: torch.Tensor | None = None) -> torch.Tensor:
@@ -93,16 +105,22 @@ class TrajectoryObjective:
         self.ts = (torch.arange(n, dtype=torch.float32) + 0.5) / n
         self.basis = bernstein(int(s.trajectory_order), self.ts).to(self.device)
         self.colour_factor = max(1, int(s.colour_fit_downsample))
-        # rolling shutter: the rows are rendered in bands, band b at the path's parameter tau_i + delay_b
+        # rolling shutter: the rows are rendered in bands, band b at the path's parameter tau_i + offset_b * readout
+        # (readout: the read-out's share of the exposure, fixed or, with rolling_shutter_range_ms, fitted)
         cam = self.scene.camera
+        self.readout_range = None
+        if s.rolling_shutter_range_ms is not None:
+            self.readout_range = (s.rolling_shutter_range_ms[0] / s.exposure_ms, s.rolling_shutter_range_ms[1] / s.exposure_ms)
         readout = s.rolling_shutter_ms / s.exposure_ms if s.rolling_shutter_ms > 0 else 0.0
-        bands = max(1, int(s.rolling_shutter_bands)) if readout > 0 else 1
+        if self.readout_range is not None:
+            readout = min(max(readout, self.readout_range[0]), self.readout_range[1])
+        self.readout = readout
+        bands = max(1, int(s.rolling_shutter_bands)) if readout > 0 or self.readout_range is not None else 1
         self.band_height = -(-cam.height // bands)
         starts = list(range(0, cam.height, self.band_height))
-        delays = torch.tensor([((r0 + min(r0 + self.band_height, cam.height)) / 2.0 / cam.height - 0.5) * readout for r0 in starts])
+        self.band_offsets = torch.tensor([(r0 + min(r0 + self.band_height, cam.height)) / 2.0 / cam.height - 0.5 for r0 in starts])  # (bands,)
         self.band_starts = starts
-        taus = self.ts[:, None] + delays[None, :]  # (n, bands)
-        self.band_basis = bernstein(int(s.trajectory_order), taus.reshape(-1)).reshape(n, len(starts), -1).to(self.device)  # (n, bands, K + 1)
+        self.band_basis, self.band_basis_d = self._band_bases(readout)
         rows = torch.arange(cam.height)
         self.row_band = (rows // self.band_height).to(self.device)  # (H,) the band of each row
         band_K = [cam.K(1.0, self.device).clone() for _ in starts]
@@ -110,9 +128,36 @@ class TrajectoryObjective:
             K[1, 2] -= r0
         self.band_K = torch.stack(band_K)  # (bands, 3, 3)
 
+    def _band_bases(self, readout: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """The Bernstein weights (n, bands, K + 1) of each sample's row bands for the read-out share ``readout``, and
+        their derivatives along the path."""
+        n, order = len(self.ts), int(self.s.trajectory_order)
+        taus = (self.ts[:, None] + self.band_offsets[None, :] * readout).reshape(-1)  # (n bands,)
+        shape = (n, len(self.band_offsets), order + 1)
+        return bernstein(order, taus).reshape(shape).to(self.device), bernstein_derivative(order, taus).reshape(shape).to(self.device)
+
+    @property
+    def estimates_readout(self) -> bool:
+        return self.readout_range is not None
+
+    def unpack(self, x: torch.Tensor) -> tuple[torch.Tensor, float]:
+        """The control points (K + 1, 6) and the read-out share of a parameter vector: ``x`` itself and the fixed
+        read-out, or, when the read-out is estimated, the flattened controls followed by the read-out share."""
+        if not self.estimates_readout:
+            return x, self.readout
+        return x[:-1].reshape(-1, 6), float(x[-1])
+
+    def project(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` with its read-out share clamped into ``rolling_shutter_range_ms`` (unchanged without one)."""
+        if not self.estimates_readout:
+            return x
+        x = x.clone()
+        x[-1] = x[-1].clamp(*self.readout_range)
+        return x
+
     def start(self) -> tuple[torch.Tensor, dict]:
-        """Control points of the straight starting path along BPR's kernel at the initial pose, and that
-        kernel (``kernel_at``: ``centroid``, ``kernel``)."""
+        """Control points of the straight starting path along BPR's kernel at the initial pose (with the read-out
+        share appended when it is estimated: :meth:`unpack`), and that kernel (``kernel_at``: ``centroid``, ``kernel``)."""
         cam, s = self.scene.camera, self.s
         initial = kernel_at(self.scene, self.blurry, self.rot0, self.t0, s)
         stats = kernel_stats(initial["kernel"])
@@ -120,7 +165,10 @@ class TrajectoryObjective:
         # 2-sigma extent (kernel_stats' magnitude) of 4 L / sqrt(12)
         factor = max(1, int(round(1.0 / s.kernel_render_scale)))
         length = stats["magnitude_px"] * factor * sqrt(12.0) / 4.0
-        return straight_path(length, stats["orientation_deg"], cam.fx, cam.fy, int(s.trajectory_order), self.t0).to(self.device), initial
+        ctrl = straight_path(length, stats["orientation_deg"], cam.fx, cam.fy, int(s.trajectory_order), self.t0).to(self.device)
+        if self.estimates_readout:
+            ctrl = torch.cat([ctrl.reshape(-1), torch.tensor([self.readout], dtype=ctrl.dtype, device=ctrl.device)])
+        return ctrl, initial
 
     def poses(self, ctrl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Rotations (n, 3, 3) and translations (n, 3) of the path's samples."""
@@ -149,19 +197,20 @@ class TrajectoryObjective:
                  for k in range(len(rots) - 1)]
         return float(np.nansum(steps) * len(rots) / max(1, len(rots) - 1))
 
-    def band_poses(self, ctrl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def band_poses(self, ctrl: torch.Tensor, band_basis: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Rotations (n, bands, 3, 3) and translations (n, bands, 3) each sample's row bands are rendered at
-        (one band, the sample's pose, with a global shutter)."""
-        offsets = self.band_basis @ ctrl  # (n, bands, 6)
+        (one band, the sample's pose, with a global shutter); ``band_basis`` (default: the fixed read-out's) from
+        :meth:`_band_bases`."""
+        offsets = (self.band_basis if band_basis is None else band_basis) @ ctrl  # (n, bands, 6)
         n, b = offsets.shape[:2]
         rots = torch.stack([so3_exp_torch(o) for o in offsets.reshape(-1, 6)[:, :3]]).reshape(n, b, 3, 3) @ self.rot0
         return rots, self.t0 + offsets[..., 3:]
 
-    def render_samples(self, ctrl: torch.Tensor, depth: bool = False):
+    def render_samples(self, ctrl: torch.Tensor, depth: bool = False, band_basis: torch.Tensor | None = None):
         """The sample renders (n, H, W, 3), alphas (n, H, W) and, with ``depth``, expected depths (n, H, W) and the
         translation each row was rendered with (n, H, 3): each sample's row bands at their own read-out time."""
         cam = self.scene.camera
-        rots, ts = self.band_poses(ctrl)
+        rots, ts = self.band_poses(ctrl, band_basis)
         n, b = rots.shape[:2]
         vms = torch.stack([viewmat(r, t) for r, t in zip(rots.reshape(-1, 3, 3), ts.reshape(-1, 3))])
         if b == 1:
@@ -197,20 +246,24 @@ class TrajectoryObjective:
         return {"mean": mean, "mapped": mapped, "target": target, "alpha_low": alpha_low, "colour": colour}
 
     def __call__(self, ctrl: torch.Tensor) -> dict:
+        if self.estimates_readout:
+            raise ValueError("refine_bpr.rolling_shutter_range_ms: the read-out is estimated by the lm solver only (TrajectoryObjective.evaluate)")
         c = self._compare(*self.render_samples(ctrl))
         loss = (c["mapped"] - c["target"]).abs().mean() * self.s.appearance_intensity_scale
         return {"loss": loss, "colour": c["colour"], "coverage": (c["alpha_low"] > 0.5).float().mean()}  # a 0-d tensor: no host read per iteration
 
     @torch.no_grad()
-    def evaluate(self, ctrl: torch.Tensor) -> dict:
-        """The loss at ``ctrl`` (as :meth:`__call__`, no gradient) with what :meth:`jacobian` needs kept:
-        ``loss``, ``coverage``, ``colour``, ``residual`` (h, w, 3) on the loss's scale, and the renders."""
-        renders, alphas, depths, ts = self.render_samples(ctrl, depth=True)
+    def evaluate(self, x: torch.Tensor) -> dict:
+        """The loss at parameters ``x`` (:meth:`unpack`; as :meth:`__call__`, no gradient) with what :meth:`jacobian`
+        needs kept: ``loss``, ``coverage``, ``colour``, ``residual`` (h, w, 3) on the loss's scale, and the renders."""
+        ctrl, readout = self.unpack(x)
+        bases = self._band_bases(readout) if self.estimates_readout else (self.band_basis, self.band_basis_d)
+        renders, alphas, depths, ts = self.render_samples(ctrl, depth=True, band_basis=bases[0])
         c = self._compare(renders, alphas)
         residual = (c["mapped"] - c["target"]) * self.s.appearance_intensity_scale
         return {"loss": residual.abs().mean(), "colour": c["colour"], "coverage": (c["alpha_low"] > 0.5).float().mean(), "residual": residual,
                 "alpha_low": c["alpha_low"], "renders": renders, "alphas": alphas, "depths": depths, "mean": c["mean"], "translations": ts,
-                "mapped": c["mapped"]}
+                "mapped": c["mapped"], "ctrl": ctrl, "readout": readout, "band_basis": bases[0], "band_basis_d": bases[1]}
 
     @torch.no_grad()
     def jacobian(self, state: dict) -> tuple[torch.Tensor, torch.Tensor]:
@@ -218,16 +271,20 @@ class TrajectoryObjective:
         (P = 6 (order + 1)), and the Jacobian (n, h, w, 2, P) of each sample's pixel motion, both on the loss's
         low-resolution grid. Each sample render is linearised in image space (``S(u - du) ~ S - grad S . du``,
         its pixel motion ``du`` from its expected depth: ``pixel_motion_jacobian``), carried through the mean
-        in linear RGB, the sRGB curve, the area downsampling and the colour model (held fixed, as in the loss)."""
+        in linear RGB, the sRGB curve, the area downsampling and the colour model (held fixed, as in the loss).
+        With the read-out estimated, one more column (P + 1): each row moves along the path by its band's offset
+        times the change of the read-out share, ``offset_b * sum_k b_k'(tau) ctrl_k`` per unit."""
         cam, f = self.scene.camera, self.factor
         n, k1 = self.basis.shape
         h, w = state["residual"].shape[:2]
         srgb_slope = linear_to_srgb_slope(state["mean"])  # (H, W, 3): d sRGB / d mean, at the mean
         j_low = torch.zeros(h, w, 3, k1, 6, dtype=state["residual"].dtype, device=state["residual"].device)
+        estimate = self.estimates_readout
+        j_readout = torch.zeros(h, w, 3, 1, dtype=j_low.dtype, device=j_low.device) if estimate else None
         motions = []
         for i in range(n):
             render = state["renders"][i]
-            rows = self.band_basis[i][self.row_band]  # (H, K + 1): each row's Bernstein weights (its read-out time)
+            rows = state["band_basis"][i][self.row_band]  # (H, K + 1): each row's Bernstein weights (its read-out time)
             alpha = state["alphas"][i]
             # the expected depth means something wherever anything was splatted (an edge's faint pixels carry its
             # gradient); the motion of the stop test is the covered pixels' (alpha > 0.5, as the coverage)
@@ -243,14 +300,22 @@ class TrajectoryObjective:
                 j_low[..., k, :] += lowpass((j_render * weight).reshape(*render.shape[:2], 18), f)[:h, :w].reshape(h, w, 3, 6)
                 moved = lowpass((motion * weight * covered[..., None, None]).reshape(*render.shape[:2], 12), f)[:h, :w]
                 per_sample[..., k, :] = (moved / mask_low.clamp(min=1e-6)).reshape(h, w, 2, 6)  # the mean over the covered pixels
+            per_sample = per_sample.reshape(h, w, 2, k1 * 6)
+            if estimate:  # each row's pose velocity along the path times its band's read-out offset: (H, 6) per unit of read-out share
+                velocity = (state["band_basis_d"][i][self.row_band] @ state["ctrl"]) * self.band_offsets.to(render)[self.row_band][:, None]
+                j_readout += lowpass(torch.einsum("hwcp,hp->hwc", j_render, velocity), f)[:h, :w, :, None]
+                moved = lowpass((torch.einsum("hwdp,hp->hwd", motion, velocity) * covered[..., None]), f)[:h, :w]
+                per_sample = torch.cat([per_sample, (moved / mask_low.clamp(min=1e-6))[..., None]], -1)
             motions.append(per_sample)
         j_low = j_low.reshape(h, w, 3, k1 * 6)
+        if estimate:
+            j_low = torch.cat([j_low, j_readout], -1)
         if self.s.colour_model != "none":
             a = state["colour"][:, :3].to(j_low)
             j_low = torch.einsum("cd,hwdp->hwcp", a, j_low)
             inside = ((state["mapped"] > 0) & (state["mapped"] < 1)).to(j_low)
             j_low = j_low * inside[..., None]
-        return j_low * self.s.appearance_intensity_scale, torch.stack(motions).reshape(n, h, w, 2, k1 * 6)
+        return j_low * self.s.appearance_intensity_scale, torch.stack(motions)
 
 
 def srgb_to_linear_slope(x: torch.Tensor) -> torch.Tensor:
@@ -303,8 +368,9 @@ def refine_path(objective: TrajectoryObjective, s: BPRSettings, scene_scale: flo
         # rates) x trajectory_lr_factor per Adam step
         units = step_units(lambda: pixel_steps(objective.scene, objective.rot0, objective.t0), s, scene_scale, start.device) * s.trajectory_lr_factor
         out = minimise(objective, start, units, s.trajectory_iterations, s)
-    ctrl, first, final = out["x"], out["first"], out["final"]
-    return {"ctrl": ctrl, "start": start, "kernel_initial": kernel_initial, "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]),
+    (ctrl, readout), first, final = objective.unpack(out["x"]), out["first"], out["final"]
+    start = objective.unpack(start)[0]
+    return {"ctrl": ctrl, "readout_ms": readout * s.exposure_ms, "start": start, "kernel_initial": kernel_initial, "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]),
             "coverage": float(first["coverage"]), "flags": out["flags"], "iterations": out["iterations"], "trace": out["trace"], "colour": final.get("colour"),
             "stop": out.get("stop", "flagged" if out["flags"] else "iterations"),
             "mean_pose": objective.mean_pose(ctrl), "mid_pose": objective.mid_pose(ctrl), "length_px": objective.length_px(ctrl)}
