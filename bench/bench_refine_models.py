@@ -67,7 +67,7 @@ def model_settings(name: str, base: BPRSettings, readout_ms: float = 0.0, exposu
     if kind == "bpr":
         return replace(base, model="bpr", rolling_shutter_ms=0.0, rolling_shutter_range_ms=None)  # the paper's model has no read-out
     solver = {"trajectory": "adam" if n else base.trajectory_solver, "adam": "adam", "lm": "lm", "lm+rs": "lm", "lm+rse": "lm"}[kind]
-    s = replace(base, model="trajectory", trajectory_solver=solver)
+    s = replace(base, model="trajectory", trajectory_solver=solver, **({"rolling_shutter_range_ms": None} if solver == "adam" else {}))  # Adam fixes it
     if kind == "lm+rs":  # with the read-out modelled and a quadratic path: the rows span more than the exposure, along a curved shake
         s = replace(s, rolling_shutter_ms=readout_ms, exposure_ms=exposure_ms or base.exposure_ms, trajectory_order=max(2, base.trajectory_order))
     if kind == "lm+rse":  # the same, the read-out estimated from 0 within [0, readout_max_ms]
@@ -76,6 +76,19 @@ def model_settings(name: str, base: BPRSettings, readout_ms: float = 0.0, exposu
     if n:
         s = replace(s, **({"trajectory_iterations": int(n)} if solver == "adam" else {"trajectory_evaluations": int(n)}))
     return s
+
+
+def settings_overrides(items: list[str]) -> dict:
+    """``--set`` entries ``key=value`` as {key: YAML value}."""
+    import yaml
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set {item!r}: expected KEY=VALUE (a refine_bpr key)")
+        out[key] = yaml.safe_load(value)
+    return out
 
 
 def truth_poses(todo: pd.DataFrame, references: dict[int, dict]) -> pd.DataFrame:
@@ -95,20 +108,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--ignore-gate", action="store_true", help="refine even when the scene failed its 3DGS gate (its held-out PSNR is recorded)")
     ap.add_argument("--readout-ms", type=float, default=0.0, help="lm+rs: the rolling shutter's read-out time (refine_bpr.rolling_shutter_ms)")
     ap.add_argument("--readout-max-ms", type=float, default=40.0, help="lm+rse: the read-out is estimated within [0, this] ms")
+    ap.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="refine_bpr settings for every model (YAML values), e.g. rolling_shutter_range_ms=[0,40] trajectory_order=2")
     args = ap.parse_args(argv)
     if any(m.partition("@")[0] == "lm+rs" for m in args.models) and args.readout_ms <= 0:
         ap.error("lm+rs needs --readout-ms > 0 (the capture's read-out time)")
     if args.quick:
         args.frames, args.models = 2, ["bpr", "truth"]
     scene_dir, cfg = start_on_build(args)
-    base = BPRSettings.from_config(stage_section(cfg, "refine_bpr"))
+    base = BPRSettings.from_config({**stage_section(cfg, "refine_bpr"), **settings_overrides(args.set)})
     todo = registered_frames(scene_dir, args.frames)
     built = built_scene(scene_dir)
     cameras, ply = built.cameras, built.ply
     frames = read_table(scene_dir / "frames.parquet", FRAMES_SCHEMA)
     gt = read_table(Path("results") / "demo" / args.scene / "ground_truth.parquet", GROUND_TRUTH_SCHEMA)
     demo = {**cfg["demo"], "seed": scene_seed(cfg["demo"]["seed"], args.scene)}
-    result, rows = {"scene": args.scene, "quick": args.quick, "frames": int(len(todo)), "models": {},
+    result, rows = {"scene": args.scene, "quick": args.quick, "frames": int(len(todo)), "models": {}, "set": settings_overrides(args.set),
                     "gate": {k: built.gate.get(k) for k in ("passed", "mean_holdout_psnr", "gate_psnr")}, "gate_ignored": args.ignore_gate}, []
     notes = [f"Scene {args.scene}: {len(todo)} registered blurry frames, refined from their registered poses; CPU, {args.threads} threads. "
              "Medians over pairs of the per-pair median DIS flow magnitude (covered, textured pixels) against the exact sharp image at the mean / mid "

@@ -331,6 +331,7 @@ def test_the_read_out_column_of_the_jacobian_matches_finite_differences(plane_sc
     cosine = float((fd * col).sum() / (fd.norm() * col.norm()))
     assert cosine > 0.9 and 0.6 < float(col.norm() / fd.norm()) < 1.2, (cosine, float(col.norm() / fd.norm()))
     assert obj.project(torch.cat([truth.reshape(-1), torch.tensor([9.0])]))[-1] == pytest.approx(40.0 / 16.0)  # kept inside the range
+    assert obj.project(torch.cat([truth.reshape(-1), torch.tensor([-9.0])]))[-1] == pytest.approx(-40.0 / 16.0)  # the reversed path: its sign kept
 
 
 def test_an_estimated_read_out_finds_the_rolled_out_exposure_and_stays_near_zero_on_a_global_one(plane_scene):

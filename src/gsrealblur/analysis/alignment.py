@@ -86,11 +86,8 @@ def scene_alignment(scene_name: str, gt: pd.DataFrame, frames: pd.DataFrame, pos
                     renders: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, sfm_dir: str | Path, demo: dict,
                     settings: AlignmentSettings, out_path: str | Path, backend: str = "auto", device: str = "cpu") -> pd.DataFrame:
     """Rule ``alignment``: one row per refined pair, reference (mean / mid) and pose (initial / refined)."""
-    import torch
-
     from ..bpr.scene import Camera, FrozenScene
     from ..capture.demo import DemoSettings, build_scene, intrinsics
-    from ..geometry.lie import viewmat
     from ..tensors import pick_backend, pick_device
 
     demo_settings = DemoSettings.from_config(demo)
@@ -111,12 +108,7 @@ def scene_alignment(scene_name: str, gt: pd.DataFrame, frames: pd.DataFrame, pos
     for k, (_, fr) in enumerate(todo.iterrows()):
         i = int(fr["index"])
         source = int(blurry_frames.loc[i, "source_index"])
-        targets = {"refined": (read_image(rendered.loc[i, "sharp_path"]), read_image(rendered.loc[i, "alpha_path"])[..., 0])}
-        p0 = initial.loc[i]
-        with torch.no_grad():
-            rot = torch.from_numpy(quat_to_rotmat([p0.qw, p0.qx, p0.qy, p0.qz])).float()
-            image, alpha = frozen.render(viewmat(rot, torch.tensor([p0.tx, p0.ty, p0.tz], dtype=torch.float32)))
-        targets["initial"] = (np.clip(image.cpu().numpy(), 0, 1), alpha.cpu().numpy())
+        targets = pair_targets(frozen, rendered.loc[i], initial.loc[i])
         for ref in REFERENCES:
             truth = undistort(ground_truth_image(truth_scene, references[ref].loc[source], K, width, height, demo_settings.sharp_supersample, demo_settings))
             for pose in POSES:
@@ -127,6 +119,48 @@ def scene_alignment(scene_name: str, gt: pd.DataFrame, frames: pd.DataFrame, pos
                              **compare(truth, target, alpha >= settings.hole_alpha, settings)})
         if (k + 1) % 10 == 0 or k + 1 == len(todo):
             log.info("scene %s: alignment of %d/%d pairs measured", scene_name, k + 1, len(todo))
+    return write_table(pd.DataFrame(rows, columns=ALIGNMENT_SCHEMA.names), out_path, ALIGNMENT_SCHEMA)
+
+
+def pair_targets(frozen, rendered: pd.Series, initial: pd.Series) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """A pair's sharp targets and their alphas: ``refined`` (its render, read back from ``rendered``'s files) and
+    ``initial`` (``frozen``, a ``bpr.scene.FrozenScene``, rendered at the ``initial`` pose row)."""
+    import torch
+
+    from ..geometry.lie import viewmat
+
+    with torch.no_grad():
+        rot = torch.from_numpy(quat_to_rotmat([initial.qw, initial.qx, initial.qy, initial.qz])).float()
+        image, alpha = frozen.render(viewmat(rot, torch.tensor([initial.tx, initial.ty, initial.tz], dtype=torch.float32)))
+    return {"refined": (read_image(rendered["sharp_path"]), read_image(rendered["alpha_path"])[..., 0]),
+            "initial": (np.clip(image.cpu().numpy(), 0, 1), alpha.cpu().numpy())}
+
+
+def photo_alignment(scene_name: str, photos: dict[int, np.ndarray], poses_initial: pd.DataFrame, refined: pd.DataFrame, renders: pd.DataFrame,
+                    cameras: pd.DataFrame, ply: str | Path, sfm_dir: str | Path, settings: AlignmentSettings, out_path: str | Path,
+                    backend: str = "auto", device: str = "cpu") -> pd.DataFrame:
+    """Alignment against real sharp photographs instead of an exact scene: ``photos`` maps a blurry frame's index to
+    the sharp photo of its content (float sRGB in [0, 1], already at the extracted frames' size, e.g. the photo a
+    synthetic image-space blur was made from), undistorted here like the blurry frame; compared as
+    :func:`scene_alignment` compares (reference ``photo``, poses initial / refined), one row per refined pair."""
+    from ..bpr.scene import Camera, FrozenScene
+    from ..tensors import pick_backend, pick_device
+
+    undistort = undistorter(sfm_dir)
+    cam = cameras.iloc[0]
+    torch_device = pick_device(device, "alignment.device")
+    frozen = FrozenScene(ply, Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)),
+                         pick_backend(backend, torch_device, "alignment.backend"), torch_device)
+    initial, rendered = poses_initial.set_index("index"), renders.set_index("index")
+    rows = []
+    for _, fr in refined[(refined.status == "refined") & refined["index"].isin(list(photos))].sort_values("index").iterrows():
+        i = int(fr["index"])
+        truth = undistort(photos[i])
+        for pose, (target, alpha) in pair_targets(frozen, rendered.loc[i], initial.loc[i]).items():
+            if truth.shape != target.shape:
+                raise ValueError(f"scene '{scene_name}': the undistorted photo {truth.shape[:2]} and the render {target.shape[:2]} of frame {i} differ in size")
+            rows.append({"scene": scene_name, "index": i, "name": fr["name"], "reference": "photo", "pose": pose,
+                         **compare(truth, target, alpha >= settings.hole_alpha, settings)})
     return write_table(pd.DataFrame(rows, columns=ALIGNMENT_SCHEMA.names), out_path, ALIGNMENT_SCHEMA)
 
 

@@ -32,9 +32,10 @@ spans ``exposure_ms``; each of ``rolling_shutter_bands`` bands of rows is render
 ``tau_i + (row / H - 0.5) * rolling_shutter_ms / exposure_ms`` (its centre row's; the Bézier curve extends
 beyond [0, 1]), so the centre row sees the path itself and the target, at the path's mean pose, is the
 centre row's (as the demo's ground truth records it). With ``rolling_shutter_range_ms`` the read-out is a
-parameter of the fit (solver lm), kept inside that range: the parameter vector is then the flattened control
-points and the read-out's share of the exposure (:meth:`TrajectoryObjective.unpack`), its Jacobian column the
-image change of every row moving along the path by its own share of the read-out.
+parameter of the fit (solver lm), its size kept inside that range: the parameter vector is then the flattened
+control points and the read-out's share of the exposure (:meth:`TrajectoryObjective.unpack`; signed, a negative
+share being the read-out along the reversed path, since the start path's direction comes from a kernel that has
+none), its Jacobian column the image change of every row moving along the path by its own share of the read-out.
 
 Recorded as BPR's rows (``bpr.refine``): ``loss_initial`` / ``loss_final`` are this model's loss of the start
 and the fitted path (not comparable with BPR's values); the centroid offsets and kernel statistics are BPR's
@@ -148,11 +149,14 @@ class TrajectoryObjective:
         return x[:-1].reshape(-1, 6), float(x[-1])
 
     def project(self, x: torch.Tensor) -> torch.Tensor:
-        """``x`` with its read-out share clamped into ``rolling_shutter_range_ms`` (unchanged without one)."""
+        """``x`` with the size of its read-out share clamped into ``rolling_shutter_range_ms`` (unchanged without
+        one). The share keeps its sign: a negative one is the same read-out along the reversed path (a blur kernel
+        does not tell a path's direction, so the start path may run backwards; ``refine_path`` reports the size)."""
         if not self.estimates_readout:
             return x
         x = x.clone()
-        x[-1] = x[-1].clamp(*self.readout_range)
+        sign = 1.0 if float(x[-1]) >= 0 else -1.0
+        x[-1] = sign * x[-1].abs().clamp(*self.readout_range)
         return x
 
     def start(self) -> tuple[torch.Tensor, dict]:
@@ -370,7 +374,7 @@ def refine_path(objective: TrajectoryObjective, s: BPRSettings, scene_scale: flo
         out = minimise(objective, start, units, s.trajectory_iterations, s)
     (ctrl, readout), first, final = objective.unpack(out["x"]), out["first"], out["final"]
     start = objective.unpack(start)[0]
-    return {"ctrl": ctrl, "readout_ms": readout * s.exposure_ms, "start": start, "kernel_initial": kernel_initial, "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]),
+    return {"ctrl": ctrl, "readout_ms": abs(readout) * s.exposure_ms, "start": start, "kernel_initial": kernel_initial, "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]),
             "coverage": float(first["coverage"]), "flags": out["flags"], "iterations": out["iterations"], "trace": out["trace"], "colour": final.get("colour"),
             "stop": out.get("stop", "flagged" if out["flags"] else "iterations"),
             "mean_pose": objective.mean_pose(ctrl), "mid_pose": objective.mid_pose(ctrl), "length_px": objective.length_px(ctrl)}
