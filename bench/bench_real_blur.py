@@ -1,7 +1,7 @@
 """Benchmark: the refinement models on real photographs blurred in image space, scored against the real photo.
 
 The scene is the Lund street of tests/data/lund/images (19 phone photos, 800x600, BSD-2-Clause). The sharp pass
-is the photos themselves; the blurry pass is every ``--every``-th photo convolved in linear light with a smooth
+is the photos themselves (the first ``--photos``); the blurry pass is every ``--every``-th photo convolved in linear light with a smooth
 random motion kernel of ``--min-px``..``--max-px`` (full-resolution pixels) centred on its centroid, with the
 demo's noise (``gsrealblur.capture.image_blur``), so each blurry frame's truth is its own photo, and the blur is
 no refinement model's forward model (no parallax, no camera path). The workflow builds the scene in its own
@@ -14,7 +14,7 @@ PSNR). Like for like: every row over the pairs every model refined. Writes resul
 
     python bench/bench_real_blur.py                       # 10 blurry photos, bpr and lm (~15 min on 2 cores)
     python bench/bench_real_blur.py --models bpr lm adam@12 --every 1
-    python bench/bench_real_blur.py --quick                # 300 3DGS steps, 3 blurry photos: a check of the script
+    python bench/bench_real_blur.py --quick                # 8 photos, 2 blurred, 100 3DGS steps: a check of the script
 """
 
 from __future__ import annotations
@@ -38,17 +38,21 @@ PHOTOS = ROOT / "tests" / "data" / "lund" / "images"
 SCENE = "lund"
 
 
-def make_capture(folder: Path, every: int, min_px: float, max_px: float, seed: int) -> dict[str, float]:
-    """``folder``/blurry: every ``every``-th Lund photo blurred (``image_blur``), named as its photo (PNG);
-    returns {photo name: blur length px}."""
+def make_capture(folder: Path, photos: int, every: int, min_px: float, max_px: float, seed: int) -> dict[str, float]:
+    """``folder``/sharp: the first ``photos`` Lund photos (links); ``folder``/blurry: every ``every``-th of them
+    blurred (``image_blur``), named as its photo (PNG); returns {photo name: blur length px}."""
     from gsrealblur.capture.image_blur import blur_photo, motion_kernel
 
     rng = np.random.default_rng(seed)
-    out = folder / "blurry"
-    shutil.rmtree(out, ignore_errors=True)
-    out.mkdir(parents=True)
+    out, sharp = folder / "blurry", folder / "sharp"
+    for d in (out, sharp):
+        shutil.rmtree(d, ignore_errors=True)
+        d.mkdir(parents=True)
+    chosen = sorted(PHOTOS.glob("*.jpg"))[:photos]
+    for photo in chosen:
+        (sharp / photo.name).symlink_to(photo)
     lengths = {}
-    for photo in sorted(PHOTOS.glob("*.jpg"))[::every]:
+    for photo in chosen[::every]:
         rgb = cv2.cvtColor(cv2.imread(str(photo)), cv2.COLOR_BGR2RGB)
         length = float(rng.uniform(min_px, max_px))
         blurry = blur_photo(rgb, motion_kernel(length, rng), rng)
@@ -66,9 +70,10 @@ def workdir(folder: Path, config: dict, downscale: float, steps: int) -> Path:
         (folder / "tests" / "data").symlink_to(ROOT / "tests" / "data")
     cfg = json.loads(json.dumps(config))
     cfg["extract"]["downscale"] = downscale
+    cfg["reconstruct"]["matching"] = "sequential"  # the photos are a walk (tests/test_sfm.py reconstructs them so)
     cfg["train_3dgs"].update(max_steps=steps, gate_psnr=0.0)
     (folder / "config" / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
-    (folder / "config" / "scenes.tsv").write_text(f"scene\tsharp\tblurry\tnotes\n{SCENE}\ttests/data/lund/images\tblurry\treal photos, image-space blur\n")
+    (folder / "config" / "scenes.tsv").write_text(f"scene\tsharp\tblurry\tnotes\n{SCENE}\tsharp\tblurry\treal photos, image-space blur\n")
     return folder
 
 
@@ -95,17 +100,18 @@ def photos_of(frames, downscale: float) -> dict[int, np.ndarray]:
 def main(argv: list[str] | None = None) -> None:
     ap = build_arguments(__doc__)
     ap.add_argument("--models", nargs="+", default=["bpr", "lm"], type=bench_refine_models.model_name)
+    ap.add_argument("--photos", type=int, default=19, help="the first this many Lund photos are the sharp pass")
     ap.add_argument("--every", type=int, default=2, help="blur every n-th photo (the blurry pass)")
     ap.add_argument("--min-px", type=float, default=6.0, help="shortest blur, full-resolution pixels")
     ap.add_argument("--max-px", type=float, default=24.0, help="longest blur, full-resolution pixels")
-    ap.add_argument("--downscale", type=float, default=2.0, help="extract.downscale (the photos are 800x600)")
+    ap.add_argument("--downscale", type=float, default=1.0, help="extract.downscale (the photos are 800x600; at 2, SfM registers half of them)")
     ap.add_argument("--steps", type=int, default=3000, help="train_3dgs.max_steps")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="the scene's workflow folder (default results/bench/real_blur)")
-    ap.add_argument("--quick", action="store_true", help="300 3DGS steps, every 6th photo, bpr only: a check of the script")
+    ap.add_argument("--quick", action="store_true", help="8 photos, 2 blurred, 100 3DGS steps, bpr only: a check of the script")
     args = ap.parse_args(argv)
     if args.quick:
-        args.steps, args.every, args.models = 300, 6, ["bpr"]
+        args.photos, args.steps, args.every, args.models = 8, 100, 4, ["bpr"]
     from gsrealblur.analysis.alignment import AlignmentSettings, alignment_summary, photo_alignment
     from gsrealblur.bpr.refine import refine_scene
     from gsrealblur.bpr.render import render_scene
@@ -117,7 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     config = yaml.safe_load(Path(args.config).resolve().read_text())
     folder = (args.out or out_dir() / "real_blur").resolve()
     folder.mkdir(parents=True, exist_ok=True)
-    lengths = make_capture(folder, args.every, args.min_px, args.max_px, args.seed)
+    lengths = make_capture(folder, args.photos, args.every, args.min_px, args.max_px, args.seed)
     workdir(folder, config, args.downscale, args.steps)
     print(f"building {SCENE} ({len(lengths)} blurry photos) in {folder}", flush=True)
     build(folder, args.threads)

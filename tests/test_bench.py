@@ -28,6 +28,7 @@ QUICK_RUNS = {
     "bench_refine_models": ("refine_models", ["--work", "{build}", "--config", "{build}/config/config.yaml"]),
     "bench_effects": ("effects", ["--work", "{build}", "--config", "{build}/config/config.yaml"]),
     "bench_scale": ("scale", []),
+    "bench_real_blur": ("real_blur", []),
 }
 
 
