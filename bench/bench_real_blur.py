@@ -14,7 +14,7 @@ PSNR). Like for like: every row over the pairs every model refined. Writes resul
 
     python bench/bench_real_blur.py                       # 10 blurry photos, bpr and lm (~15 min on 2 cores)
     python bench/bench_real_blur.py --models bpr lm adam@12 --every 1
-    python bench/bench_real_blur.py --quick                # 8 photos, 2 blurred, 100 3DGS steps: a check of the script
+    python bench/bench_real_blur.py --quick                # 6 photos, 2 blurred, 20 3DGS steps: a check of the script
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def make_capture(folder: Path, photos: int, every: int, min_px: float, max_px: f
     return lengths
 
 
-def workdir(folder: Path, config: dict, downscale: float, steps: int) -> Path:
+def workdir(folder: Path, config: dict, downscale: float, steps: int, quick: bool = False) -> Path:
     """A workflow folder for the scene: ``config`` with the extract downscale, 3DGS steps and the gate off, a
     one-scene sheet (the photos as the sharp pass, ``blurry`` as the blurry one)."""
     shutil.copytree(ROOT / "config", folder / "config", dirs_exist_ok=True)
@@ -72,6 +72,10 @@ def workdir(folder: Path, config: dict, downscale: float, steps: int) -> Path:
     cfg["extract"]["downscale"] = downscale
     cfg["reconstruct"]["matching"] = "sequential"  # the photos are a walk (tests/test_sfm.py reconstructs them so)
     cfg["train_3dgs"].update(max_steps=steps, gate_psnr=0.0)
+    if quick:  # a check of the script: a few refinement steps, no densification
+        cfg["refine_bpr"].update(iterations=3, trajectory_evaluations=2)
+        cfg["train_3dgs"].update(eval_every=steps, checkpoint_every=steps)
+        cfg["train_3dgs"]["densify"].update(refine_start=steps, refine_stop=steps)
     (folder / "config" / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     (folder / "config" / "scenes.tsv").write_text(f"scene\tsharp\tblurry\tnotes\n{SCENE}\tsharp\tblurry\treal photos, image-space blur\n")
     return folder
@@ -108,10 +112,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--steps", type=int, default=3000, help="train_3dgs.max_steps")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="the scene's workflow folder (default results/bench/real_blur)")
-    ap.add_argument("--quick", action="store_true", help="8 photos, 2 blurred, 100 3DGS steps, bpr only: a check of the script")
+    ap.add_argument("--quick", action="store_true", help="6 photos, 2 blurred, 20 3DGS steps, 3 BPR iterations: a check of the script")
     args = ap.parse_args(argv)
     if args.quick:
-        args.photos, args.steps, args.every, args.models = 8, 100, 4, ["bpr"]
+        args.photos, args.steps, args.every, args.models = 6, 20, 3, ["bpr"]
     from gsrealblur.analysis.alignment import AlignmentSettings, alignment_summary, photo_alignment
     from gsrealblur.bpr.refine import refine_scene
     from gsrealblur.bpr.render import render_scene
@@ -124,7 +128,7 @@ def main(argv: list[str] | None = None) -> None:
     folder = (args.out or out_dir() / "real_blur").resolve()
     folder.mkdir(parents=True, exist_ok=True)
     lengths = make_capture(folder, args.photos, args.every, args.min_px, args.max_px, args.seed)
-    workdir(folder, config, args.downscale, args.steps)
+    workdir(folder, config, args.downscale, args.steps, args.quick)
     print(f"building {SCENE} ({len(lengths)} blurry photos) in {folder}", flush=True)
     build(folder, args.threads)
     args.work, args.scene, args.config = folder, SCENE, folder / "config" / "config.yaml"
@@ -156,9 +160,11 @@ def main(argv: list[str] | None = None) -> None:
             common = set.intersection(*(set(t["index"]) for t in tables.values()))
             rows = []
             for name, table in tables.items():
-                summary = alignment_summary(table[table["index"].isin(common)])["photo"]
+                summary = alignment_summary(table[table["index"].isin(common)]).get("photo", {})
                 result["models"][name]["summary"], result["models"][name]["same_pairs"] = summary, len(common)
-                for pose in ("initial", "refined"):
+                if not summary:
+                    rows.append(f"| {name} | (no pair refined and measured) | 0 | | | | | |")
+                for pose in summary:
                     e = summary[pose]
                     rows.append(f"| {name} | {pose} | {e['pairs']} | {e['flow_median_px']:.3f} | {e['flow_p90_px']:.3f} | {e['psnr']:.2f} | {e['ssim']:.4f} | "
                                 f"{result['models'][name]['seconds_per_frame_mean']:.1f} |")
