@@ -165,7 +165,7 @@ def test_trajectory_iterations_add_variants_and_the_offset_start_is_reported():
     settings = BenchmarkSettings.from_config({"trajectory_iterations": [30, 5], "initial_offset_spacing": 0.3, "initial_offset_deg": 0.4})
     variants = settings.variants()
     assert list(variants) == [*VARIANTS, "trajectory@30", "trajectory@5"]
-    assert variants["trajectory@30"] == {"model": "trajectory", "rolling_shutter_ms": 0.0, "trajectory_solver": "adam", "trajectory_iterations": 30}
+    assert variants["trajectory@30"] == {"model": "trajectory", "rolling_shutter_ms": 0.0, "rolling_shutter_range_ms": None, "trajectory_solver": "adam", "trajectory_iterations": 30}
     assert BenchmarkSettings().variants() == VARIANTS
     with pytest.raises(ValueError, match=r"trajectory_iterations is \[0\]"):
         BenchmarkSettings.from_config({"trajectory_iterations": [0]})
