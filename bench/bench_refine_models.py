@@ -116,14 +116,15 @@ def main(argv: list[str] | None = None) -> None:
     if args.quick:
         args.frames, args.models = 2, ["bpr", "truth"]
     scene_dir, cfg = start_on_build(args)
-    base = BPRSettings.from_config({**stage_section(cfg, "refine_bpr"), **settings_overrides(args.set)})
+    overrides = settings_overrides(args.set)
+    base = BPRSettings.from_config({**stage_section(cfg, "refine_bpr"), **overrides})
     todo = registered_frames(scene_dir, args.frames)
     built = built_scene(scene_dir)
     cameras, ply = built.cameras, built.ply
     frames = read_table(scene_dir / "frames.parquet", FRAMES_SCHEMA)
     gt = read_table(Path("results") / "demo" / args.scene / "ground_truth.parquet", GROUND_TRUTH_SCHEMA)
     demo = {**cfg["demo"], "seed": scene_seed(cfg["demo"]["seed"], args.scene)}
-    result, rows = {"scene": args.scene, "quick": args.quick, "frames": int(len(todo)), "models": {}, "set": settings_overrides(args.set),
+    result, rows = {"scene": args.scene, "quick": args.quick, "frames": int(len(todo)), "models": {}, "set": overrides,
                     "gate": {k: built.gate.get(k) for k in ("passed", "mean_holdout_psnr", "gate_psnr")}, "gate_ignored": args.ignore_gate}, []
     notes = [f"Scene {args.scene}: {len(todo)} registered blurry frames, refined from their registered poses; CPU, {args.threads} threads. "
              "Medians over pairs of the per-pair median DIS flow magnitude (covered, textured pixels) against the exact sharp image at the mean / mid "

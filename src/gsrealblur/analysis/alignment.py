@@ -86,9 +86,7 @@ def scene_alignment(scene_name: str, gt: pd.DataFrame, frames: pd.DataFrame, pos
                     renders: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, sfm_dir: str | Path, demo: dict,
                     settings: AlignmentSettings, out_path: str | Path, backend: str = "auto", device: str = "cpu") -> pd.DataFrame:
     """Rule ``alignment``: one row per refined pair, reference (mean / mid) and pose (initial / refined)."""
-    from ..bpr.scene import Camera, FrozenScene
     from ..capture.demo import DemoSettings, build_scene, intrinsics
-    from ..tensors import pick_backend, pick_device
 
     demo_settings = DemoSettings.from_config(demo)
     truth_scene = build_scene(demo_settings.seed, demo_settings.texture_px_per_m)
@@ -97,10 +95,7 @@ def scene_alignment(scene_name: str, gt: pd.DataFrame, frames: pd.DataFrame, pos
     K = intrinsics(demo_settings) * np.array([[width / demo_settings.width], [height / demo_settings.height], [1.0]])  # extract.downscale
     references = {"mid": gt[gt.role == "blurry"].set_index("index"), "mean": with_mean_exposure_poses(gt)[lambda g: g.role == "blurry"].set_index("index")}
     undistort = undistorter(sfm_dir)
-    cam = cameras.iloc[0]
-    torch_device = pick_device(device, "alignment.device")
-    frozen = FrozenScene(ply, Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)),
-                         pick_backend(backend, torch_device, "alignment.backend"), torch_device)
+    frozen = target_scene(cameras, ply, backend, device)
     initial = poses_initial.set_index("index")
     rendered = renders.set_index("index")
     rows = []
@@ -120,6 +115,18 @@ def scene_alignment(scene_name: str, gt: pd.DataFrame, frames: pd.DataFrame, pos
         if (k + 1) % 10 == 0 or k + 1 == len(todo):
             log.info("scene %s: alignment of %d/%d pairs measured", scene_name, k + 1, len(todo))
     return write_table(pd.DataFrame(rows, columns=ALIGNMENT_SCHEMA.names), out_path, ALIGNMENT_SCHEMA)
+
+
+def target_scene(cameras: pd.DataFrame, ply: str | Path, backend: str, device: str):
+    """The scene's 3DGS model frozen on its undistorted camera (``bpr.scene.FrozenScene``), on the alignment's
+    device and rasterizer (keys ``alignment.device`` / ``alignment.backend`` in errors)."""
+    from ..bpr.scene import Camera, FrozenScene
+    from ..tensors import pick_backend, pick_device
+
+    cam = cameras.iloc[0]
+    torch_device = pick_device(device, "alignment.device")
+    return FrozenScene(ply, Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)),
+                       pick_backend(backend, torch_device, "alignment.backend"), torch_device)
 
 
 def pair_targets(frozen, rendered: pd.Series, initial: pd.Series) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -143,14 +150,8 @@ def photo_alignment(scene_name: str, photos: dict[int, np.ndarray], poses_initia
     the sharp photo of its content (float sRGB in [0, 1], already at the extracted frames' size, e.g. the photo a
     synthetic image-space blur was made from), undistorted here like the blurry frame; compared as
     :func:`scene_alignment` compares (reference ``photo``, poses initial / refined), one row per refined pair."""
-    from ..bpr.scene import Camera, FrozenScene
-    from ..tensors import pick_backend, pick_device
-
     undistort = undistorter(sfm_dir)
-    cam = cameras.iloc[0]
-    torch_device = pick_device(device, "alignment.device")
-    frozen = FrozenScene(ply, Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)),
-                         pick_backend(backend, torch_device, "alignment.backend"), torch_device)
+    frozen = target_scene(cameras, ply, backend, device)
     initial, rendered = poses_initial.set_index("index"), renders.set_index("index")
     rows = []
     for _, fr in refined[(refined.status == "refined") & refined["index"].isin(list(photos))].sort_values("index").iterrows():
