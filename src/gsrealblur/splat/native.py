@@ -48,9 +48,10 @@ def load_extension():
         os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + os.environ.get("PATH", "")
     except ImportError:
         pass
-    return cpp_extension.load(
-        name=EXTENSION_NAME, sources=[str(SOURCE)], extra_cflags=["-O3"], build_directory=str(build_dir()), verbose=False
-    )
+    # a torch operator library, not a Python module (no pybind11: see the kernel's header): loaded into torch.ops
+    cpp_extension.load(name=EXTENSION_NAME, sources=[str(SOURCE)], extra_cflags=["-O3"], build_directory=str(build_dir()),
+                       is_python_module=False, verbose=False)
+    return getattr(torch.ops, EXTENSION_NAME)
 
 
 @lru_cache(maxsize=1)

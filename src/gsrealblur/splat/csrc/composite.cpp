@@ -11,8 +11,17 @@
 // writes one gradient row per (tile, list entry) and sums them per Gaussian in a fixed order, so the
 // result does not depend on the number of threads.
 
-#include <torch/extension.h>
+//
+// Built as a plain torch operator library (TORCH_LIBRARY, loaded into torch.ops.gsrealblur_composite) with ATen's
+// own headers only: <torch/extension.h> (pybind11 and the whole C++ API) took 31 of the build's 38 s on 2 cores.
+
+#include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/full.h>
+#include <ATen/ops/ones.h>
+#include <ATen/ops/zeros.h>
+#include <torch/library.h>
 
 #include <algorithm>
 #include <atomic>
@@ -52,9 +61,9 @@ Geometry geometry(int64_t cams, int64_t height, int64_t width, int64_t tile) {
   return {cams, height, width, tile, (width + tile - 1) / tile, (height + tile - 1) / tile};
 }
 
-void check_inputs(const torch::Tensor& means2d, const torch::Tensor& conics, const torch::Tensor& opacities,
-                  const torch::Tensor& colors, const torch::Tensor& ids, const torch::Tensor& starts,
-                  const torch::Tensor& counts) {
+void check_inputs(const at::Tensor& means2d, const at::Tensor& conics, const at::Tensor& opacities,
+                  const at::Tensor& colors, const at::Tensor& ids, const at::Tensor& starts,
+                  const at::Tensor& counts) {
   for (const auto* t : {&means2d, &conics, &opacities, &colors, &ids, &starts, &counts}) {
     TORCH_CHECK(t->device().is_cpu(), "native composite runs on CPU tensors only");
     TORCH_CHECK(t->is_contiguous(), "native composite needs contiguous tensors");
@@ -63,8 +72,8 @@ void check_inputs(const torch::Tensor& means2d, const torch::Tensor& conics, con
   TORCH_CHECK(conics.dim() == 2 && conics.size(1) == 3, "conics must be (M, 3)");
   TORCH_CHECK(opacities.dim() == 1, "opacities must be (M,)");
   TORCH_CHECK(colors.dim() == 2, "colors must be (M, D)");
-  TORCH_CHECK(ids.scalar_type() == torch::kLong && starts.scalar_type() == torch::kLong &&
-                  counts.scalar_type() == torch::kLong, "ids, starts and counts must be int64");
+  TORCH_CHECK(ids.scalar_type() == at::kLong && starts.scalar_type() == at::kLong &&
+                  counts.scalar_type() == at::kLong, "ids, starts and counts must be int64");
   TORCH_CHECK(means2d.scalar_type() == conics.scalar_type() && means2d.scalar_type() == opacities.scalar_type() &&
                   means2d.scalar_type() == colors.scalar_type(), "all float inputs must share one dtype");
 }
@@ -144,8 +153,8 @@ struct ListInputs {
   const scalar_t *m2d, *con, *op, *cl;
   const int64_t *id, *st, *ct;
   int64_t D;
-  ListInputs(const torch::Tensor& means2d, const torch::Tensor& conics, const torch::Tensor& opacities, const torch::Tensor& colors,
-             const torch::Tensor& ids, const torch::Tensor& starts, const torch::Tensor& counts)
+  ListInputs(const at::Tensor& means2d, const at::Tensor& conics, const at::Tensor& opacities, const at::Tensor& colors,
+             const at::Tensor& ids, const at::Tensor& starts, const at::Tensor& counts)
       : m2d(means2d.data_ptr<scalar_t>()), con(conics.data_ptr<scalar_t>()), op(opacities.data_ptr<scalar_t>()),
         cl(colors.data_ptr<scalar_t>()), id(ids.data_ptr<int64_t>()), st(starts.data_ptr<int64_t>()),
         ct(counts.data_ptr<int64_t>()), D(colors.size(1)) {}
@@ -177,10 +186,10 @@ inline void for_each_sample(const TileList<scalar_t>& L, int64_t k, const TileBo
 // transmittance: the same per-pixel front-to-back sequence as the reference, without visiting the
 // (pixel, Gaussian) pairs that are too far apart to count.
 template <typename scalar_t>
-void forward_impl(const Geometry& G, const torch::Tensor& means2d, const torch::Tensor& conics,
-                  const torch::Tensor& opacities, const torch::Tensor& colors, const torch::Tensor& ids,
-                  const torch::Tensor& starts, const torch::Tensor& counts, torch::Tensor& out_color,
-                  torch::Tensor& out_alpha, torch::Tensor& out_T, torch::Tensor& out_last) {
+void forward_impl(const Geometry& G, const at::Tensor& means2d, const at::Tensor& conics,
+                  const at::Tensor& opacities, const at::Tensor& colors, const at::Tensor& ids,
+                  const at::Tensor& starts, const at::Tensor& counts, at::Tensor& out_color,
+                  at::Tensor& out_alpha, at::Tensor& out_T, at::Tensor& out_last) {
   const ListInputs<scalar_t> in(means2d, conics, opacities, colors, ids, starts, counts);
   const int64_t D = in.D;
   scalar_t* oc = out_color.data_ptr<scalar_t>();
@@ -234,11 +243,11 @@ void forward_impl(const Geometry& G, const torch::Tensor& means2d, const torch::
 }
 
 template <typename scalar_t>
-void backward_impl(const Geometry& G, const torch::Tensor& means2d, const torch::Tensor& conics,
-                   const torch::Tensor& opacities, const torch::Tensor& colors, const torch::Tensor& ids,
-                   const torch::Tensor& starts, const torch::Tensor& counts, const torch::Tensor& final_T,
-                   const torch::Tensor& last_index, const torch::Tensor& grad_color, const torch::Tensor& grad_alpha,
-                   torch::Tensor& rows) {
+void backward_impl(const Geometry& G, const at::Tensor& means2d, const at::Tensor& conics,
+                   const at::Tensor& opacities, const at::Tensor& colors, const at::Tensor& ids,
+                   const at::Tensor& starts, const at::Tensor& counts, const at::Tensor& final_T,
+                   const at::Tensor& last_index, const at::Tensor& grad_color, const at::Tensor& grad_alpha,
+                   at::Tensor& rows) {
   // One back-to-front pass per tile from each pixel's final transmittance and last contributor (saved by
   // the forward pass): T_i = T_{i+1} / (1 - alpha_i), and with g_k = dL/dw_k = gC . c_k + gA,
   // dL/dalpha_i = g_i T_i - (sum_{k>i} g_k w_k) / (1 - alpha_i), chained to the parameters.
@@ -315,40 +324,40 @@ void backward_impl(const Geometry& G, const torch::Tensor& means2d, const torch:
 
 }  // namespace
 
-std::vector<torch::Tensor> composite_forward(torch::Tensor means2d, torch::Tensor conics, torch::Tensor opacities,
-                                             torch::Tensor colors, torch::Tensor ids, torch::Tensor starts,
-                                             torch::Tensor counts, int64_t cams, int64_t height, int64_t width,
+std::vector<at::Tensor> composite_forward(at::Tensor means2d, at::Tensor conics, at::Tensor opacities,
+                                             at::Tensor colors, at::Tensor ids, at::Tensor starts,
+                                             at::Tensor counts, int64_t cams, int64_t height, int64_t width,
                                              int64_t tile) {
   check_inputs(means2d, conics, opacities, colors, ids, starts, counts);
   const Geometry G = geometry(cams, height, width, tile);
   TORCH_CHECK(counts.numel() == G.cams * G.tiles_x * G.tiles_y, "counts must have one entry per tile");
-  auto out_color = torch::zeros({cams, height, width, colors.size(1)}, colors.options());
-  auto out_alpha = torch::zeros({cams, height, width}, colors.options());
-  auto out_T = torch::ones({cams, height, width}, colors.options());
-  auto out_last = torch::full({cams, height, width}, -1, colors.options().dtype(torch::kInt32));
+  auto out_color = at::zeros({cams, height, width, colors.size(1)}, colors.options());
+  auto out_alpha = at::zeros({cams, height, width}, colors.options());
+  auto out_T = at::ones({cams, height, width}, colors.options());
+  auto out_last = at::full({cams, height, width}, -1, colors.options().dtype(at::kInt));
   AT_DISPATCH_FLOATING_TYPES(colors.scalar_type(), "composite_forward", [&] {
     forward_impl<scalar_t>(G, means2d, conics, opacities, colors, ids, starts, counts, out_color, out_alpha, out_T, out_last);
   });
   return {out_color, out_alpha, out_T, out_last};
 }
 
-std::vector<torch::Tensor> composite_backward(torch::Tensor means2d, torch::Tensor conics, torch::Tensor opacities,
-                                              torch::Tensor colors, torch::Tensor ids, torch::Tensor starts,
-                                              torch::Tensor counts, int64_t cams, int64_t height, int64_t width,
-                                              int64_t tile, torch::Tensor final_T, torch::Tensor last_index,
-                                              torch::Tensor grad_color, torch::Tensor grad_alpha) {
+std::vector<at::Tensor> composite_backward(at::Tensor means2d, at::Tensor conics, at::Tensor opacities,
+                                              at::Tensor colors, at::Tensor ids, at::Tensor starts,
+                                              at::Tensor counts, int64_t cams, int64_t height, int64_t width,
+                                              int64_t tile, at::Tensor final_T, at::Tensor last_index,
+                                              at::Tensor grad_color, at::Tensor grad_alpha) {
   check_inputs(means2d, conics, opacities, colors, ids, starts, counts);
   const Geometry G = geometry(cams, height, width, tile);
   grad_color = grad_color.contiguous();
   grad_alpha = grad_alpha.contiguous();
   const int64_t M = means2d.size(0), D = colors.size(1), R = 6 + D;
-  auto rows = torch::zeros({ids.numel(), R}, colors.options());
+  auto rows = at::zeros({ids.numel(), R}, colors.options());
   AT_DISPATCH_FLOATING_TYPES(colors.scalar_type(), "composite_backward", [&] {
     backward_impl<scalar_t>(G, means2d, conics, opacities, colors, ids, starts, counts, final_T.contiguous(),
                             last_index.contiguous(), grad_color, grad_alpha, rows);
   });
   // Sum the rows per Gaussian in list order (sequential: deterministic whatever the thread count).
-  auto per_gauss = torch::zeros({M, R}, colors.options());
+  auto per_gauss = at::zeros({M, R}, colors.options());
   AT_DISPATCH_FLOATING_TYPES(colors.scalar_type(), "composite_reduce", [&] {
     const scalar_t* r = rows.data_ptr<scalar_t>();
     const int64_t* id = ids.data_ptr<int64_t>();
@@ -362,7 +371,7 @@ std::vector<torch::Tensor> composite_backward(torch::Tensor means2d, torch::Tens
   return {per_gauss.narrow(1, 0, 2), per_gauss.narrow(1, 2, 3), per_gauss.select(1, 5), per_gauss.narrow(1, 6, D)};
 }
 
-PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("forward", &composite_forward, "Composite sorted tile lists (CPU)");
-  m.def("backward", &composite_backward, "Gradients of composite_forward (CPU)");
+TORCH_LIBRARY(gsrealblur_composite, m) {
+  m.def("forward", &composite_forward);    // composite sorted tile lists (CPU)
+  m.def("backward", &composite_backward);  // gradients of forward (CPU)
 }
