@@ -33,7 +33,7 @@ PACKAGE = "gsrealblur"
 SRC = Path(gsrealblur.__file__).resolve().parent
 
 LAYERS = {
-    "": 0, "io": 0, "geometry": 0, "metrics": 0, "flow": 0, "tensors": 0, "photometric": 0, "config": 0, "logs": 0, "memory": 0, "shards": 0, "provenance": 0, "cluster": 0,
+    "": 0, "io": 0, "geometry": 0, "metrics": 0, "flow": 0, "tensors": 0, "photometric": 0, "colour_models": 0, "config": 0, "logs": 0, "memory": 0, "shards": 0, "provenance": 0, "cluster": 0,
     "capture": 1,
     "sfm": 2,
     "splat": 3,
@@ -42,7 +42,9 @@ LAYERS = {
     "analysis": 6,
     "cli": 7,
 }
-TORCH_FREE = ("gsrealblur.curate.review", "gsrealblur.shards", "gsrealblur.io", "gsrealblur.geometry", "gsrealblur.metrics", "gsrealblur.flow")
+# pack: its job imports torch for nothing else (2 s of every build); colour_models: the settings that name a colour model
+TORCH_FREE = ("gsrealblur.curate.review", "gsrealblur.shards", "gsrealblur.io", "gsrealblur.geometry", "gsrealblur.metrics", "gsrealblur.flow",
+              "gsrealblur.curate.pack", "gsrealblur.colour_models", "gsrealblur.bpr.settings")
 
 
 def module_name(path: Path, src: Path = SRC) -> str:
@@ -228,7 +230,7 @@ def test_every_module_imports():
 
 @pytest.mark.parametrize("module", TORCH_FREE)
 def test_torch_free_modules(module):
-    """The review web server, the shard merge and the bottom table/geometry/metric modules import no torch."""
+    """The review web server, the shard merge, the dataset pack and the bottom table/geometry/metric modules import no torch."""
     code = f"import sys, {module}; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "False", f"importing {module} imports torch (python -X importtime -c 'import {module}' shows through what)"

@@ -30,13 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-COLOUR_MODELS = ("none", "gain_offset", "affine")
-
-
-def check_model(model: str, key: str = "colour_model") -> str:
-    if model not in COLOUR_MODELS:
-        raise ValueError(f"{key} is {model!r}; use one of {', '.join(COLOUR_MODELS)}")
-    return model
+from .colour_models import COLOUR_MODELS, check_model, from_list  # noqa: F401 - the torch-free half, re-exported
 
 
 def identity(device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -156,14 +150,6 @@ def as_list(coeffs: torch.Tensor | np.ndarray) -> list[float]:
     """Row-major 12 numbers ``[a11 a12 a13 b1 a21 ... b3]`` (for tables)."""
     arr = coeffs.detach().cpu().numpy() if isinstance(coeffs, torch.Tensor) else np.asarray(coeffs)
     return [float(v) for v in arr.reshape(12)]
-
-
-def from_list(values) -> np.ndarray:
-    """(3, 4) coefficients from their 12 row-major numbers."""
-    arr = np.asarray(list(values), dtype=np.float64)
-    if arr.shape != (12,):
-        raise ValueError(f"colour coefficients need 12 numbers, got {arr.shape}")
-    return arr.reshape(3, 4)
 
 
 def gains(coeffs: torch.Tensor | np.ndarray) -> np.ndarray:

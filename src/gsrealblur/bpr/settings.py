@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..config import settings_from_config
-from ..photometric import check_model
+from ..colour_models import check_model
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ import pandas as pd
 
 from ..flow import alignment_table
 from ..io import MANIFEST_SCHEMA, POSE_COLUMNS, atomic_dir, read_image, write_image, write_table
-from ..photometric import from_list
+from ..colour_models import from_list
 from .filter import HOLE_ALPHA, count_reasons
 from .splits import SPLITS, PackSettings, frame_splits, scene_splits, split_problems
 
