@@ -1,12 +1,12 @@
 """The cluster path run for real: the fast workflow through ``workflow/profiles/slurm`` on the one-node SLURM
 cluster of ``tests/cluster/start-slurm.sh`` (``.ci/run`` starts it before ``make test`` and stops it after).
 
-One build of the tiny demo with its per-frame stages in 3 frame shards, the torch stages on ``device: cpu`` (a
+One build of the tiny demo with its per-frame stages in 2 frame shards, the torch stages on ``device: cpu`` (a
 CPU-only cluster config) and a second scene whose sharp video is truncated, under ``--keep-going``; while it runs,
 one shard's ``refine_bpr`` job is cancelled with ``scancel`` after its first frame. Then the broken scene leaves
 the sheet and a second build finishes the dataset. The tests read what SLURM recorded (``sacct``) and what the
 builds left: every job a SLURM job with the threads, memory, time limit and partition Snakemake planned for it and
-no GPU; the shards as 3 jobs each; the cancelled job retried and resumed; the broken scene's error in its logs and
+no GPU; the shards as 2 jobs each; the cancelled job retried and resumed; the broken scene's error in its logs and
 the other scene built; the dataset the local build's, to the bit. Last, a build with the controller stopped is
 refused before its first submission with the reason.
 """
@@ -32,7 +32,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.cluster]
 START = ROOT / "tests/cluster/start-slurm.sh"
 SECTIONS_WITH_DEVICE = ("train_3dgs", "refine_bpr", "render", "score", "train_deblur", "evaluate", "blur_stats", "pose_benchmark")
 SHARDED_RULES = ("estimate_pose", "refine_bpr", "render", "score")
-SHARDS = ("1of3", "2of3", "3of3")
+SHARDS = ("1of2", "2of2")  # two shards, not more: every SLURM job here costs ~10 s, whatever its work
 VIDEOS = ("results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4")
 BROKEN_VIDEO = "captures/broken/sharp.mp4"
 BUILD_TIMEOUT_S = 1200
@@ -180,7 +180,7 @@ def cluster_builds(tmp_path_factory):
     problem = slurm_up()
     if problem:
         pytest.skip(problem)
-    work = make_workdir(tmp_path_factory.mktemp("cluster"), {**{f"{s}.device": "cpu" for s in SECTIONS_WITH_DEVICE}, "sharding.frame_shards": 3})
+    work = make_workdir(tmp_path_factory.mktemp("cluster"), {**{f"{s}.device": "cpu" for s in SECTIONS_WITH_DEVICE}, "sharding.frame_shards": len(SHARDS)})
     (work / BROKEN_VIDEO).parent.mkdir(parents=True)
     sheet = work / "config/scenes.tsv"
     demo_sheet = sheet.read_text()  # the demo's row as the local build has it (its notes reach the manifest)
@@ -209,7 +209,7 @@ def test_every_job_ran_as_a_slurm_job_with_the_threads_memory_time_and_partition
     builds = cluster_builds
     jobs = all_jobs(builds)
     records = sacct([job.slurm_id for job in jobs])
-    assert len(jobs) >= 30 and set(records) == {job.slurm_id for job in jobs}
+    assert len(jobs) >= 29 and set(records) == {job.slurm_id for job in jobs}  # 25 in the first build (the cancelled job's retry among them), 4 in the second
     for job in jobs:
         row = records[job.slurm_id]
         where = f"{job.rule} (SLURM job {job.slurm_id}): {row}"
@@ -233,7 +233,7 @@ def test_every_job_ran_as_a_slurm_job_with_the_threads_memory_time_and_partition
     assert threads["train_3dgs"] == threads["refine_bpr"] == min(16, node_cores) and threads["filter"] == 1  # num_threads 16, capped
 
 
-def test_three_frame_shards_ran_as_three_jobs_each_and_the_dataset_is_the_local_builds(cluster_builds, request):
+def test_the_frame_shards_ran_as_one_job_each_and_the_dataset_is_the_local_builds(cluster_builds, request):
     from gsrealblur.curate.fingerprint import dataset_diff, diff_text
 
     builds = cluster_builds
