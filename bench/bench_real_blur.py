@@ -91,13 +91,13 @@ def build(folder: Path, cores: int) -> None:
 
 def photos_of(frames, downscale: float) -> dict[int, np.ndarray]:
     """Blurry frame index -> its sharp photo (float sRGB, downscaled as extract does)."""
-    from gsrealblur.capture.frames import _resize
+    from gsrealblur.capture.frames import downscale_image
 
     out = {}
     for _, fr in frames[frames.role == "blurry"].iterrows():
         photo = PHOTOS / f"{Path(fr.source_name).stem}.jpg"
         rgb = cv2.cvtColor(cv2.imread(str(photo)), cv2.COLOR_BGR2RGB)
-        out[int(fr["index"])] = _resize(rgb, downscale).astype(np.float32) / 255.0
+        out[int(fr["index"])] = downscale_image(rgb, downscale).astype(np.float32) / 255.0
     return out
 
 
@@ -157,27 +157,18 @@ def main(argv: list[str] | None = None) -> None:
                                        "flagged_frames": [{"index": int(r["index"]), "flags": str(r["flags"])} for _, r in flagged.iterrows()],
                                        "seconds_per_frame_mean": float(refined.loc[refined.status != "skipped", "seconds"].mean()), "seconds_total": seconds,
                                        "unchanged": int(((refined.status == "refined") & (refined.delta_rotation_deg < 1e-4) & (refined.delta_translation < 1e-6)).sum())}
-            common = set.intersection(*(set(t["index"]) for t in tables.values()))
-            rows = []
-            for name, table in tables.items():
-                summary = alignment_summary(table[table["index"].isin(common)]).get("photo", {})
-                result["models"][name]["summary"], result["models"][name]["same_pairs"] = summary, len(common)
-                if not summary:
-                    rows.append(f"| {name} | (no pair refined and measured) | 0 | | | | | |")
-                for pose in summary:
-                    e = summary[pose]
-                    rows.append(f"| {name} | {pose} | {e['pairs']} | {e['flow_median_px']:.3f} | {e['flow_p90_px']:.3f} | {e['psnr']:.2f} | {e['ssim']:.4f} | "
-                                f"{result['models'][name]['seconds_per_frame_mean']:.1f} |")
+            rows, _ = bench_refine_models.same_pairs_rows(tables, result["models"], references=("photo",))
+            same_pairs = result["models"][model]["same_pairs"]
             notes = [f"Scene {SCENE}: {len(lengths)} Lund photos blurred in image space ({args.min_px:g}-{args.max_px:g} px at 800x600, kernels centred on "
                      f"their centroid), extracted at 1/{args.downscale:g}; {len(todo)} registered; 3DGS {args.steps} steps, held-out PSNR "
                      f"{built.gate.get('mean_holdout_psnr', float('nan')):.2f} dB; CPU, {args.threads} threads. Flow median (px) of the target "
                      "against the frame's own sharp photo (undistorted like the frame), PSNR / SSIM over covered pixels.",
-                     f"Like for like: every row over the same {len(common)} pairs; "
+                     f"Like for like: every row over the same {same_pairs} pairs; "
                      + "; ".join(f"{m}: {v['refined']} refined ({v['unchanged']} left at the registered pose), {v['flagged']} flagged" for m, v in result["models"].items()) + "."]
             write_results("real_blur", result, HEADER, rows, notes)
 
 
-HEADER = ["model", "target at", "pairs", "flow median (px)", "flow p90 (px)", "PSNR (dB)", "SSIM", "s per frame (refinement)"]
+HEADER = ["model", "ground truth at", "target at", "pairs", "flow median (px)", "flow p90 (px)", "PSNR (dB)", "SSIM", "s per frame (refinement)"]
 
 
 if __name__ == "__main__":

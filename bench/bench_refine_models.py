@@ -159,15 +159,20 @@ def main(argv: list[str] | None = None) -> None:
             write_results("refine_models", result, HEADER, rows, notes + same_notes)  # after every model: a long run keeps what it measured
 
 
-def same_pairs_rows(tables: dict[str, pd.DataFrame], models: dict) -> tuple[list[str], list[str]]:
-    """Table rows of every model so far over the pairs all of them refined (like for like), each model's
-    ``summary`` (in ``models``) set to those; and notes with the count and each model's flagged frames."""
+def same_pairs_rows(tables: dict[str, pd.DataFrame], models: dict, references: tuple[str, ...] = ("mean", "mid")) -> tuple[list[str], list[str]]:
+    """Table rows (model, reference, pose, ...) of every model so far over the pairs all of them refined (like for
+    like), each model's ``summary`` (in ``models``) set to those: the ``references`` the alignment tables hold (the
+    demo's mean and mid exposure poses; ``photo`` for real photos, ``analysis.alignment.photo_alignment``). Also
+    notes with the count and each model's flagged frames."""
     common = set.intersection(*(set(t["index"]) for t in tables.values()))
     rows = []
     for model, table in tables.items():
         summary = alignment_summary(table[table["index"].isin(common)])
+        summary = {ref: summary[ref] for ref in references if ref in summary}
         models[model]["summary"], models[model]["same_pairs"] = summary, len(common)
-        for ref in ("mean", "mid"):
+        if not summary:
+            rows.append(f"| {model} | (no pair refined and measured) | | 0 | | | | | |")
+        for ref in references:
             for pose in ("initial", "refined"):
                 e = summary.get(ref, {}).get(pose)
                 if e:

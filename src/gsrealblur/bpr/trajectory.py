@@ -129,13 +129,14 @@ class TrajectoryObjective:
             K[1, 2] -= r0
         self.band_K = torch.stack(band_K)  # (bands, 3, 3)
 
-    def _band_bases(self, readout: float) -> tuple[torch.Tensor, torch.Tensor]:
+    def _band_bases(self, readout: float) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The Bernstein weights (n, bands, K + 1) of each sample's row bands for the read-out share ``readout``, and
-        their derivatives along the path."""
+        their derivatives along the path (the read-out's Jacobian column; None when the read-out is not estimated)."""
         n, order = len(self.ts), int(self.s.trajectory_order)
         taus = (self.ts[:, None] + self.band_offsets[None, :] * readout).reshape(-1)  # (n bands,)
         shape = (n, len(self.band_offsets), order + 1)
-        return bernstein(order, taus).reshape(shape).to(self.device), bernstein_derivative(order, taus).reshape(shape).to(self.device)
+        derivative = bernstein_derivative(order, taus).reshape(shape).to(self.device) if self.estimates_readout else None
+        return bernstein(order, taus).reshape(shape).to(self.device), derivative
 
     @property
     def estimates_readout(self) -> bool:

@@ -279,7 +279,9 @@ def sharpness(rgb: np.ndarray) -> float:
     return grey_sharpness(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
 
 
-def _resize(image: np.ndarray, downscale: float) -> np.ndarray:
+def downscale_image(image: np.ndarray, downscale: float) -> np.ndarray:
+    """``image`` with both sides divided by ``downscale`` (rounded, at least 1 px) by area averaging: how extract
+    downscales every frame (``extract.downscale``); the image itself at 1."""
     if downscale == 1.0:
         return image
     h, w = image.shape[:2]
@@ -298,7 +300,7 @@ def _extract_role(source: FrameSource, role: str, sel: RoleSettings, settings: E
     rows: list[dict] = []
 
     def keep(frame: Frame) -> None:
-        rgb = _resize(frame.rgb(), settings.downscale)
+        rgb = downscale_image(frame.rgb(), settings.downscale)
         index = len(rows)
         name = f"{index:06d}.png"
         path = out_dir / role / name
@@ -319,7 +321,7 @@ def _extract_role(source: FrameSource, role: str, sel: RoleSettings, settings: E
         if window == 1:
             keep(frame)
             continue
-        score = grey_sharpness(_resize(frame.luma(), settings.downscale))
+        score = grey_sharpness(downscale_image(frame.luma(), settings.downscale))
         if best is None or score > best[1]:
             best = (frame, score)
         seen += 1
