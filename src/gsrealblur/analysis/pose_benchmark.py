@@ -246,36 +246,13 @@ def misalignment_px(points: np.ndarray, pose: tuple[np.ndarray, np.ndarray], ref
     return image_displacement_px(points, ref, pose, camera.fx, camera.fy, camera.cx, camera.cy)
 
 
-def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, bpr: BPRSettings,
-                       register: RegisterSettings, settings: BenchmarkSettings, work_dir: str | Path, scene_scale: float, num_threads: int = 2,
-                       variants: dict[str, dict | None] | None = None, exact: ExactBlur | None = None) -> pd.DataFrame:
-    """Synthesise, register and refine the benchmark frames (see the module notes); ``num_threads``: COLMAP's
-    threads for the registration (torch's are set by the caller); ``variants``: name -> ``BPRSettings``
-    changes (None: no refinement), default ``settings.variants()``; ``exact``: the demo scene's ray caster,
-    needed when ``settings.blur_source`` is ``exact`` or ``both``."""
-    variants = settings.variants() if variants is None else variants
-    if "exact" in settings.sources() and exact is None:
-        raise ValueError(f"scene {scene}: pose_benchmark.blur_source is {settings.blur_source!r}, but exact blur needs the scene's ground truth, "
-                         "which only demo scenes have; set pose_benchmark.blur_source: renders for this scene")
-    work_dir = Path(work_dir)
-    (work_dir / "frames").mkdir(parents=True, exist_ok=True)
+def _synthesise_frames(scene: str, held: pd.DataFrame, rec: pycolmap.Reconstruction, camera: Camera, spacing: float, frozen: FrozenScene,
+                       exact: ExactBlur | None, settings: BenchmarkSettings, work_dir: Path) -> tuple[list[str], dict[str, dict]]:
+    """The benchmark's blurry frames, written to ``work_dir/frames``: for each held-out view ``blurs_per_view``
+    random paths (sized to a blur length with ``size_by: pixels``), each made by every blur source. Returns the
+    frame names in the order made and each frame's truth (its view, midpoint and mean exposure poses, blur length,
+    grid points and the worse start's push). The draws come from ``settings.seed`` in a fixed order."""
     rng = np.random.default_rng(settings.seed)
-    cam = cameras.iloc[0]
-    camera = Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy))
-    device = pick_device(settings.device, "pose_benchmark.device")
-    backend = pick_backend(bpr.backend, device, "refine_bpr.backend")
-    where = describe_device(device)
-    log.info("scene %s: pose benchmark on %s, rasterizer %s, %d torch threads", scene, where, backend, torch.get_num_threads())
-    frozen = FrozenScene(ply, camera, backend, device)
-    ok = sharp_poses[sharp_poses.registered].sort_values("index")
-    rots = quat_to_rotmat(ok[["qw", "qx", "qy", "qz"]].to_numpy())
-    ts = ok[["tx", "ty", "tz"]].to_numpy()
-    spacing = mean_spacing(camera_centers(rots, ts))
-    held = ok[ok.held_out]
-    if held.empty:
-        held = ok.iloc[:: max(1, len(ok) // settings.views)]
-    held = held.iloc[: settings.views]
-    rec = pycolmap.Reconstruction(str(Path(sfm_dir) / "undistorted" / "sparse"))
     truth = {}
     names = []
     noise_rng = np.random.default_rng([settings.seed, 1])  # apart from the paths' draws: a source's noise does not shift the next path
@@ -317,6 +294,39 @@ def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFram
                 log.info("benchmark frame %s: blur %.1f px (target %.1f, path x%.3g of GS-Blur's), %s", name, blur, target, scale,
                          "3DGS renders" if source == "renders" else "exact scene")
                 names.append(name)
+    return names, truth
+
+
+def run_pose_benchmark(scene: str, sfm_dir: str | Path, sharp_poses: pd.DataFrame, cameras: pd.DataFrame, ply: str | Path, bpr: BPRSettings,
+                       register: RegisterSettings, settings: BenchmarkSettings, work_dir: str | Path, scene_scale: float, num_threads: int = 2,
+                       variants: dict[str, dict | None] | None = None, exact: ExactBlur | None = None) -> pd.DataFrame:
+    """Synthesise, register and refine the benchmark frames (see the module notes); ``num_threads``: COLMAP's
+    threads for the registration (torch's are set by the caller); ``variants``: name -> ``BPRSettings``
+    changes (None: no refinement), default ``settings.variants()``; ``exact``: the demo scene's ray caster,
+    needed when ``settings.blur_source`` is ``exact`` or ``both``."""
+    variants = settings.variants() if variants is None else variants
+    if "exact" in settings.sources() and exact is None:
+        raise ValueError(f"scene {scene}: pose_benchmark.blur_source is {settings.blur_source!r}, but exact blur needs the scene's ground truth, "
+                         "which only demo scenes have; set pose_benchmark.blur_source: renders for this scene")
+    work_dir = Path(work_dir)
+    (work_dir / "frames").mkdir(parents=True, exist_ok=True)
+    cam = cameras.iloc[0]
+    camera = Camera(int(cam.width), int(cam.height), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy))
+    device = pick_device(settings.device, "pose_benchmark.device")
+    backend = pick_backend(bpr.backend, device, "refine_bpr.backend")
+    where = describe_device(device)
+    log.info("scene %s: pose benchmark on %s, rasterizer %s, %d torch threads", scene, where, backend, torch.get_num_threads())
+    frozen = FrozenScene(ply, camera, backend, device)
+    ok = sharp_poses[sharp_poses.registered].sort_values("index")
+    rots = quat_to_rotmat(ok[["qw", "qx", "qy", "qz"]].to_numpy())
+    ts = ok[["tx", "ty", "tz"]].to_numpy()
+    spacing = mean_spacing(camera_centers(rots, ts))
+    held = ok[ok.held_out]
+    if held.empty:
+        held = ok.iloc[:: max(1, len(ok) // settings.views)]
+    held = held.iloc[: settings.views]
+    rec = pycolmap.Reconstruction(str(Path(sfm_dir) / "undistorted" / "sparse"))
+    names, truth = _synthesise_frames(scene, held, rec, camera, spacing, frozen, exact, settings, work_dir)
     (_, pin_cam), = rec.cameras.items()
     bank = ObservationBank.build(pycolmap.Reconstruction(str(Path(sfm_dir) / "sparse")), Path(sfm_dir) / "database.db")
     reg = register_frames(work_dir / "frames", names, rec, bank, pin_cam, register, work_dir, num_threads)
