@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.quick:
         args.photos, args.steps, args.every, args.models = 6, 20, 3, ["bpr"]
-    from gsrealblur.analysis.alignment import AlignmentSettings, alignment_summary, photo_alignment
+    from gsrealblur.analysis.alignment import AlignmentSettings, photo_alignment
     from gsrealblur.bpr.refine import refine_scene
     from gsrealblur.bpr.render import render_scene
     from gsrealblur.bpr.settings import BPRSettings
