@@ -20,7 +20,7 @@ import torch
 
 log = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("csrc") / "composite.cpp"
-EXTENSION_NAME = "gsrealblur_composite"
+EXTENSION_NAME = "gsrealblur_composite"  # also the operator namespace of csrc/composite.cpp's TORCH_LIBRARY (torch.ops.<it>)
 
 
 def build_dir() -> Path:

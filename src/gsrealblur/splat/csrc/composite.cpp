@@ -10,7 +10,6 @@
 // one at a time; OpenMP pragmas would need the extension built against torch's own OpenMP runtime). The backward pass
 // writes one gradient row per (tile, list entry) and sums them per Gaussian in a fixed order, so the
 // result does not depend on the number of threads.
-
 //
 // Built as a plain torch operator library (TORCH_LIBRARY, loaded into torch.ops.gsrealblur_composite) with ATen's
 // own headers only: <torch/extension.h> (pybind11 and the whole C++ API) took 31 of the build's 38 s on 2 cores.
@@ -371,6 +370,8 @@ std::vector<at::Tensor> composite_backward(at::Tensor means2d, at::Tensor conics
   return {per_gauss.narrow(1, 0, 2), per_gauss.narrow(1, 2, 3), per_gauss.select(1, 5), per_gauss.narrow(1, 6, D)};
 }
 
+// The namespace is gsrealblur.splat.native.EXTENSION_NAME: TORCH_LIBRARY pastes its argument as a token, so the
+// build's TORCH_EXTENSION_NAME macro cannot stand in for it.
 TORCH_LIBRARY(gsrealblur_composite, m) {
   m.def("forward", &composite_forward);    // composite sorted tile lists (CPU)
   m.def("backward", &composite_backward);  // gradients of forward (CPU)
