@@ -170,7 +170,7 @@ refine_bpr:
   # bpr 0.39 px at ~5.5 s (python bench/bench_refine_models.py; docs/method.md, "The exposure-trajectory model").
   model: trajectory
   trajectory_samples: 4         # full-resolution renders along the path per loss evaluation
-  trajectory_order: 1           # Bezier order of the path (1: start and end pose)
+  trajectory_order: 2           # Bezier order of the path (1: start and end pose; 2: also a middle control, for a curved shake)
   trajectory_iterations: 12    # adam: iterations
   trajectory_downsample: 4      # mean render vs blurry frame, both area-downsampled by this
   trajectory_lr_factor: 4.0     # adam: x lr_rotation / lr_translation for the path's control points
@@ -180,7 +180,8 @@ refine_bpr:
   rolling_shutter_ms: 0.0       # trajectory: read-out time, top row to bottom row (phones ~10-30); rows in bands at their own time along the path; 0 = global
   exposure_ms: 16.0             # the exposure the path spans (with rolling_shutter_ms)
   rolling_shutter_bands: 8      # row bands rendered at one time each (rolling_shutter_ms > 0)
-  rolling_shutter_range_ms: null  # [min, max] ms: estimate the read-out in this range (trajectory + lm), e.g. [0, 33] for phone video
+  rolling_shutter_model: warp   # warp: each sample rendered once, its rows moved to their read-out pose through its depth | bands: rolling_shutter_bands renders per sample
+  rolling_shutter_range_ms: [0.0, 40.0]  # [min, max] ms: the read-out estimated per frame in this range (trajectory + lm; a global shutter gives ~0); null: fixed at rolling_shutter_ms
   min_coverage: 0.9
   divergence_factor: 3.0
   seed: 0

@@ -127,6 +127,7 @@ refine_bpr:
   rolling_shutter_ms: 0.0       # set to the phone's read-out time (model trajectory; ~10-30 ms)
   exposure_ms: 16.0
   rolling_shutter_bands: 8
+  rolling_shutter_model: warp
   rolling_shutter_range_ms: null  # [min, max] ms: estimate the read-out in this range (trajectory + lm), e.g. [0, 33] for phone video
   trajectory_iterations: 60     # solver adam only
   trajectory_downsample: 4

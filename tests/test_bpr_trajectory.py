@@ -10,6 +10,7 @@ from gsrealblur.bpr.objective import FrameObjective
 from gsrealblur.bpr.optimise import refine_frame
 from gsrealblur.bpr.refine import refine_scene
 from gsrealblur.bpr.scene import FrozenScene
+from gsrealblur.bpr.settings import BPRSettings
 from gsrealblur.bpr.trajectory import TrajectoryObjective, refine_path, straight_path
 from gsrealblur.geometry import quat_to_rotmat, so3_exp
 from gsrealblur.geometry.lie import viewmat
@@ -19,13 +20,15 @@ from test_bpr_refine import F_PX, H, W, blurry_frame, misalignment_px, registere
 
 
 def traj_settings(**kw):
-    """The trajectory model fitted by Adam (``trajectory_solver: adam``) unless ``kw`` says otherwise."""
+    """The trajectory model fitted by Adam (``trajectory_solver: adam``), on a straight path with a global shutter,
+    unless ``kw`` says otherwise (the default path is quadratic and its read-out estimated: the tests of those say so)."""
     return settings(**{"model": "trajectory", "trajectory_samples": 6, "trajectory_iterations": 80, "trajectory_downsample": 1, "trajectory_lr_factor": 2.0,
-                       "trajectory_solver": "adam", **kw})
+                       "trajectory_solver": "adam", "trajectory_order": 1, "rolling_shutter_range_ms": None, **kw})
 
 
 def lm_settings(**kw):
-    """The trajectory model fitted by Levenberg-Marquardt (the config's default), on the demo's grid (4 samples, x4)."""
+    """The trajectory model fitted by Levenberg-Marquardt (the config's default), on the demo's grid (4 samples, x4);
+    a straight path and a global shutter, as :func:`traj_settings`."""
     return traj_settings(**{"trajectory_solver": "lm", "trajectory_samples": 4, "trajectory_downsample": 4, **kw})
 
 
@@ -255,7 +258,7 @@ def rolling_shutter_blurry(scene, ctrl, s, samples=12, bands=24):
     sampling (``samples`` along the path, ``bands`` row bands) than the fits below use."""
     from dataclasses import replace
 
-    fine = replace(s, trajectory_samples=samples, rolling_shutter_bands=bands)
+    fine = replace(s, trajectory_samples=samples, rolling_shutter_bands=bands, rolling_shutter_model="bands")
     renders = TrajectoryObjective(scene, torch.zeros(H, W, 3), torch.eye(3), torch.zeros(3), fine).render_samples(ctrl)[0]
     return torch.from_numpy(linear_to_srgb(srgb_to_linear(renders.numpy()).mean(0)).astype(np.float32))
 
@@ -270,7 +273,7 @@ def test_band_renders_read_the_rows_out_along_the_path(plane_scene):
     scene = FrozenScene(ply, cam, "torch")
     ctrl = torch.zeros(2, 6)
     ctrl[:, 1] = torch.tensor([-0.05, 0.05])  # 0.1 rad of pan over the exposure: 8 px of motion
-    s = lm_settings(rolling_shutter_ms=16.0, exposure_ms=16.0, rolling_shutter_bands=4, trajectory_samples=1)
+    s = lm_settings(rolling_shutter_ms=16.0, exposure_ms=16.0, rolling_shutter_bands=4, rolling_shutter_model="bands", trajectory_samples=1)
     obj = TrajectoryObjective(scene, torch.zeros(H, W, 3), torch.eye(3), torch.zeros(3), s)
     rows, _, depths, ts = obj.render_samples(ctrl, depth=True)
     assert rows.shape == (1, H, W, 3) and depths.shape == (1, H, W) and ts.shape == (1, H, 3)
@@ -286,6 +289,31 @@ def test_band_renders_read_the_rows_out_along_the_path(plane_scene):
     alone = scene.visible_from(viewmat(obj.rot0, obj.t0)).render(viewmat(r, t))[0]
     assert torch.allclose(rows[0, band], alone[band], atol=2e-3)
     assert not torch.allclose(rows[0, band], centre[band], atol=2e-2)
+
+
+def test_warped_rows_match_rows_rendered_at_their_own_read_out_pose(plane_scene):
+    """``rolling_shutter_model: warp`` renders each sample once and moves every row to its read-out pose through the
+    render's depth. Against the exact read-out (each row rendered at its own pose: one band per row) of a diagonal
+    4 degree exposure read out over 1.5 exposures (rows up to 4 px from their sample's render): within 0.01 of
+    intensity on average where both cover, and over 5x closer than the rows left where the sample's render has
+    them (the rest: the plane's overlapping Gaussians change their depth order between poses, which no warp
+    reproduces); each row's translation is the exact one."""
+    from dataclasses import replace
+
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    ctrl = straight_path(F_PX * np.radians(4.0), 35.0, F_PX, F_PX, order=1, t0=torch.tensor([0.02, -0.01, 0.0]))
+    s = lm_settings(rolling_shutter_ms=24.0, exposure_ms=16.0, trajectory_samples=2)
+    warp = TrajectoryObjective(scene, torch.zeros(H, W, 3), torch.eye(3), torch.zeros(3), s)
+    exact = TrajectoryObjective(scene, torch.zeros(H, W, 3), torch.eye(3), torch.zeros(3), replace(s, rolling_shutter_model="bands", rolling_shutter_bands=H))
+    assert warp.warps and not exact.warps and exact.band_height == 1
+    moved, alpha, _, rows_t = warp.render_samples(ctrl, depth=True)
+    truth, truth_alpha, _, truth_t = exact.render_samples(ctrl, depth=True)
+    unwarped = warp.scene.render_many(torch.stack([viewmat(r, t) for r, t in zip(*warp.poses(ctrl))]))[0]
+    covered = ((alpha > 0.99) & (truth_alpha > 0.99))[..., None].expand_as(moved)
+    error, before = float((moved - truth).abs()[covered].mean()), float((unwarped - truth).abs()[covered].mean())
+    assert float(covered.float().mean()) > 0.6 and error < 0.01 and before > 5 * error, (error, before)
+    assert torch.allclose(rows_t, truth_t, atol=1e-6)
 
 
 def test_the_rolling_shutter_option_fits_a_rolled_out_exposure_better_than_a_global_shutter(plane_scene):
@@ -344,7 +372,9 @@ def test_an_estimated_read_out_finds_the_rolled_out_exposure_and_stays_near_zero
     scene = FrozenScene(ply, cam, "torch")
     truth = straight_path(F_PX * np.radians(6.0), 35.0, F_PX, F_PX, order=1)
     known = lm_settings(rolling_shutter_ms=24.0, exposure_ms=16.0, trajectory_evaluations=12)
-    estimated = replace(known, rolling_shutter_ms=0.0, rolling_shutter_range_ms=(0.0, 40.0))
+    default = BPRSettings()  # the default estimates the read-out, on a quadratic path
+    assert default.rolling_shutter_range_ms == (0.0, 40.0) and default.rolling_shutter_model == "warp" and default.trajectory_order == 2
+    estimated = replace(known, rolling_shutter_ms=0.0, rolling_shutter_range_ms=default.rolling_shutter_range_ms, trajectory_order=default.trajectory_order)
     means = scene.params["means"].double().numpy()
     rot0, t0 = torch.from_numpy(so3_exp(np.radians([0.5, -0.6, 0.1]))).float(), torch.tensor([0.01, -0.01, 0.0])
     rolled = rolling_shutter_blurry(scene, truth, known)
@@ -359,7 +389,8 @@ def test_an_estimated_read_out_finds_the_rolled_out_exposure_and_stays_near_zero
         assert not out["flags"], (name, out["flags"])
     assert readouts["estimated"] == pytest.approx(24.0, abs=4.0) and readouts["global estimated"] < 3.0, readouts
     assert errors["estimated"] < 0.15 and errors["global estimated"] < max(0.05, 1.5 * errors["global"]), errors
-    with pytest.raises(ValueError, match="rolling_shutter_range_ms is set but model is 'trajectory' and trajectory_solver 'adam'"):
-        replace(estimated, trajectory_solver="adam")
+    # Adam and the paper's model fit with the read-out fixed (at rolling_shutter_ms): the default range does not stop them
+    adam = TrajectoryObjective(scene, rolled, rot0, t0, replace(estimated, trajectory_solver="adam"))
+    assert not adam.estimates_readout and not adam.warps and replace(estimated, model="bpr").rolling_shutter_range_ms == (0.0, 40.0)
     with pytest.raises(ValueError, match=r"give \[min, max\] ms"):
         replace(estimated, rolling_shutter_range_ms=(30.0, 10.0))

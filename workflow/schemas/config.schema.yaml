@@ -170,7 +170,7 @@ properties:
       step_px: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "per-direction optimiser steps: each pose parameter moves the image by this many pixels per step (null: lr_rotation / lr_translation)"}
       model: {enum: [bpr, trajectory], default: trajectory, description: "trajectory (default): the blurry frame as the mean of renders along a fitted exposure path, the target at its mean pose | bpr: the paper's two terms at one pose (config/paper.yaml)"}
       trajectory_samples: {type: integer, minimum: 1, default: 4, description: "model trajectory: full-resolution renders along the path per loss evaluation"}
-      trajectory_order: {type: integer, minimum: 1, maximum: 3, default: 1, description: "model trajectory: Bezier order of the path (1: start and end pose)"}
+      trajectory_order: {type: integer, minimum: 1, maximum: 3, default: 2, description: "model trajectory: Bezier order of the path (1: start and end pose; 2: also a middle control)"}
       trajectory_iterations: {type: integer, minimum: 1, default: 12, description: "solver adam: Adam iterations"}
       trajectory_downsample: {type: integer, minimum: 1, default: 4, description: "model trajectory: mean render and blurry frame compared area-downsampled by this"}
       trajectory_lr_factor: {type: number, exclusiveMinimum: 0, default: 4.0, description: "model trajectory, solver adam: x lr_rotation / lr_translation for the path's control points"}
@@ -180,9 +180,10 @@ properties:
       rolling_shutter_ms: {type: number, minimum: 0, default: 0.0, description: "model trajectory: read-out time top row to bottom row (phones ~10-30 ms); each band of rows rendered at its own time along the path; 0 = global shutter"}
       exposure_ms: {type: number, exclusiveMinimum: 0, default: 16.0, description: "the exposure the fitted path spans (sets the read-out's share of it)"}
       rolling_shutter_bands: {type: integer, minimum: 1, default: 8, description: "row bands rendered at one time each (with rolling_shutter_ms > 0)"}
+      rolling_shutter_model: {type: string, enum: [warp, bands], default: warp, description: "warp: each sample rendered once and its rows moved to their read-out pose through its depth (first order); bands: each band of rows rendered at its own pose"}
       rolling_shutter_range_ms:
-        description: "model trajectory, solver lm: estimate the read-out within [min, max] ms (started at rolling_shutter_ms clamped into it) instead of fixing it; null = fixed at rolling_shutter_ms"
-        default: null
+        description: "model trajectory, solver lm: estimate the read-out within [min, max] ms (started at rolling_shutter_ms clamped into it) instead of fixing it; null (or model bpr, solver adam) = fixed at rolling_shutter_ms"
+        default: [0.0, 40.0]
         oneOf:
           - {type: "null"}
           - {type: array, items: {type: number, minimum: 0}, minItems: 2, maxItems: 2}

@@ -43,7 +43,7 @@ class BPRSettings:
     # path, bpr.trajectory; the target at the path's mean pose) | bpr (the paper's two terms at one pose).
     model: str = "trajectory"
     trajectory_samples: int = 4  # renders along the path per loss evaluation (full resolution)
-    trajectory_order: int = 1  # Bézier order of the path: 1 start/end, 2 also a middle control
+    trajectory_order: int = 2  # Bézier order of the path: 1 start/end, 2 also a middle control (a curved shake; rows read out beyond the exposure)
     trajectory_iterations: int = 12
     trajectory_downsample: int = 4  # the mean render and the blurry frame are compared area-downsampled by this
     trajectory_lr_factor: float = 4.0  # x lr_rotation / lr_translation for the path's control points
@@ -52,14 +52,20 @@ class BPRSettings:
     trajectory_solver: str = "lm"
     trajectory_evaluations: int = 10  # lm: at most this many loss evaluations after the start's (each trajectory_samples forward renders)
     trajectory_min_step_px: float = 0.01  # lm: stop when a kept step moves no sample's image by more than this (RMS px)
-    # Rolling shutter (model trajectory): the rows are read out top to bottom over rolling_shutter_ms, each band of
-    # rows (rolling_shutter_bands) rendered at its own time along the path, which spans exposure_ms (0: global shutter).
+    # Rolling shutter (model trajectory): the rows are read out top to bottom over rolling_shutter_ms, each row seen at
+    # its own time along the path, which spans exposure_ms (0: global shutter); by default the read-out is estimated
+    # per frame within rolling_shutter_range_ms (a global shutter comes out near 0).
     rolling_shutter_ms: float = 0.0
     exposure_ms: float = 16.0
     rolling_shutter_bands: int = 8
-    # [min, max] ms: the read-out is estimated within this range (solver lm: one more parameter of the fit, started at
-    # rolling_shutter_ms clamped into the range) instead of fixed at rolling_shutter_ms; None: fixed.
-    rolling_shutter_range_ms: tuple[float, float] | None = None
+    # How the read-out is rendered: warp (each sample rendered once, every row then moved by its own pose offset along
+    # the path through the render's depth: first order in that offset, no extra renders) | bands (each band of rows
+    # rendered at its own pose: rolling_shutter_bands renders per sample).
+    rolling_shutter_model: str = "warp"
+    # [min, max] ms: the trajectory model's Levenberg-Marquardt fit estimates the read-out within this range (one more
+    # parameter, started at rolling_shutter_ms clamped into the range); None, model bpr or solver adam: fixed at
+    # rolling_shutter_ms.
+    rolling_shutter_range_ms: tuple[float, float] | None = (0.0, 40.0)
     min_coverage: float = 0.9
     divergence_factor: float = 3.0
     seed: int = 0
@@ -73,6 +79,8 @@ class BPRSettings:
         if self.rolling_shutter_ms > 0 and self.model != "trajectory":
             raise ValueError(f"refine_bpr.rolling_shutter_ms is {self.rolling_shutter_ms} but model is {self.model!r}: the read-out is modelled "
                              "along the exposure path only; set model: trajectory or rolling_shutter_ms: 0")
+        if self.rolling_shutter_model not in ("warp", "bands"):
+            raise ValueError(f"refine_bpr.rolling_shutter_model is {self.rolling_shutter_model!r}; use warp or bands")
         if self.trajectory_solver not in ("lm", "adam"):
             raise ValueError(f"refine_bpr.trajectory_solver is {self.trajectory_solver!r}; use lm or adam")
         for key in ("trajectory_evaluations", "trajectory_iterations", "trajectory_samples", "rolling_shutter_bands"):
@@ -83,10 +91,6 @@ class BPRSettings:
             if len(bounds) != 2 or not 0 <= float(bounds[0]) <= float(bounds[1]):
                 raise ValueError(f"refine_bpr.rolling_shutter_range_ms is {self.rolling_shutter_range_ms}; give [min, max] ms with 0 <= min <= max, or null")
             object.__setattr__(self, "rolling_shutter_range_ms", (float(bounds[0]), float(bounds[1])))
-            if self.model != "trajectory" or self.trajectory_solver != "lm":
-                raise ValueError(f"refine_bpr.rolling_shutter_range_ms is set but model is {self.model!r} and trajectory_solver {self.trajectory_solver!r}: "
-                                 "the read-out is estimated by the Levenberg-Marquardt fit of the trajectory model only; set model: trajectory and "
-                                 "trajectory_solver: lm, or rolling_shutter_range_ms: null")
         if self.rolling_shutter_ms < 0 or self.exposure_ms <= 0:
             raise ValueError(f"refine_bpr.rolling_shutter_ms ({self.rolling_shutter_ms}) must be >= 0 and exposure_ms ({self.exposure_ms}) > 0")
 

@@ -110,13 +110,16 @@ class TrajectoryObjective:
         # (readout: the read-out's share of the exposure, fixed or, with rolling_shutter_range_ms, fitted)
         cam = self.scene.camera
         self.readout_range = None
-        if s.rolling_shutter_range_ms is not None:
+        if s.rolling_shutter_range_ms is not None and s.trajectory_solver == "lm":  # Adam fits with the read-out fixed
             self.readout_range = (s.rolling_shutter_range_ms[0] / s.exposure_ms, s.rolling_shutter_range_ms[1] / s.exposure_ms)
         readout = s.rolling_shutter_ms / s.exposure_ms if s.rolling_shutter_ms > 0 else 0.0
         if self.readout_range is not None:
             readout = min(max(readout, self.readout_range[0]), self.readout_range[1])
         self.readout = readout
-        bands = max(1, int(s.rolling_shutter_bands)) if readout > 0 or self.readout_range is not None else 1
+        rolled = readout > 0 or self.readout_range is not None
+        # warp: every row its own "band" (its own read-out time), all rows moved from the sample's one render
+        self.warps = rolled and s.rolling_shutter_model == "warp"
+        bands = (cam.height if self.warps else max(1, int(s.rolling_shutter_bands))) if rolled else 1
         self.band_height = -(-cam.height // bands)
         starts = list(range(0, cam.height, self.band_height))
         self.band_offsets = torch.tensor([(r0 + min(r0 + self.band_height, cam.height)) / 2.0 / cam.height - 0.5 for r0 in starts])  # (bands,)
@@ -213,7 +216,10 @@ class TrajectoryObjective:
 
     def render_samples(self, ctrl: torch.Tensor, depth: bool = False, band_basis: torch.Tensor | None = None):
         """The sample renders (n, H, W, 3), alphas (n, H, W) and, with ``depth``, expected depths (n, H, W) and the
-        translation each row was rendered with (n, H, 3): each sample's row bands at their own read-out time."""
+        translation each row was rendered with (n, H, 3): each sample's row bands at their own read-out time
+        (``rolling_shutter_model: warp``: each row moved there from the sample's render, :meth:`_warp_rows`)."""
+        if self.warps:
+            return self._warp_rows(ctrl, depth, self.band_basis if band_basis is None else band_basis)
         cam = self.scene.camera
         rots, ts = self.band_poses(ctrl, band_basis)
         n, b = rots.shape[:2]
@@ -234,6 +240,38 @@ class TrajectoryObjective:
         out = (assemble(colours), assemble(alphas))
         if depth:
             return (*out, assemble(depths), ts[:, self.row_band])
+        return out
+
+    def _warp_rows(self, ctrl: torch.Tensor, depth: bool, row_basis: torch.Tensor):
+        """:meth:`render_samples` to first order in each row's pose offset: every sample rendered once at its own
+        pose (tau_i), and each row r moved to its read-out pose, offset from the sample's by
+        ``delta_r = (b(tau_i + offset_r readout) - b(tau_i)) . ctrl``: the scene point a pixel sees moves by
+        ``du = M(u) delta_r`` (``pixel_motion_jacobian`` from the render's expected depth), so the row's image is the
+        render sampled at ``u - du`` (bilinear; beyond the render's border its edge pixel). Where the render covers nothing the
+        flow is taken at the covered pixels' mean depth, so that an edge moving into empty pixels is fetched there. Colour,
+        coverage and depth are moved alike; the translations are the rows' own, as the band renders'."""
+        cam = self.scene.camera
+        rots, ts = self.poses(ctrl)
+        vms = torch.stack([viewmat(r, t) for r, t in zip(rots, ts)])
+        colours, alphas, depths = self.scene.render_many_with_depth(vms, 1.0)
+        offsets = row_basis @ ctrl - (self.basis @ ctrl)[:, None, :]  # (n, H, 6): each row's pose offset from its sample's
+        h, w = cam.height, cam.width
+        ys, xs = torch.meshgrid(torch.arange(h, dtype=colours.dtype, device=colours.device) + 0.5,
+                                torch.arange(w, dtype=colours.dtype, device=colours.device) + 0.5, indexing="ij")
+        grids = []
+        for i in range(len(vms)):
+            # where nothing was splatted the flow takes the covered pixels' mean depth (a rotation's flow hardly depends
+            # on depth), so that an edge moving into empty pixels is fetched there
+            covered = alphas[i] > 0.5
+            fill = depths[i][covered].mean() if bool(covered.any()) else depths.new_tensor(1.0)
+            motion = pixel_motion_jacobian(torch.where(covered, depths[i], fill), ts[i], cam.fx, cam.fy, cam.cx, cam.cy)
+            flow = torch.einsum("hwdp,hp->hwd", motion, offsets[i].to(colours))
+            grids.append(torch.stack([(xs - flow[..., 0]) / w * 2 - 1, (ys - flow[..., 1]) / h * 2 - 1], -1))
+        stack = torch.cat([colours, alphas[..., None], depths[..., None]], -1).permute(0, 3, 1, 2)
+        moved = torch.nn.functional.grid_sample(stack, torch.stack(grids), mode="bilinear", padding_mode="border", align_corners=False).permute(0, 2, 3, 1)
+        out = (moved[..., :3], moved[..., 3])
+        if depth:
+            return (*out, moved[..., 4], self.t0 + (row_basis @ ctrl)[..., 3:])
         return out
 
     def _compare(self, renders: torch.Tensor, alphas: torch.Tensor) -> dict:
