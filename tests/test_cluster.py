@@ -56,8 +56,9 @@ def slurm_up() -> str | None:
 
 def cluster_profile(work: Path) -> Path:
     """The repository's SLURM profile with this cluster's account (and partitions, when GSREALBLUR_SLURM_CPU_PARTITION /
-    GSREALBLUR_SLURM_GPU_PARTITION name others than the profile's cpu / gpu), --max-threads at the node's cores (the
-    fast workflow's num_threads is 16), and the plugin's first status check after 1 s instead of 40 s."""
+    GSREALBLUR_SLURM_GPU_PARTITION name others than the profile's cpu / gpu), --max-threads at the node's CPUs or this
+    machine's cores, whichever is fewer (the fast workflow's num_threads is 16), and the plugin's first status check
+    after 1 s instead of 40 s."""
     profile = yaml.safe_load((ROOT / "workflow/profiles/slurm/config.yaml").read_text())
     rename = {"cpu": os.environ.get("GSREALBLUR_SLURM_CPU_PARTITION", "cpu"), "gpu": os.environ.get("GSREALBLUR_SLURM_GPU_PARTITION", "gpu")}
     profile["default-resources"]["slurm_partition"] = rename[profile["default-resources"]["slurm_partition"]]
@@ -65,7 +66,8 @@ def cluster_profile(work: Path) -> Path:
         resources["slurm_partition"] = rename[resources["slurm_partition"]]
     profile["default-resources"]["slurm_account"] = os.environ.get("GSREALBLUR_SLURM_ACCOUNT", "gsrealblur")
     cores = subprocess.run(["sinfo", "-h", "-o", "%c"], capture_output=True, text=True, check=True).stdout.split()
-    profile["max-threads"] = min(int(c.rstrip("+")) for c in cores)
+    # at most the node's CPUs and this machine's cores: the test node offers more job slots than cores (start-slurm.sh)
+    profile["max-threads"] = min(*(int(c.rstrip("+")) for c in cores), os.cpu_count() or 1)
     profile["slurm-init-seconds-before-status-checks"] = 1
     folder = work / "profiles/slurm-test"
     folder.mkdir(parents=True)
