@@ -27,11 +27,13 @@ linearisation through each sample's expected depth), so one loss evaluation is `
 renders and no backward pass; ``adam`` takes ``trajectory_iterations`` Adam steps of BPR's loop
 (``bpr.optimise.minimise``), each ``trajectory_samples`` renders forward and backward.
 
-Rolling shutter (``rolling_shutter_ms`` > 0): the rows are read out top to bottom over that time while the path
-spans ``exposure_ms``; each of ``rolling_shutter_bands`` bands of rows is rendered at its own path parameter
-``tau_i + (row / H - 0.5) * rolling_shutter_ms / exposure_ms`` (its centre row's; the Bézier curve extends
-beyond [0, 1]), so the centre row sees the path itself and the target, at the path's mean pose, is the
-centre row's (as the demo's ground truth records it). With ``rolling_shutter_range_ms`` the read-out is a
+Rolling shutter (``rolling_shutter_ms`` > 0, or the read-out estimated: ``rolling_shutter_range_ms``, the default):
+the rows are read out top to bottom over that time while the path spans ``exposure_ms``; each row is seen at its
+own path parameter ``tau_i + (row / H - 0.5) * rolling_shutter_ms / exposure_ms`` (the Bézier curve extends beyond
+[0, 1]). ``rolling_shutter_model: warp`` (the default) renders each sample once and moves every row there to first
+order through the render's depth (:meth:`TrajectoryObjective._warp_rows`); ``bands`` renders each of
+``rolling_shutter_bands`` bands of rows at its centre row's parameter. Either way the centre row sees the path
+itself and the target, at the path's mean pose, is the centre row's (as the demo's ground truth records it). With ``rolling_shutter_range_ms`` the read-out is a
 parameter of the fit (solver lm), its size kept inside that range: the parameter vector is then the flattened
 control points and the read-out's share of the exposure (:meth:`TrajectoryObjective.unpack`; signed, a negative
 share being the read-out along the reversed path, since the start path's direction comes from a kernel that has
