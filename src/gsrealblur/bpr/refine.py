@@ -110,7 +110,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
             final = kernel_at(frozen, blurry, torch.from_numpy(rot).float(), torch.from_numpy(t).float(), settings)
             res.update(centroid_initial=res["kernel_initial"]["centroid"], centroid_final=final["centroid"], kernel=final["kernel"])
             stats = kernel_stats(final["kernel"])
-            readout = f", read-out {res['readout_ms']:.1f} ms (fitted in {list(settings.rolling_shutter_range_ms)})" if settings.rolling_shutter_range_ms else ""
+            readout = f", read-out {res['readout_ms']:.1f} ms (fitted in {list(settings.rolling_shutter_range_ms)})" if getattr(objective, "estimates_readout", False) else ""
             log.info("frame %s: exposure path %.1f px long%s, %s fit stopped: %s", fr["name"], res["length_px"], readout, settings.trajectory_solver, res["stop"])
         else:
             objective = FrameObjective(frozen, blurry, rot0, torch.from_numpy(t0).float(), settings)
