@@ -69,7 +69,8 @@ def model_settings(name: str, base: BPRSettings, readout_ms: float = 0.0, exposu
     solver = {"trajectory": "adam" if n else base.trajectory_solver, "adam": "adam", "lm": "lm", "lm+rs": "lm", "lm+rse": "lm"}[kind]
     s = replace(base, model="trajectory", trajectory_solver=solver, **({"rolling_shutter_range_ms": None} if solver == "adam" else {}))  # Adam fixes it
     if kind == "lm+rs":  # with the read-out modelled and a quadratic path: the rows span more than the exposure, along a curved shake
-        s = replace(s, rolling_shutter_ms=readout_ms, exposure_ms=exposure_ms or base.exposure_ms, trajectory_order=max(2, base.trajectory_order))
+        s = replace(s, rolling_shutter_ms=readout_ms, rolling_shutter_range_ms=None, exposure_ms=exposure_ms or base.exposure_ms,
+                    trajectory_order=max(2, base.trajectory_order))  # given, not estimated
     if kind == "lm+rse":  # the same, the read-out estimated from 0 within [0, readout_max_ms]
         s = replace(s, rolling_shutter_ms=0.0, rolling_shutter_range_ms=(0.0, readout_max_ms), exposure_ms=exposure_ms or base.exposure_ms,
                     trajectory_order=max(2, base.trajectory_order))
@@ -154,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
                                        "settings": {"model": "truth"} if model == "truth" else
                                        {k: getattr(s, k) for k in ("model", "iterations", "trajectory_samples", "trajectory_solver", "trajectory_iterations",
                                                                    "trajectory_evaluations", "trajectory_downsample", "trajectory_lr_factor", "trajectory_order",
-                                                                   "rolling_shutter_ms", "exposure_ms", "rolling_shutter_range_ms")}}
+                                                                   "rolling_shutter_ms", "exposure_ms", "rolling_shutter_range_ms", "rolling_shutter_model")}}
             rows, same_notes = same_pairs_rows(tables, result["models"])
             write_results("refine_models", result, HEADER, rows, notes + same_notes)  # after every model: a long run keeps what it measured
 

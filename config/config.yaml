@@ -165,9 +165,10 @@ refine_bpr:
   colour_model: gain_offset     # render -> blurry colour model (exposure, white balance): none | gain_offset | affine
   colour_fit_downsample: 4      # fitted on the appearance images averaged 4 x 4 more (x16 at full resolution)
   # trajectory (default, beyond the paper): the blurry frame as the mean, in linear RGB, of renders along a fitted
-  # exposure path (start and end pose), fitted by Levenberg-Marquardt, the target rendered at the path's mean pose |
-  # bpr: the paper's two terms at one pose (config/paper.yaml). Demo, 2 cores: trajectory 0.14 px at ~4.3 s per frame,
-  # bpr 0.39 px at ~5.5 s (python bench/bench_refine_models.py; docs/method.md, "The exposure-trajectory model").
+  # exposure path (start, middle and end pose; each row at its own read-out time), fitted by Levenberg-Marquardt, the
+  # target rendered at the path's mean pose | bpr: the paper's two terms at one pose (config/paper.yaml). Demo, 2 cores:
+  # trajectory 0.127 px at 5.0 s per frame (make demo's alignment.md), bpr 0.39 px at ~5.5 s (python
+  # bench/bench_refine_models.py; docs/method.md, "The exposure-trajectory model").
   model: trajectory
   trajectory_samples: 4         # full-resolution renders along the path per loss evaluation
   trajectory_order: 2           # Bezier order of the path (1: start and end pose; 2: also a middle control, for a curved shake)
@@ -177,9 +178,9 @@ refine_bpr:
   trajectory_solver: lm         # lm: Levenberg-Marquardt on the residual image, forward renders only | adam: trajectory_iterations Adam steps
   trajectory_evaluations: 10    # lm: at most this many loss evaluations after the start's (trajectory_samples forward renders each)
   trajectory_min_step_px: 0.01  # lm: stop once a kept step moves no sample's image by more than this (RMS px)
-  rolling_shutter_ms: 0.0       # trajectory: read-out time, top row to bottom row (phones ~10-30); rows in bands at their own time along the path; 0 = global
+  rolling_shutter_ms: 0.0       # trajectory: read-out time, top row to bottom row (phones ~10-30), each row at its own time along the path; 0 = global; the start when estimated
   exposure_ms: 16.0             # the exposure the path spans (with rolling_shutter_ms)
-  rolling_shutter_bands: 8      # row bands rendered at one time each (rolling_shutter_ms > 0)
+  rolling_shutter_bands: 8      # row bands rendered at one time each (rolling_shutter_model: bands)
   rolling_shutter_model: warp   # warp: each sample rendered once, its rows moved to their read-out pose through its depth | bands: rolling_shutter_bands renders per sample
   rolling_shutter_range_ms: [0.0, 40.0]  # [min, max] ms: the read-out estimated per frame in this range (trajectory + lm; a global shutter gives ~0); null: fixed at rolling_shutter_ms
   min_coverage: 0.9

@@ -317,7 +317,7 @@ def test_warped_rows_match_rows_rendered_at_their_own_read_out_pose(plane_scene)
 
 
 def test_the_rolling_shutter_option_fits_a_rolled_out_exposure_better_than_a_global_shutter(plane_scene):
-    """A diagonal 6 degree exposure read out over 24 ms (1.5 exposures): fitted with the read-out modelled (8 bands),
+    """A diagonal 6 degree exposure read out over 24 ms (1.5 exposures): fitted with the read-out modelled (rows warped),
     the path's mean pose (the centre row's) is within 0.15 px of the truth and much closer than the fit that
     assumes a global shutter."""
     from dataclasses import replace
@@ -363,9 +363,10 @@ def test_the_read_out_column_of_the_jacobian_matches_finite_differences(plane_sc
 
 
 def test_an_estimated_read_out_finds_the_rolled_out_exposure_and_stays_near_zero_on_a_global_one(plane_scene):
-    """The 24 ms read-out of the test above, now estimated within [0, 40] ms from 0: the fit recovers it (within
-    4 ms) and the centre row's mean pose as well as with the read-out given; on a global-shutter exposure the same
-    option leaves the read-out near 0 and the pose as good as the global fit's."""
+    """The 24 ms read-out of the test above, now estimated as the default does (within [0, 40] ms from 0, a quadratic
+    path, the rows warped): the fit recovers it (within 4 ms) and the centre row's mean pose within 0.15 px; on a
+    global-shutter exposure the same settings leave the read-out near 0 and the pose within 0.05 px (measured 0.044,
+    the global quadratic fit's 0.026)."""
     from dataclasses import replace
 
     ply, cam = plane_scene
@@ -381,7 +382,8 @@ def test_an_estimated_read_out_finds_the_rolled_out_exposure_and_stays_near_zero
     true_mean = TrajectoryObjective(scene, rolled, torch.eye(3), torch.zeros(3), known).mean_pose(truth)
     errors, readouts = {}, {}
     for name, s, blurry in (("known", known, rolled), ("estimated", estimated, rolled),
-                            ("global", replace(known, rolling_shutter_ms=0.0), blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(6.0), samples=24)),
+                            ("global", replace(known, rolling_shutter_ms=0.0, trajectory_order=default.trajectory_order),
+                             blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(6.0), samples=24)),
                             ("global estimated", estimated, blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(6.0), samples=24))):
         out = refine_path(TrajectoryObjective(scene, blurry, rot0, t0, s), s, scene_scale=1.0)
         reference = true_mean if name in ("known", "estimated") else (np.eye(3), np.zeros(3))

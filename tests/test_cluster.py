@@ -67,7 +67,7 @@ def cluster_profile(work: Path) -> Path:
     profile["default-resources"]["slurm_account"] = os.environ.get("GSREALBLUR_SLURM_ACCOUNT", "gsrealblur")
     cores = subprocess.run(["sinfo", "-h", "-o", "%c"], capture_output=True, text=True, check=True).stdout.split()
     # at most the node's CPUs and this machine's cores: the test node offers more job slots than cores (start-slurm.sh)
-    profile["max-threads"] = min(*(int(c.rstrip("+")) for c in cores), os.cpu_count() or 1)
+    profile["max-threads"] = min([*(int(c.rstrip("+")) for c in cores), os.cpu_count() or 1])
     profile["slurm-init-seconds-before-status-checks"] = 1
     folder = work / "profiles/slurm-test"
     folder.mkdir(parents=True)

@@ -166,21 +166,29 @@ done
 if ! running slurmctld; then
     /usr/sbin/slurmctld
     started slurmctld
-elif [ "$CHANGED" = 1 ] && ! scontrol reconfigure >/dev/null 2>&1; then
-    # a changed node definition needs both daemons restarted (reconfigure refuses it)
-    log "slurm.conf changed: restarting slurmctld and slurmd"
-    pkill -x slurmd || true
-    pkill -x slurmctld || true
-    for _ in $(seq 50); do running slurmctld || running slurmd || break; sleep 0.2; done
-    /usr/sbin/slurmctld
+elif [ "$CHANGED" = 1 ]; then
+    scontrol reconfigure >/dev/null 2>&1 || true  # a changed node definition is refused here: see the restart below
 fi
 wait_for 30 slurmctld scontrol ping
 if ! running slurmd; then
     /usr/sbin/slurmd
     started slurmd
 fi
-node_ready() { [[ $(sinfo -h -n "$HOST" -o '%t') =~ ^(idle|mix|alloc)$ ]]; }  # not idle* (not responding) or drain
+node_ready() { [[ $(sinfo -h -n "$HOST" -o '%t' | awk 'NR == 1') =~ ^(idle|mix|alloc)$ ]]; }  # not idle* (not responding) or drain
+node_cpus() { sinfo -h -n "$HOST" -o '%c' | awk 'NR == 1'; }
+if [ "$(node_cpus)" != "$((CPUS * SLOTS_PER_CORE))" ]; then
+    # the node's CPUs changed (SLOTS_PER_CORE or the machine): only restarting both daemons applies that
+    log "node $HOST has $(node_cpus) CPUs, slurm.conf $((CPUS * SLOTS_PER_CORE)): restarting slurmctld and slurmd"
+    pkill -x slurmd || true
+    pkill -x slurmctld || true
+    for _ in $(seq 50); do running slurmctld || running slurmd || break; sleep 0.2; done
+    ! running slurmctld && ! running slurmd || die "slurmctld / slurmd did not stop within 10 s"
+    /usr/sbin/slurmctld
+    wait_for 30 slurmctld scontrol ping
+    /usr/sbin/slurmd
+fi
 if ! node_ready; then scontrol update NodeName="$HOST" State=RESUME >/dev/null 2>&1 || true; fi
 wait_for 30 "node $HOST" node_ready
+[ "$(node_cpus)" = "$((CPUS * SLOTS_PER_CORE))" ] || die "node $HOST reports $(node_cpus) CPUs, not slurm.conf's $((CPUS * SLOTS_PER_CORE)) (logs: $STATE/log)"
 
 log "up: cluster $CLUSTER, $(sinfo -h -o '%P %D %c %m' | tr '\n' ';' | sed 's/;$//') (partition nodes cpus mem_mb), account $ACCOUNT for ${USERS[*]}, $(sbatch --version)"

@@ -177,9 +177,9 @@ properties:
       trajectory_solver: {enum: [lm, adam], default: lm, description: "model trajectory: lm = Levenberg-Marquardt on the residual image (forward renders only, bpr.levenberg) | adam = trajectory_iterations Adam steps"}
       trajectory_evaluations: {type: integer, minimum: 1, default: 10, description: "solver lm: at most this many loss evaluations after the start's (each trajectory_samples forward renders)"}
       trajectory_min_step_px: {type: number, minimum: 0, default: 0.01, description: "solver lm: stop once a kept step moves no sample's image by more than this (RMS px)"}
-      rolling_shutter_ms: {type: number, minimum: 0, default: 0.0, description: "model trajectory: read-out time top row to bottom row (phones ~10-30 ms); each band of rows rendered at its own time along the path; 0 = global shutter"}
+      rolling_shutter_ms: {type: number, minimum: 0, default: 0.0, description: "model trajectory: read-out time top row to bottom row (phones ~10-30 ms); each row seen at its own time along the path; 0 = global shutter; the start when the read-out is estimated"}
       exposure_ms: {type: number, exclusiveMinimum: 0, default: 16.0, description: "the exposure the fitted path spans (sets the read-out's share of it)"}
-      rolling_shutter_bands: {type: integer, minimum: 1, default: 8, description: "row bands rendered at one time each (with rolling_shutter_ms > 0)"}
+      rolling_shutter_bands: {type: integer, minimum: 1, default: 8, description: "row bands rendered at one time each (rolling_shutter_model: bands)"}
       rolling_shutter_model: {type: string, enum: [warp, bands], default: warp, description: "warp: each sample rendered once and its rows moved to their read-out pose through its depth (first order); bands: each band of rows rendered at its own pose"}
       rolling_shutter_range_ms:
         description: "model trajectory, solver lm: estimate the read-out within [min, max] ms (started at rolling_shutter_ms clamped into it) instead of fixing it; null (or model bpr, solver adam) = fixed at rolling_shutter_ms"

@@ -101,6 +101,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
         rot0 = torch.from_numpy(quat_to_rotmat(q0)).float()
         if settings.model == "trajectory":
             objective = TrajectoryObjective(frozen, blurry, rot0, torch.from_numpy(t0).float(), settings)
+            estimates_readout = objective.estimates_readout
             if render_hook is not None:
                 objective = render_hook(int(fr["index"]), objective)
             res = refine_path(objective, settings, scene_scale)
@@ -110,7 +111,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
             final = kernel_at(frozen, blurry, torch.from_numpy(rot).float(), torch.from_numpy(t).float(), settings)
             res.update(centroid_initial=res["kernel_initial"]["centroid"], centroid_final=final["centroid"], kernel=final["kernel"])
             stats = kernel_stats(final["kernel"])
-            readout = f", read-out {res['readout_ms']:.1f} ms (fitted in {list(settings.rolling_shutter_range_ms)})" if getattr(objective, "estimates_readout", False) else ""
+            readout = f", read-out {res['readout_ms']:.1f} ms (fitted in {list(settings.rolling_shutter_range_ms)})" if estimates_readout else ""
             log.info("frame %s: exposure path %.1f px long%s, %s fit stopped: %s", fr["name"], res["length_px"], readout, settings.trajectory_solver, res["stop"])
         else:
             objective = FrameObjective(frozen, blurry, rot0, torch.from_numpy(t0).float(), settings)

@@ -129,7 +129,7 @@ class TrajectoryObjective:
         self.band_basis, self.band_basis_d = self._band_bases(readout)
         rows = torch.arange(cam.height)
         self.row_band = (rows // self.band_height).to(self.device)  # (H,) the band of each row
-        band_K = [cam.K(1.0, self.device).clone() for _ in starts]
+        band_K = [cam.K(1.0, self.device).clone() for _ in (starts if not self.warps else starts[:1])]  # the warp renders no bands
         for K, r0 in zip(band_K, starts):
             K[1, 2] -= r0
         self.band_K = torch.stack(band_K)  # (bands, 3, 3)
@@ -249,7 +249,8 @@ class TrajectoryObjective:
         pose (tau_i), and each row r moved to its read-out pose, offset from the sample's by
         ``delta_r = (b(tau_i + offset_r readout) - b(tau_i)) . ctrl``: the scene point a pixel sees moves by
         ``du = M(u) delta_r`` (``pixel_motion_jacobian`` from the render's expected depth), so the row's image is the
-        render sampled at ``u - du`` (bilinear; beyond the render's border its edge pixel). Where the render covers nothing the
+        render sampled at ``u - du`` (bilinear; beyond the render's border its edge pixel, so rows moved in from outside
+        the render count as covered). Where the render covers nothing the
         flow is taken at the covered pixels' mean depth, so that an edge moving into empty pixels is fetched there. Colour,
         coverage and depth are moved alike; the translations are the rows' own, as the band renders'."""
         cam = self.scene.camera
@@ -264,16 +265,19 @@ class TrajectoryObjective:
         for i in range(len(vms)):
             # where nothing was splatted the flow takes the covered pixels' mean depth (a rotation's flow hardly depends
             # on depth), so that an edge moving into empty pixels is fetched there
-            covered = alphas[i] > 0.5
-            fill = depths[i][covered].mean() if bool(covered.any()) else depths.new_tensor(1.0)
-            motion = pixel_motion_jacobian(torch.where(covered, depths[i], fill), ts[i], cam.fx, cam.fy, cam.cx, cam.cy)
+            covered = (alphas[i] > 0.5).to(depths)
+            count = covered.sum()
+            fill = torch.where(count > 0, (depths[i] * covered).sum() / count.clamp(min=1), torch.ones_like(count))  # no host sync
+            motion = pixel_motion_jacobian(torch.where(covered > 0, depths[i], fill), ts[i], cam.fx, cam.fy, cam.cx, cam.cy)
             flow = torch.einsum("hwdp,hp->hwd", motion, offsets[i].to(colours))
             grids.append(torch.stack([(xs - flow[..., 0]) / w * 2 - 1, (ys - flow[..., 1]) / h * 2 - 1], -1))
-        stack = torch.cat([colours, alphas[..., None], depths[..., None]], -1).permute(0, 3, 1, 2)
+        # depth moved alpha-weighted (then divided by the moved alpha): at a silhouette the empty side's 0 does not
+        # pull an edge pixel's depth towards the camera
+        stack = torch.cat([colours, alphas[..., None], (depths * alphas)[..., None]], -1).permute(0, 3, 1, 2)
         moved = torch.nn.functional.grid_sample(stack, torch.stack(grids), mode="bilinear", padding_mode="border", align_corners=False).permute(0, 2, 3, 1)
         out = (moved[..., :3], moved[..., 3])
         if depth:
-            return (*out, moved[..., 4], self.t0 + (row_basis @ ctrl)[..., 3:])
+            return (*out, moved[..., 4] / moved[..., 3].clamp(min=1e-6), self.t0 + (row_basis @ ctrl)[..., 3:])
         return out
 
     def _compare(self, renders: torch.Tensor, alphas: torch.Tensor) -> dict:
