@@ -129,10 +129,12 @@ class TrajectoryObjective:
         self.band_basis, self.band_basis_d = self._band_bases(readout)
         rows = torch.arange(cam.height)
         self.row_band = (rows // self.band_height).to(self.device)  # (H,) the band of each row
-        band_K = [cam.K(1.0, self.device).clone() for _ in (starts if not self.warps else starts[:1])]  # the warp renders no bands
-        for K, r0 in zip(band_K, starts):
-            K[1, 2] -= r0
-        self.band_K = torch.stack(band_K)  # (bands, 3, 3)
+        self.band_K = None  # (bands, 3, 3): each band a camera with cy moved; the warp renders no bands
+        if not self.warps:
+            band_K = [cam.K(1.0, self.device).clone() for _ in starts]
+            for K, r0 in zip(band_K, starts):
+                K[1, 2] -= r0
+            self.band_K = torch.stack(band_K)
 
     def _band_bases(self, readout: float) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The Bernstein weights (n, bands, K + 1) of each sample's row bands for the read-out share ``readout``, and
@@ -265,10 +267,10 @@ class TrajectoryObjective:
         for i in range(len(vms)):
             # where nothing was splatted the flow takes the covered pixels' mean depth (a rotation's flow hardly depends
             # on depth), so that an edge moving into empty pixels is fetched there
-            covered = (alphas[i] > 0.5).to(depths)
+            covered = alphas[i] > 0.5
             count = covered.sum()
-            fill = torch.where(count > 0, (depths[i] * covered).sum() / count.clamp(min=1), torch.ones_like(count))  # no host sync
-            motion = pixel_motion_jacobian(torch.where(covered > 0, depths[i], fill), ts[i], cam.fx, cam.fy, cam.cx, cam.cy)
+            fill = torch.where(count > 0, (depths[i] * covered).sum() / count.clamp(min=1), 1.0)  # no host sync
+            motion = pixel_motion_jacobian(torch.where(covered, depths[i], fill), ts[i], cam.fx, cam.fy, cam.cx, cam.cy)
             flow = torch.einsum("hwdp,hp->hwd", motion, offsets[i].to(colours))
             grids.append(torch.stack([(xs - flow[..., 0]) / w * 2 - 1, (ys - flow[..., 1]) / h * 2 - 1], -1))
         # depth moved alpha-weighted (then divided by the moved alpha): at a silhouette the empty side's 0 does not
