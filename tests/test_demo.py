@@ -71,13 +71,12 @@ def test_projected_points_land_where_the_renderer_shows_them(tiny_demo):
     assert checked >= 5
 
 
-def test_culling_each_quad_to_its_pixel_box_loses_no_hit(monkeypatch):
-    """The ray caster tests each quad only against the pixels its projection covers: its render equals, bit for
-    bit, the one that tests every quad against every pixel, on the sharp and handheld paths (where the floor and
-    walls reach behind the camera) and on a camera moved close to the nearest box."""
+def hard_views(width: int = 64, height: int = 48):
+    """The tiny demo's scene, its intrinsics and size, and views on the sharp and handheld paths (where the floor
+    and walls reach behind the camera) and 0.3 m in front of the nearest box, each with a random pixel offset."""
     import gsrealblur.capture.demo as demo
 
-    settings = DemoSettings.from_config({**TINY_DEMO, "width": 64, "height": 48})
+    settings = DemoSettings.from_config({**TINY_DEMO, "width": width, "height": height})
     W, H, K = settings.width, settings.height, intrinsics(settings)
     scene = build_scene(settings.seed, settings.texture_px_per_m)
     rng = np.random.default_rng(0)
@@ -89,6 +88,16 @@ def test_culling_each_quad_to_its_pixel_box_loses_no_hit(monkeypatch):
     corners = torch.stack([scene.origins + a * scene.edge_u + b * scene.edge_v for a, b in ((0, 0), (1, 0), (0, 1), (1, 1))], 1).double().numpy()
     behind = [((corners @ rot.T + t)[..., 2] < 1e-4) for rot, t, _ in views]
     assert sum(bool((b.any(1) & ~b.all(1)).any()) for b in behind) >= 4, "too few views with a quad crossing the near plane"
+    return scene, K, W, H, views
+
+
+def test_culling_each_quad_to_its_pixel_box_loses_no_hit(monkeypatch):
+    """The ray caster tests each quad only against the pixels its projection covers: its render equals, bit for
+    bit, the one that tests every quad against every pixel, on the sharp and handheld paths (where the floor and
+    walls reach behind the camera) and on a camera moved close to the nearest box."""
+    import gsrealblur.capture.demo as demo
+
+    scene, K, W, H, views = hard_views()
     culled = [render(scene, rot, t, K, W, H, offset) for rot, t, offset in views]
     monkeypatch.setattr(demo, "_quad_pixel_boxes", lambda scene, *args: [(0, H, 0, W)] * len(scene.origins))
     for res, (rot, t, offset) in zip(culled, views):
@@ -96,6 +105,32 @@ def test_culling_each_quad_to_its_pixel_box_loses_no_hit(monkeypatch):
         assert (dense.quad >= 0).sum() > 0.5 * W * H
         for name in ("rgb", "depth", "quad", "uv"):
             assert torch.equal(getattr(res, name), getattr(dense, name)), name
+
+
+def test_the_native_ray_caster_gives_the_torch_paths_bits_on_any_thread_count():
+    """csrc/raycast.cpp is built by make install and chosen by default; on the hard views it gives the torch path's
+    image, depth, quad and position to the bit, with 1 and 2 threads (the demo capture's bytes do not depend on
+    whether the kernel could be built)."""
+    import os
+
+    from gsrealblur import kernels
+    from gsrealblur.capture.demo import RAYCAST_EXTENSION
+
+    if os.environ.get("GSREALBLUR_NATIVE") == "0":
+        pytest.skip("native kernels disabled by GSREALBLUR_NATIVE=0")
+    assert kernels.available(RAYCAST_EXTENSION)
+    scene, K, W, H, views = hard_views(96, 72)
+    threads = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            for rot, t, offset in views:
+                ref, auto = render(scene, rot, t, K, W, H, offset, native=False), render(scene, rot, t, K, W, H, offset)
+                assert (ref.quad >= 0).any()
+                for name in ("rgb", "depth", "quad", "uv"):
+                    assert torch.equal(getattr(ref, name), getattr(auto, name)), (n, name)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_sharp_video_frames_match_renders_at_gt_pose(tiny_demo):

@@ -2,7 +2,7 @@
 
 The layers (docs/layout.md), bottom first:
 
-    0  io, geometry, metrics, flow, tensors, photometric, config, logs, memory, shards, provenance (and the package itself)
+    0  io, geometry, metrics, flow, tensors, photometric, config, logs, memory, shards, provenance, kernels (and the package itself)
     1  capture
     2  sfm
     3  splat           (trains on the SfM model: reads it through sfm.model)
@@ -33,7 +33,7 @@ PACKAGE = "gsrealblur"
 SRC = Path(gsrealblur.__file__).resolve().parent
 
 LAYERS = {
-    "": 0, "io": 0, "geometry": 0, "metrics": 0, "flow": 0, "tensors": 0, "photometric": 0, "colour_models": 0, "config": 0, "logs": 0, "memory": 0, "shards": 0, "provenance": 0, "cluster": 0,
+    "": 0, "io": 0, "geometry": 0, "metrics": 0, "flow": 0, "tensors": 0, "photometric": 0, "colour_models": 0, "config": 0, "logs": 0, "memory": 0, "shards": 0, "provenance": 0, "cluster": 0, "kernels": 0,
     "capture": 1,
     "sfm": 2,
     "splat": 3,

@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--results", default="results", help="results folder (default: %(default)s)")
     p.add_argument("--reviews", default="config/reviews", help="decisions folder (default: %(default)s)")
 
-    p = sub.add_parser("build-native", help="compile the native CPU rasterizer kernel now (make demo does this once)")
+    p = sub.add_parser("build-native", help="compile the native CPU kernels now (the rasterizer's compositing, the demo's ray caster; make install does this once)")
 
     p = sub.add_parser("dataset-diff", help="what changed between two built datasets (exit status 0: identical, 1: different)",
                        description="Compare two built datasets (their results/dataset folders, or the build folders holding them): "
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
 
             serve(args.scene, args.results, args.reviews, config["review"]["port"] if args.port is None else args.port)
         elif args.stage == "build-native":
-            from .splat.native import main as build_native
+            from .kernels import main as build_native
 
             return build_native()
     except (CaptureError, ConfigError, FileNotFoundError) as exc:

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import av
@@ -202,11 +203,17 @@ class RenderResult:
     uv: torch.Tensor  # (H, W, 2) position on that quad in [0, 1]^2
 
 
+@lru_cache(maxsize=8)
+def _pixel_grid(width: int, height: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Column and row index of every pixel, (H, W) float64 each (shared between renders: never written to)."""
+    return torch.meshgrid(torch.arange(width, dtype=torch.float64), torch.arange(height, dtype=torch.float64), indexing="xy")
+
+
 def camera_rays(rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int, offset: tuple[float, float] = (0.5, 0.5)) -> tuple[torch.Tensor, torch.Tensor]:
     """World-space ray origin (3,) and directions (H*W, 3) through pixel positions (j + ox, i + oy)."""
     rot_t = torch.as_tensor(rot, dtype=torch.float64)
     eye = camera_center_torch(rot_t, torch.as_tensor(t, dtype=torch.float64))
-    jj, ii = torch.meshgrid(torch.arange(width, dtype=torch.float64), torch.arange(height, dtype=torch.float64), indexing="xy")
+    jj, ii = _pixel_grid(width, height)
     x = (jj + offset[0] - K[0, 2]) / K[0, 0]
     y = (ii + offset[1] - K[1, 2]) / K[1, 1]
     dirs_cam = torch.stack([x, y, torch.ones_like(x)], dim=-1).reshape(-1, 3)
@@ -221,11 +228,21 @@ def _quad_pixel_boxes(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarra
     eu, ev = scene.edge_u.double().numpy(), scene.edge_v.double().numpy()
     corners = np.stack([o, o + eu, o + eu + ev, o + ev], axis=1) @ rot.T + t  # (Q, 4, 3) camera frame, in order
     near = 1e-4
+    in_front = corners[..., 2] >= near  # (Q, 4)
+    with np.errstate(divide="ignore", invalid="ignore"):  # the quads with a corner behind are projected one by one below
+        us = K[0, 0] * corners[..., 0] / corners[..., 2] + K[0, 2] - offset[0]
+        vs = K[1, 1] * corners[..., 1] / corners[..., 2] + K[1, 2] - offset[1]
     boxes: list[tuple[int, int, int, int] | None] = []
-    for poly in corners:
-        front = poly[:, 2] >= near
+    for q, poly in enumerate(corners):
+        front = in_front[q]
         if not front.any():
             boxes.append(None)
+            continue
+        if front.all():  # the four projected corners, as below
+            u, v = us[q], vs[q]
+            j0, j1 = max(0, int(np.floor(u.min())) - 1), min(width, int(np.ceil(u.max())) + 2)
+            i0, i1 = max(0, int(np.floor(v.min())) - 1), min(height, int(np.ceil(v.max())) + 2)
+            boxes.append((i0, i1, j0, j1) if i0 < i1 and j0 < j1 else None)
             continue
         pts = poly
         if not front.all():  # Sutherland-Hodgman against z >= near
@@ -245,22 +262,15 @@ def _quad_pixel_boxes(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarra
     return boxes
 
 
-def render(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int, offset: tuple[float, float] = (0.5, 0.5)) -> RenderResult:
-    """Ray cast the scene from a world-to-camera pose; exact pinhole, one ray per pixel at ``offset``.
+RAYCAST_EXTENSION = "gsrealblur_raycast"  # csrc/raycast.cpp (gsrealblur.kernels)
 
-    Each quad is intersected only with the rays of the pixel rectangle its projection covers
-    (:func:`_quad_pixel_boxes`), all (pixel, quad) candidates at once; the nearest hit in front of the camera
-    wins (the lowest quad index on a tie)."""
-    eye, dirs = camera_rays(rot, t, K, width, height, offset)
-    eye, dirs = eye.float(), dirs.float()
-    normals = scene.normals  # (Q, 3)
-    base = eye[None] - scene.origins  # (Q, 3)
-    num = -(base * normals).sum(-1)  # (Q,): (origin - eye) . n
-    at_uv = torch.stack([(base * scene.edge_u).sum(-1), (base * scene.edge_v).sum(-1)], -1)  # (Q, 2)
-    norm_uv = torch.stack([(scene.edge_u**2).sum(-1), (scene.edge_v**2).sum(-1)], -1)  # (Q, 2)
-    axes = torch.stack([normals, scene.edge_u, scene.edge_v], dim=-1)  # (Q, 3, 3): columns n, e_u, e_v
+
+def _nearest_hits_torch(dirs: torch.Tensor, axes: torch.Tensor, num: torch.Tensor, at_uv: torch.Tensor, norm_uv: torch.Tensor,
+                        boxes: list[tuple[int, int, int, int] | None], width: int, height: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The nearest hit per pixel, all (pixel, quad) candidates of the quads' pixel boxes at once: ray parameter t
+    (inf: none), quad index (-1: none) and the position on it. The reference for ``csrc/raycast.cpp``."""
     pixel_ids, quad_ids = [], []
-    for q, box in enumerate(_quad_pixel_boxes(scene, rot, t, K, width, height, offset)):
+    for q, box in enumerate(boxes):
         if box is not None:
             i0, i1, j0, j1 = box
             pixel_ids.append((torch.arange(i0, i1)[:, None] * width + torch.arange(j0, j1)[None]).reshape(-1))
@@ -284,6 +294,40 @@ def render(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: i
         quad = torch.where(first < n_quads, first, -1)
         won = (nearest & (qid == first.index_select(0, pix))).nonzero()[:, 0]
         uv.index_copy_(0, pix.index_select(0, won), sr.index_select(0, won))
+    return tmin, quad, uv
+
+
+def _nearest_hits(dirs: torch.Tensor, axes: torch.Tensor, num: torch.Tensor, at_uv: torch.Tensor, norm_uv: torch.Tensor,
+                  boxes: list[tuple[int, int, int, int] | None], width: int, height: int, native: bool | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`_nearest_hits_torch`'s result, from the native kernel when it is built (``native=None``: when
+    available; the same bits either way, tests/test_demo.py) and from the torch path otherwise."""
+    from .. import kernels
+
+    if not (kernels.available(RAYCAST_EXTENSION) if native is None else native):
+        return _nearest_hits_torch(dirs, axes, num, at_uv, norm_uv, boxes, width, height)
+    box_rows = torch.tensor([box if box is not None else (-1, -1, -1, -1) for box in boxes], dtype=torch.int64).reshape(-1, 4)
+    return tuple(kernels.load(RAYCAST_EXTENSION).nearest_hits(dirs.contiguous(), axes.contiguous(), num.contiguous(), at_uv.contiguous(),
+                                                                 norm_uv.contiguous(), box_rows, height, width))
+
+
+def render(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int, offset: tuple[float, float] = (0.5, 0.5),
+           native: bool | None = None) -> RenderResult:
+    """Ray cast the scene from a world-to-camera pose; exact pinhole, one ray per pixel at ``offset``.
+
+    Each quad is intersected only with the rays of the pixel rectangle its projection covers
+    (:func:`_quad_pixel_boxes`); the nearest hit in front of the camera wins (the lowest quad index on a tie).
+    ``native``: the intersections by the compiled kernel (True), by torch (False), or the kernel when it is
+    built (None); the same image either way."""
+    eye, dirs = camera_rays(rot, t, K, width, height, offset)
+    eye, dirs = eye.float(), dirs.float()
+    normals = scene.normals  # (Q, 3)
+    base = eye[None] - scene.origins  # (Q, 3)
+    num = -(base * normals).sum(-1)  # (Q,): (origin - eye) . n
+    at_uv = torch.stack([(base * scene.edge_u).sum(-1), (base * scene.edge_v).sum(-1)], -1)  # (Q, 2)
+    norm_uv = torch.stack([(scene.edge_u**2).sum(-1), (scene.edge_v**2).sum(-1)], -1)  # (Q, 2)
+    axes = torch.stack([normals, scene.edge_u, scene.edge_v], dim=-1)  # (Q, 3, 3): columns n, e_u, e_v
+    boxes = _quad_pixel_boxes(scene, rot, t, K, width, height, offset)
+    tmin, quad, uv = _nearest_hits(dirs, axes, num, at_uv, norm_uv, boxes, width, height, native)
     s_hit, r_hit = uv.unbind(-1)
     nothing = quad < 0
     # One bilinear fetch from a vertical atlas of the quads' textures; mirrored tiling, coordinates kept
