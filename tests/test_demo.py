@@ -4,6 +4,7 @@ import hashlib
 
 import av
 import numpy as np
+import pytest
 import torch
 
 from conftest import TINY_DEMO
