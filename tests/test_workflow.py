@@ -235,22 +235,19 @@ def test_the_ablation_overlay_reruns_only_the_pose_benchmark(built):
     assert planned_jobs(built) == {}
 
 
-def test_editing_a_review_file_reruns_only_filter_pack_and_the_model(built):
-    path = built / "config" / "reviews" / "demo.tsv"
-    try:
-        path.write_text("name\tdecision\tnote\ttime\n000001.png\treject\tghosting\t\n")
-        assert set(planned_jobs(built)) == {"filter"} | AFTER_PACK
-        run_snakemake(built)
-        import pandas as pd
-
-        pairs = pd.read_parquet(built / "results/scenes/demo/pairs.parquet").set_index("name")
-        assert pairs.loc["000001.png", "review"] == "reject" and "rejected_in_review" in pairs.loc["000001.png", "reasons"]
-        path.write_text(path.read_text() + "000002.png\taccept\t\t\n")
-        assert set(planned_jobs(built)) == {"filter"} | AFTER_PACK
-    finally:
-        path.unlink(missing_ok=True)
-    assert set(planned_jobs(built)) <= {"filter"} | AFTER_PACK  # removing the file changes filter's input set
-    run_snakemake(built)
+def test_editing_a_review_file_reruns_only_filter_pack_and_the_model(built, tmp_path):
+    """On a copy of this module's build (the rerun is not undone afterwards)."""
+    work = copy_build(built, tmp_path)
+    path = work / "config" / "reviews" / "demo.tsv"
+    path.write_text("name\tdecision\tnote\ttime\n000001.png\treject\tghosting\t\n")
+    assert set(planned_jobs(work)) == {"filter"} | AFTER_PACK
+    run_snakemake(work)
+    pairs = pd.read_parquet(work / "results/scenes/demo/pairs.parquet").set_index("name")
+    assert pairs.loc["000001.png", "review"] == "reject" and "rejected_in_review" in pairs.loc["000001.png", "reasons"]
+    path.write_text(path.read_text() + "000002.png\taccept\t\t\n")
+    assert set(planned_jobs(work)) == {"filter"} | AFTER_PACK
+    path.unlink()
+    assert set(planned_jobs(work)) <= {"filter"} | AFTER_PACK  # removing the file changes filter's input set
 
 
 def test_adding_a_scene_runs_only_its_jobs_and_the_dataset_rules(built):
