@@ -82,13 +82,19 @@ def available(name: str) -> bool:
 
 
 def main() -> int:
-    """``gsrealblur build-native``: build every kernel now (``make install`` does this once)."""
+    """``gsrealblur build-native``: build every kernel now (``make install`` does this once), each in its own process
+    at the same time (g++ compiles one source on one core). A kernel that does not build is a warning: its torch twin
+    is used."""
+    import subprocess
+
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    for name in KERNELS:
-        try:
-            load(name)
-        except Exception as exc:  # noqa: BLE001
-            print(f"warning: could not build the native CPU kernel {name} ({exc}); its pure-torch twin will be used", file=sys.stderr)
+    builds = {name: subprocess.Popen([sys.executable, "-c", f"from gsrealblur.kernels import load; load({name!r})"],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for name in KERNELS}
+    for name, proc in builds.items():
+        out, _ = proc.communicate()
+        if proc.returncode != 0:
+            reason = (out.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
+            print(f"warning: could not build the native CPU kernel {name} ({reason}); its pure-torch twin will be used", file=sys.stderr)
             continue
         print(f"native CPU kernel {name} ready in {build_dir() / name}")
     return 0
