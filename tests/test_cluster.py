@@ -36,7 +36,7 @@ SHARDS = ("1of2", "2of2")  # two shards, not more: every SLURM job here costs ~1
 VIDEOS = ("results/demo/demo/sharp.mp4", "results/demo/demo/blurry.mp4")
 BROKEN_VIDEO = "captures/broken/sharp.mp4"
 BUILD_TIMEOUT_S = 1200
-QUICK_POLLS = ROOT / "tests/cluster/snakemake_quick_polls.py"  # snakemake with the plugin's status polls at most 2 s apart
+QUICK_POLLS = ROOT / "tests/cluster/snakemake_quick_polls.py"  # snakemake with the plugin's status polls at most 1 s apart
 
 
 def slurm_up() -> str | None:

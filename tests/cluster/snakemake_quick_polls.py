@@ -14,7 +14,7 @@ import sys
 
 from snakemake_interface_executor_plugins.executors.remote import RemoteExecutor
 
-POLL_S = 2  # seconds: the longest wait between two status polls
+POLL_S = 1  # seconds: the longest wait between two status polls (one squeue call each: nothing on a one-node cluster)
 
 _wait = RemoteExecutor.next_seconds_between_status_checks
 RemoteExecutor.next_seconds_between_status_checks = property(_wait.fget, lambda executor, seconds: _wait.fset(executor, min(seconds, POLL_S)))
