@@ -111,6 +111,22 @@ def run_child(kind: str, *args) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def run_children(workers: int):
+    """A function that runs benchmark points (``run_child`` argument tuples), ``workers`` at a time, and yields their
+    results in the order given."""
+    def run(specs):
+        if workers <= 1:
+            for spec in specs:
+                yield run_child(*spec)
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(workers) as pool:
+            yield from pool.map(lambda spec: run_child(*spec), list(specs))
+
+    return run
+
+
 def fit_line(x: list[float], y: list[float]) -> tuple[float, float]:
     slope, intercept = np.polyfit(np.asarray(x, float), np.asarray(y, float), 1)
     return float(slope), float(intercept)
@@ -136,19 +152,20 @@ def main(argv: list[str] | None = None) -> None:
         saved = json.loads(Path(args.summarise).read_text())
         summarise(saved["points_3dgs"], saved["gaussian_points"], saved["points_nafnet"], saved.get("quick", False))
         return
+    # --quick: two points at a time (each is its own process and measures its own peak; the full points run one by
+    # one, so that two large ones never share the machine's memory)
+    children = run_children(2 if args.quick else 1)
     points = []
-    for w, h in sizes:
-        for n in counts:
-            points.append(run_child("3dgs", n, w, h, gaussians))
-            print(f"3DGS {n} frames {w}x{h}: peak RSS {points[-1]['peak_rss_mb']:.0f} MB", flush=True)
-            save_points(points_3dgs=points, quick=args.quick)
-    # host bytes per Gaussian (CPU training: parameters, gradients, Adam moments, activations, projection)
-    gaussian_points = [points[0], run_child("3dgs", counts[0], *sizes[0], 10 * gaussians)]  # points[0]: counts[0] frames of sizes[0], `gaussians`
-    nafnet = []
-    for cache in ("memory", "disk"):
-        for n in counts:
-            nafnet.append(run_child("nafnet", n, *sizes[0], cache))
-            print(f"NAFNet loader ({cache}) {n} pairs {sizes[0][0]}x{sizes[0][1]}: peak RSS {nafnet[-1]['peak_rss_mb']:.0f} MB", flush=True)
+    for point in children(("3dgs", n, w, h, gaussians) for w, h in sizes for n in counts):
+        points.append(point)
+        print(f"3DGS {point['frames']} frames {point['width']}x{point['height']}: peak RSS {point['peak_rss_mb']:.0f} MB", flush=True)
+        save_points(points_3dgs=points, quick=args.quick)
+    # host bytes per Gaussian (CPU training: parameters, gradients, Adam moments, activations, projection); NAFNet's loader
+    more = list(children([("3dgs", counts[0], *sizes[0], 10 * gaussians)] + [("nafnet", n, *sizes[0], cache) for cache in ("memory", "disk") for n in counts]))
+    gaussian_points = [points[0], more[0]]  # points[0]: counts[0] frames of sizes[0], `gaussians`
+    nafnet = more[1:]
+    for p in nafnet:
+        print(f"NAFNet loader ({p['cache']}) {p['frames']} pairs {p['width']}x{p['height']}: peak RSS {p['peak_rss_mb']:.0f} MB", flush=True)
     save_points(points_3dgs=points, gaussian_points=gaussian_points, points_nafnet=nafnet, quick=args.quick)
     summarise(points, gaussian_points, nafnet, args.quick)
 
