@@ -111,20 +111,16 @@ def run_child(kind: str, *args) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def run_children(workers: int):
-    """A function that runs benchmark points (``run_child`` argument tuples), ``workers`` at a time, and yields their
-    results in the order given."""
-    def run(specs):
-        if workers <= 1:
-            for spec in specs:
-                yield run_child(*spec)
-            return
-        from concurrent.futures import ThreadPoolExecutor
+def run_points(specs, workers: int = 1):
+    """Benchmark points (``run_child`` argument tuples), ``workers`` at a time; yields their results in the order given."""
+    if workers <= 1:
+        for spec in specs:
+            yield run_child(*spec)
+        return
+    from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(workers) as pool:
-            yield from pool.map(lambda spec: run_child(*spec), list(specs))
-
-    return run
+    with ThreadPoolExecutor(workers) as pool:
+        yield from pool.map(lambda spec: run_child(*spec), list(specs))
 
 
 def fit_line(x: list[float], y: list[float]) -> tuple[float, float]:
@@ -154,14 +150,14 @@ def main(argv: list[str] | None = None) -> None:
         return
     # --quick: two points at a time (each is its own process and measures its own peak; the full points run one by
     # one, so that two large ones never share the machine's memory)
-    children = run_children(2 if args.quick else 1)
+    workers = 2 if args.quick else 1
     points = []
-    for point in children(("3dgs", n, w, h, gaussians) for w, h in sizes for n in counts):
+    for point in run_points([("3dgs", n, w, h, gaussians) for w, h in sizes for n in counts], workers):
         points.append(point)
         print(f"3DGS {point['frames']} frames {point['width']}x{point['height']}: peak RSS {point['peak_rss_mb']:.0f} MB", flush=True)
         save_points(points_3dgs=points, quick=args.quick)
     # host bytes per Gaussian (CPU training: parameters, gradients, Adam moments, activations, projection); NAFNet's loader
-    more = list(children([("3dgs", counts[0], *sizes[0], 10 * gaussians)] + [("nafnet", n, *sizes[0], cache) for cache in ("memory", "disk") for n in counts]))
+    more = list(run_points([("3dgs", counts[0], *sizes[0], 10 * gaussians)] + [("nafnet", n, *sizes[0], cache) for cache in ("memory", "disk") for n in counts], workers))
     gaussian_points = [points[0], more[0]]  # points[0]: counts[0] frames of sizes[0], `gaussians`
     nafnet = more[1:]
     for p in nafnet:

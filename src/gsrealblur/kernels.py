@@ -62,7 +62,7 @@ def load(name: str):
     folder.mkdir(exist_ok=True)
     # a torch operator library, not a Python module (no pybind11): loaded into torch.ops
     cpp_extension.load(name=name, sources=[str(PACKAGE / source)], extra_cflags=list(flags), build_directory=str(folder),
-                       is_python_module=False, verbose=False)
+                       extra_include_paths=[str(PACKAGE / "csrc")], is_python_module=False, verbose=False)  # csrc/parallel.h
     return getattr(torch.ops, name)
 
 

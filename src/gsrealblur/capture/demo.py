@@ -229,7 +229,7 @@ def _quad_pixel_boxes(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarra
     corners = np.stack([o, o + eu, o + eu + ev, o + ev], axis=1) @ rot.T + t  # (Q, 4, 3) camera frame, in order
     near = 1e-4
     in_front = corners[..., 2] >= near  # (Q, 4)
-    with np.errstate(divide="ignore", invalid="ignore"):  # the quads with a corner behind are projected one by one below
+    with np.errstate(divide="ignore", invalid="ignore"):  # a quad with a corner behind is clipped and projected below
         us = K[0, 0] * corners[..., 0] / corners[..., 2] + K[0, 2] - offset[0]
         vs = K[1, 1] * corners[..., 1] / corners[..., 2] + K[1, 2] - offset[1]
     boxes: list[tuple[int, int, int, int] | None] = []
@@ -238,13 +238,7 @@ def _quad_pixel_boxes(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarra
         if not front.any():
             boxes.append(None)
             continue
-        if front.all():  # the four projected corners, as below
-            u, v = us[q], vs[q]
-            j0, j1 = max(0, int(np.floor(u.min())) - 1), min(width, int(np.ceil(u.max())) + 2)
-            i0, i1 = max(0, int(np.floor(v.min())) - 1), min(height, int(np.ceil(v.max())) + 2)
-            boxes.append((i0, i1, j0, j1) if i0 < i1 and j0 < j1 else None)
-            continue
-        pts = poly
+        u, v = us[q], vs[q]
         if not front.all():  # Sutherland-Hodgman against z >= near
             kept = []
             for k in range(4):
@@ -254,8 +248,8 @@ def _quad_pixel_boxes(scene: Scene, rot: np.ndarray, t: np.ndarray, K: np.ndarra
                 if front[k] != front[(k + 1) % 4]:
                     kept.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
             pts = np.array(kept)
-        u = K[0, 0] * pts[:, 0] / pts[:, 2] + K[0, 2] - offset[0]
-        v = K[1, 1] * pts[:, 1] / pts[:, 2] + K[1, 2] - offset[1]
+            u = K[0, 0] * pts[:, 0] / pts[:, 2] + K[0, 2] - offset[0]
+            v = K[1, 1] * pts[:, 1] / pts[:, 2] + K[1, 2] - offset[1]
         j0, j1 = max(0, int(np.floor(u.min())) - 1), min(width, int(np.ceil(u.max())) + 2)
         i0, i1 = max(0, int(np.floor(v.min())) - 1), min(height, int(np.ceil(v.max())) + 2)
         boxes.append((i0, i1, j0, j1) if i0 < i1 and j0 < j1 else None)

@@ -8,8 +8,8 @@
 //   t = num / (|denom| < 1e-9 ? 1e-9 : denom),  s_k = (at_uv_k + t proj_k) / norm_uv_k   (k = u, v)
 //   a hit: 0 <= s_u, s_v <= 1 and t > 1e-4; the nearest hit wins, the lowest quad index on a tie.
 // A pixel tries only the quads whose box (i0, i1, j0, j1; end exclusive; i0 < 0: no box) holds it. Rows are
-// independent and run on torch.get_num_threads() worker threads (std::thread, as csrc/composite.cpp of
-// gsrealblur.splat), so the result does not depend on the thread count.
+// independent and run on torch.get_num_threads() worker threads (../../csrc/parallel.h, shared with
+// gsrealblur.splat's compositing kernel), so the result does not depend on the thread count.
 //
 // Built as a plain torch operator library (TORCH_LIBRARY, loaded into torch.ops.gsrealblur_raycast) with ATen's own
 // headers only, like the compositing kernel.
@@ -20,32 +20,15 @@
 #include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
+#include "parallel.h"
+
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <limits>
-#include <thread>
 #include <vector>
 
 namespace {
 
-// Run body(begin, end) over [0, n) on at::get_num_threads() threads, one item at a time.
-template <typename F>
-void parallel_items(int64_t n, const F& body) {
-  const int64_t threads = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), n));
-  if (threads == 1) {
-    body(0, n);
-    return;
-  }
-  std::atomic<int64_t> next{0};
-  auto worker = [&]() {
-    for (int64_t i = next.fetch_add(1); i < n; i = next.fetch_add(1)) body(i, i + 1);
-  };
-  std::vector<std::thread> pool;
-  for (int64_t t = 1; t < threads; ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& th : pool) th.join();
-}
 
 void check(const at::Tensor& t, const char* name, at::ScalarType type, int64_t dim) {
   TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor");
@@ -84,7 +67,7 @@ std::vector<at::Tensor> nearest_hits(at::Tensor dirs, at::Tensor axes, at::Tenso
   int64_t* oq = out_quad.data_ptr<int64_t>();
   float* ouv = out_uv.data_ptr<float>();
   const float tiny = 1e-9f, near = 1e-4f;
-  parallel_items(height, [&](int64_t begin, int64_t end) {
+  gsrealblur::parallel_items(height, [&](int64_t begin, int64_t end) {
     std::vector<int64_t> row_quads;  // the quads whose box holds row i, in index order
     row_quads.reserve(Q);
     for (int64_t i = begin; i < end; ++i) {

@@ -6,7 +6,7 @@
 //   power = -0.5 (A dx^2 + C dy^2) - B dx dy,  dx = px - mx (pixel centres at j + 0.5, i + 0.5)
 //   raw = o exp(power); a sample counts when power <= 0 and raw >= 1/255; alpha = min(raw, 0.99)
 //   w_i = alpha_i T_i, T_i = prod_{k<i} (1 - alpha_k); compositing stops before T falls to <= 1e-4.
-// Tiles are independent and run on torch.get_num_threads() worker threads (std::thread, tiles handed out
+// Tiles are independent and run on torch.get_num_threads() worker threads (../../csrc/parallel.h: std::thread, tiles handed out
 // one at a time; OpenMP pragmas would need the extension built against torch's own OpenMP runtime). The backward pass
 // writes one gradient row per (tile, list entry) and sums them per Gaussian in a fixed order, so the
 // result does not depend on the number of threads.
@@ -22,31 +22,14 @@
 #include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
+#include "parallel.h"
+
 #include <algorithm>
-#include <atomic>
 #include <cmath>
-#include <thread>
 #include <vector>
 
 namespace {
 
-// Run body(begin, end) over [0, n) on at::get_num_threads() threads, one item at a time.
-template <typename F>
-void parallel_tiles(int64_t n, const F& body) {
-  const int64_t threads = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), n));
-  if (threads == 1) {
-    body(0, n);
-    return;
-  }
-  std::atomic<int64_t> next{0};
-  auto worker = [&]() {
-    for (int64_t i = next.fetch_add(1); i < n; i = next.fetch_add(1)) body(i, i + 1);
-  };
-  std::vector<std::thread> pool;
-  for (int64_t t = 1; t < threads; ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& th : pool) th.join();
-}
 
 constexpr double kAlphaMin = 1.0 / 255.0;
 constexpr double kAlphaMax = 0.99;
@@ -196,7 +179,7 @@ void forward_impl(const Geometry& G, const at::Tensor& means2d, const at::Tensor
   scalar_t* oT = out_T.data_ptr<scalar_t>();
   int32_t* ol = out_last.data_ptr<int32_t>();
   const int64_t n_tiles = G.cams * G.tiles_x * G.tiles_y;
-  parallel_tiles(n_tiles, [&](int64_t begin, int64_t end) {
+  gsrealblur::parallel_items(n_tiles, [&](int64_t begin, int64_t end) {
     TileList<scalar_t> L;
     std::vector<scalar_t> T, acc;
     std::vector<char> done;
@@ -259,7 +242,7 @@ void backward_impl(const Geometry& G, const at::Tensor& means2d, const at::Tenso
   const scalar_t* ga = grad_alpha.data_ptr<scalar_t>();
   scalar_t* out = rows.data_ptr<scalar_t>();
   const int64_t n_tiles = G.cams * G.tiles_x * G.tiles_y;
-  parallel_tiles(n_tiles, [&](int64_t begin, int64_t end) {
+  gsrealblur::parallel_items(n_tiles, [&](int64_t begin, int64_t end) {
     TileList<scalar_t> L;
     std::vector<scalar_t> T, later, gcol, galpha;
     std::vector<int32_t> last;
