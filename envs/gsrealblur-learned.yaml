@@ -1,7 +1,8 @@
 # Conda environment of the rules that can load a learned model from a local weights file (`snakemake --sdm conda`):
 # score (MUSIQ), evaluate (MUSIQ, LPIPS) and dynamic_bank (YOLOv8). The core pins of envs/gsrealblur.yaml but
-# torch, which with torchvision takes requirements-extras.txt's tested versions, as do pyiqa, lpips and ultralytics
-# (tests/test_envs.py checks all three files agree). Without weights in the config these rules run as in the core env.
+# torch, which with torchvision takes requirements-extras.txt's tested versions, as do pyiqa, lpips, ultralytics and the
+# opencv-python it requires (tests/test_envs.py checks all three files agree). Without weights in the config these
+# rules run as in the core env.
 name: gsrealblur-learned
 channels:
   - conda-forge
@@ -15,6 +16,7 @@ dependencies:
       - pyiqa==0.1.16
       - lpips==0.1.4
       - ultralytics==8.4.190
+      - opencv-python==4.14.0.94
       - snakemake>=9,<10
       - pycolmap>=4,<5
       - kornia>=0.8

@@ -246,25 +246,54 @@ def kill_build_when(work: Path, condition, *args: str, timeout: float = 600.0) -
         proc.wait()
 
 
+# A folder for the session-wide builds that outlives one test session: `.ci/run` sets one for `make test` and then
+# `make test-extras`, so that the extras' workflow test starts from the fast build the main suite made (a second
+# build in the extras' environment cost a minute). build_once rebuilds whatever the checkout's code no longer fits.
+SHARED_BUILDS_ENV = "GSREALBLUR_TEST_SHARED"
+# What a build's bytes depend on, besides the installed packages: the code, the workflow and its data.
+BUILD_SOURCES = ("Snakefile", "src", "workflow", "config", "envs", "tests/conftest.py", "tests/data")
+
+
 def shared_dir(tmp_path_factory, name: str) -> Path:
     """A folder shared by the whole test session: with pytest-xdist, by every worker (the parent of the workers'
-    base folders), so that an expensive artefact is made once, under :func:`build_once`'s lock."""
+    base folders), so that an expensive artefact is made once, under :func:`build_once`'s lock. With
+    GSREALBLUR_TEST_SHARED=<folder>, that folder, shared with later test sessions too."""
+    if os.environ.get(SHARED_BUILDS_ENV):
+        return Path(os.environ[SHARED_BUILDS_ENV]).resolve() / name
     base = tmp_path_factory.getbasetemp()
     return (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / name
 
 
+def sources_digest() -> str:
+    """SHA-256 over the names and bytes of BUILD_SOURCES' files (bytecode caches and pip's egg-info left out)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for top in BUILD_SOURCES:
+        path = ROOT / top
+        files = sorted(p for p in path.rglob("*") if p.is_file() and not any(part == "__pycache__" or part.endswith(".egg-info") for part in p.parts)) if path.is_dir() else [path]
+        for file in files:
+            digest.update(f"{file.relative_to(ROOT)}\0".encode())
+            digest.update(file.read_bytes())
+    return digest.hexdigest()
+
+
 def build_once(folder: Path, build) -> Path:
-    """``build(folder)`` unless an earlier call (this process or another xdist worker) finished it; a build that
-    failed is made again from scratch by the next caller (and fails there too, with its own message)."""
+    """``build(folder)`` unless an earlier call (this process, another xdist worker or, with GSREALBLUR_TEST_SHARED,
+    an earlier test session) finished it from the same sources (:func:`sources_digest`, kept in the ``.done``
+    marker); a build that failed, or was made from other sources, is made again from scratch by the next caller."""
     from filelock import FileLock
 
     done = folder.parent / f"{folder.name}.done"
+    folder.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(str(folder.parent / f"{folder.name}.lock")):
-        if not done.exists():
+        sources = sources_digest()
+        if not done.exists() or done.read_text() != sources:
+            done.unlink(missing_ok=True)
             shutil.rmtree(folder, ignore_errors=True)
             folder.mkdir(parents=True)
             build(folder)
-            done.touch()
+            done.write_text(sources)
     return folder
 
 

@@ -23,7 +23,7 @@ RULES = ROOT / "workflow" / "rules"
 CORE = "gsrealblur.yaml"
 # env file -> (the extras' packages it adds, the pyproject extras that admit them)
 EXTRA_SETS = {
-    "gsrealblur-learned.yaml": ({"torch", "torchvision", "pyiqa", "lpips", "ultralytics"}, ("iqa", "detect")),
+    "gsrealblur-learned.yaml": ({"torch", "torchvision", "pyiqa", "lpips", "ultralytics", "opencv-python"}, ("iqa", "detect")),
     "gsrealblur-gsplat.yaml": ({"torch", "gsplat"}, ("cuda",)),
 }
 

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import SNAKEMAKE, bundled_photo, edit_config, make_workdir, run_snakemake
+from conftest import SNAKEMAKE, bundled_photo, copy_build, edit_config, planned_jobs, run_snakemake
 
 pytestmark = pytest.mark.extras
 
@@ -138,16 +138,21 @@ def test_musiq_loads_a_local_state_dict_through_score_weights_and_refuses_a_pick
 
 
 @pytest.mark.slow
-def test_musiq_drives_the_score_and_filter_rules(tmp_path, monkeypatch):
-    """The tiny demo scene through Snakemake up to ``filter`` with ``score.weights`` set: the scores are
-    MUSIQ's, and ``filter.musiq_min`` (set to their median) rejects exactly the pairs below it as low_quality."""
+def test_musiq_drives_the_score_and_filter_rules(tmp_path, monkeypatch, fast_build):
+    """The fast build's demo scene scored again through Snakemake with ``score.weights`` set: the scores are
+    MUSIQ's, and ``filter.musiq_min`` (set to their median) rejects exactly the pairs below it as low_quality.
+    (Under ``.ci/run`` the fast build is the one the main suite made: conftest's GSREALBLUR_TEST_SHARED.)"""
     import torch
 
     assert Path(SNAKEMAKE).parent == Path(sys.executable).parent, (SNAKEMAKE, sys.executable)  # the extras env's Snakemake
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
-    work = make_workdir(tmp_path, {"score.weights": "models/musiq_koniq.pth"})
+    work = copy_build(fast_build, tmp_path)
+    before = pd.read_parquet(work / "results/scenes/demo/scores.parquet")
+    assert (before.quality_scorer != "musiq").all(), before.quality_scorer.unique()
+    edit_config(work, "score.weights", "models/musiq_koniq.pth")
     (work / "models").mkdir()
     torch.save(random_musiq(seed=0).net.state_dict(), work / "models" / "musiq_koniq.pth")
+    assert set(planned_jobs(work, "results/scenes/demo/scores.parquet")) <= {"score", "merge_shards"}  # the scores only, none upstream
     run_snakemake(work, "results/scenes/demo/scores.parquet")
     scores = pd.read_parquet(work / "results/scenes/demo/scores.parquet")
     assert len(scores) >= 4 and (scores.quality_scorer == "musiq").all(), scores[["index", "quality", "quality_scorer"]]
@@ -430,3 +435,13 @@ def test_gsplat_reference_helpers_agree_with_ours():
         loaded = load_ply(path)
     for key, value in params.items():
         assert torch.equal(loaded[key], value), key
+
+
+def test_the_extras_keep_the_projects_opencv():
+    """ultralytics requires opencv-python, whose cv2/ replaces opencv-python-headless's: it must stay at the project's
+    OpenCV 4 (requirements-extras.txt), or the demo's person detector (cv2.HOGDescriptor, gone in OpenCV 5) breaks
+    every build in this environment."""
+    import cv2
+
+    need("ultralytics", load=False)
+    assert int(cv2.__version__.split(".")[0]) == 4 and hasattr(cv2, "HOGDescriptor"), cv2.__version__

@@ -6,6 +6,7 @@
 # `gsrealblur` with the account `gsrealblur` for the user who runs the tests.
 #
 #   bash tests/cluster/start-slurm.sh     # installs the Debian packages if missing (root), starts what is not running
+#   bash tests/cluster/start-slurm.sh --install-only   # only the packages (.ci/run: in the background beside its pip installs)
 #   bash tests/cluster/stop-slurm.sh      # stops the daemons this script started
 #
 # Idempotent: a second start with everything up changes nothing and prints the same summary. Each daemon it starts
@@ -13,6 +14,12 @@
 # SLURM 22.05 (slurm-wlm); the daemons run without systemd (containers, CI). Needs root (packages, /etc/slurm,
 # the daemons). State and logs live under $GSREALBLUR_SLURM_STATE (default /var/spool/gsrealblur-slurm).
 set -euo pipefail
+INSTALL_ONLY=0
+case "${1:-}" in
+    "") ;;
+    --install-only) INSTALL_ONLY=1 ;;
+    *) echo "start-slurm: error: unknown option '$1' (usage: start-slurm.sh [--install-only])" >&2; exit 2 ;;
+esac
 
 STATE=${GSREALBLUR_SLURM_STATE:-/var/spool/gsrealblur-slurm}
 CLUSTER=gsrealblur
@@ -38,6 +45,7 @@ if [ ${#missing[@]} -gt 0 ]; then
         || { apt-get update -q >/dev/null && apt-get install -y -q "${missing[@]}" >/dev/null; } \
         || die "apt-get could not install ${missing[*]}"
 fi
+[ "$INSTALL_ONLY" = 0 ] || { log "packages installed: ${PACKAGES[*]}"; exit 0; }
 
 running() { pgrep -x "$1" >/dev/null 2>&1; }
 started() { grep -qx "$1" "$STATE/started" 2>/dev/null || echo "$1" >>"$STATE/started"; log "$1 started"; }
