@@ -51,14 +51,15 @@ $(XBIN)/python:
 	set -o pipefail; $(XBIN)/python -m pip install -q --upgrade pip 2>&1 | { grep -v "$(PIP_NOISE)" || test $$? = 1; }
 
 # The project's runtime and test dependencies come from pyproject.toml (all but its torch pin), the extras and
-# their torch from requirements-extras.txt; the project itself last, without dependencies (it pins the CPU torch).
+# their torch from requirements-extras.txt, installed by uv with pip's configuration (envs/uv_install.py: ~25 s
+# instead of pip's ~2.5 min for these 7 GB); the project itself last, by pip, without dependencies (it pins the CPU torch).
 # Each pip runs under pipefail with its noise filtered out (grep -v exits 1 when it filtered every line).
 $(XSTAMP): pyproject.toml requirements-extras.txt | $(XBIN)/python
 	$(XBIN)/python -c 'import re, tomllib; p = tomllib.load(open("pyproject.toml", "rb"))["project"]; \
 	    print("\n".join(d for d in p["dependencies"] + p["optional-dependencies"]["test"] if re.match(r"[A-Za-z0-9_.-]+", d)[0].lower() != "torch"))' \
 	    > $(XVENV)/project-requirements.txt
-	set -o pipefail; $(XBIN)/python -m pip install -q -r $(XVENV)/project-requirements.txt -r requirements-extras.txt 2>&1 \
-	    | { grep -v "$(PIP_NOISE)" || test $$? = 1; }
+	set -o pipefail; $(XBIN)/python -m pip install -q "uv>=0.9,<0.14" 2>&1 | { grep -v "$(PIP_NOISE)" || test $$? = 1; }
+	$(XBIN)/python envs/uv_install.py $(XBIN)/python -q -r $(XVENV)/project-requirements.txt -r requirements-extras.txt
 	set -o pipefail; $(XBIN)/python -m pip install -q --no-deps -e . 2>&1 | { grep -v "$(PIP_NOISE)" || test $$? = 1; }
 	$(XBIN)/gsrealblur build-native
 	@touch $(XSTAMP)
@@ -66,8 +67,9 @@ $(XSTAMP): pyproject.toml requirements-extras.txt | $(XBIN)/python
 install-extras: $(XSTAMP)
 
 # Every test marked `extras` (tests/test_extras.py), in .venv-extras: .ci/run runs it after `make test`.
+# Python writes the bytecode of what it imports (uv installs none), even where PYTHONDONTWRITEBYTECODE is set.
 test-extras: $(XSTAMP)
-	$(XBIN)/python -m pytest -q -rs -m extras
+	env -u PYTHONDONTWRITEBYTECODE $(XBIN)/python -m pytest -q -rs -m extras
 
 dry-run: $(STAMP)
 	$(BIN)/snakemake -n

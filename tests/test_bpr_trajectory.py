@@ -396,3 +396,33 @@ def test_an_estimated_read_out_finds_the_rolled_out_exposure_and_stays_near_zero
     assert not adam.estimates_readout and not adam.warps and replace(estimated, model="bpr").rolling_shutter_range_ms == (0.0, 40.0)
     with pytest.raises(ValueError, match=r"give \[min, max\] ms"):
         replace(estimated, rolling_shutter_range_ms=(30.0, 10.0))
+
+
+def test_the_refined_table_records_each_frames_read_out(plane_scene, tmp_path):
+    """poses_refined.readout_ms: the read-out the trajectory model fitted for each frame (the 24 ms rolled exposure
+    found within 4 ms, a global-shutter frame under 3 ms, as the estimation test above), the read-out given when it is
+    fixed, and NaN for the paper's model."""
+    from dataclasses import replace
+
+    from gsrealblur.geometry import rotmat_to_quat
+    from gsrealblur.io import write_image
+
+    ply, cam = plane_scene
+    scene = FrozenScene(ply, cam, "torch")
+    known = lm_settings(rolling_shutter_ms=24.0, exposure_ms=16.0, trajectory_evaluations=12)
+    estimated = replace(known, rolling_shutter_ms=0.0, rolling_shutter_range_ms=(0.0, 40.0), trajectory_order=2)
+    frames = {"rolled": rolling_shutter_blurry(scene, straight_path(F_PX * np.radians(6.0), 35.0, F_PX, F_PX, order=1), known),
+              "global": blurry_frame(scene, np.eye(3), np.zeros(3), extent=np.radians(6.0), samples=24)}
+    q0 = rotmat_to_quat(so3_exp(np.radians([0.5, -0.6, 0.1])))
+    rows = []
+    for i, (name, image) in enumerate(frames.items()):
+        write_image(tmp_path / f"{name}.png", image.numpy())
+        rows.append({"index": i, "name": f"{name}.png", "status": "registered", "qw": q0[0], "qx": q0[1], "qy": q0[2], "qz": q0[3],
+                     "tx": 0.01, "ty": -0.01, "tz": 0.0, "undistorted_path": str(tmp_path / f"{name}.png")})
+    cams = pd.DataFrame([{"width": W, "height": H, "fx": F_PX, "fy": F_PX, "cx": W / 2, "cy": H / 2}])
+    refine = lambda s, out: refine_scene("plane", pd.DataFrame(rows), cams, ply, {"passed": True}, 1.0, s, tmp_path / out).set_index("name")  # noqa: E731
+    fitted = refine(estimated, "estimated.parquet")
+    assert (fitted.status == "refined").all() and fitted.loc["rolled.png", "readout_ms"] == pytest.approx(24.0, abs=4.0), fitted.readout_ms
+    assert 0.0 <= fitted.loc["global.png", "readout_ms"] < 3.0, fitted.readout_ms
+    assert (refine(replace(known, trajectory_evaluations=2), "given.parquet").readout_ms == 24.0).all()
+    assert refine(settings(iterations=2), "bpr.parquet").readout_ms.isna().all()

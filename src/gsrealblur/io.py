@@ -186,6 +186,10 @@ POSES_REFINED_SCHEMA = pa.schema(
         pa.field("seconds", pa.float64()),
         pa.field("kernel_magnitude_px", pa.float64()),
         pa.field("kernel_orientation_deg", pa.float64()),
+        # model trajectory: the rolling-shutter read-out time (ms) of the fitted path, estimated within
+        # refine_bpr.rolling_shutter_range_ms or refine_bpr.rolling_shutter_ms as given (0: a global shutter); NaN for
+        # model bpr and for skipped frames
+        pa.field("readout_ms", pa.float64()),
         pa.field("loss_trace", pa.list_(pa.float64())),
         pa.field("device", pa.string()),  # where BPR ran: cpu, cuda:0 (card name); empty when skipped
         pa.field("backend", pa.string()),  # rasterizer: torch | gsplat; empty when skipped

@@ -84,7 +84,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
         row = {"scene": scene, "index": int(fr["index"]), "name": fr["name"], **{f"{k}_init": v for k, v in zip(POSE_COLUMNS, [*q0, *t0])},
                "delta_rotation_deg": float("nan"), "delta_translation": float("nan"), "loss_initial": float("nan"), "loss_final": float("nan"),
                "centroid_offset_initial_px": float("nan"), "centroid_offset_final_px": float("nan"), "coverage": float("nan"), "iterations": 0,
-               "seconds": 0.0, "kernel_magnitude_px": float("nan"), "kernel_orientation_deg": float("nan"), "loss_trace": [],
+               "seconds": 0.0, "kernel_magnitude_px": float("nan"), "kernel_orientation_deg": float("nan"), "readout_ms": float("nan"), "loss_trace": [],
                "device": "", "backend": ""}
         if fr.status != "registered":
             rows.append({**row, "status": "skipped", "flags": "not_registered", **NAN_POSE})
@@ -111,6 +111,7 @@ def refine_scene(scene: str, poses_initial: pd.DataFrame, cameras: pd.DataFrame,
             final = kernel_at(frozen, blurry, torch.from_numpy(rot).float(), torch.from_numpy(t).float(), settings)
             res.update(centroid_initial=res["kernel_initial"]["centroid"], centroid_final=final["centroid"], kernel=final["kernel"])
             stats = kernel_stats(final["kernel"])
+            row["readout_ms"] = float(res["readout_ms"])
             readout = f", read-out {res['readout_ms']:.1f} ms (fitted in {list(settings.rolling_shutter_range_ms)})" if estimates_readout else ""
             log.info("frame %s: exposure path %.1f px long%s, %s fit stopped: %s", fr["name"], res["length_px"], readout, settings.trajectory_solver, res["stop"])
         else:

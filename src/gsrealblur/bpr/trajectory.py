@@ -421,7 +421,7 @@ def refine_path(objective: TrajectoryObjective, s: BPRSettings, scene_scale: flo
         out = minimise(objective, start, units, s.trajectory_iterations, s)
     (ctrl, readout), first, final = objective.unpack(out["x"]), out["first"], out["final"]
     start = objective.unpack(start)[0]
-    return {"ctrl": ctrl, "readout_ms": abs(readout) * s.exposure_ms, "start": start, "kernel_initial": kernel_initial, "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]),
+    return {"ctrl": ctrl, "readout_ms": float(abs(readout)) * s.exposure_ms, "start": start, "kernel_initial": kernel_initial, "loss_initial": float(first["loss"]), "loss_final": float(final["loss"]),
             "coverage": float(first["coverage"]), "flags": out["flags"], "iterations": out["iterations"], "trace": out["trace"], "colour": final.get("colour"),
             "stop": out.get("stop", "flagged" if out["flags"] else "iterations"),
             "mean_pose": objective.mean_pose(ctrl), "mid_pose": objective.mid_pose(ctrl), "length_px": objective.length_px(ctrl)}
