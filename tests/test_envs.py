@@ -118,3 +118,29 @@ def test_the_pin_check_fails_on_a_changed_pin(monkeypatch, tmp_path, broken, mes
     monkeypatch.setattr(sys.modules[__name__], "ENVS", envs)
     with pytest.raises(AssertionError, match=message):
         test_the_pins_agree_with_pyproject_and_the_tested_extras()
+
+
+def test_the_extras_install_hands_pips_configuration_to_uv(tmp_path, monkeypatch):
+    """envs/uv_install.py (make install-extras): pip's indexes, find-links, constraints and certificate reach uv's
+    command line, a PIP_* variable (``:env:``) wins over pip's files whichever is listed first, a find-links folder
+    that does not exist is left out, and versions are picked from every index alike, as pip does."""
+    import importlib.util
+    import stat
+
+    spec = importlib.util.spec_from_file_location("uv_install", ROOT / "envs" / "uv_install.py")
+    uv_install = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(uv_install)
+    (tmp_path / "wheels").mkdir()
+    listing = [":env:.find-links='/no/such/folder'", "global.cert='/etc/ssl/certs/ca.crt'", "global.constraint='/etc/pip/constraints.txt'",
+               "global.extra-index-url='file:///opt/a/simple https://mirror.example/simple'", f"global.find-links='{tmp_path / 'wheels'}'",
+               "user.index-url='https://pypi.example/simple'", ":env:.index-url='https://env.example/simple'", "global.timeout='60'"]
+    python = tmp_path / "bin" / "python"
+    python.parent.mkdir()
+    python.write_text("#!/bin/sh\n[ \"$*\" = '-m pip config list' ] || exit 9\n" + "".join(f"echo \"{line}\"\n" for line in listing))
+    python.chmod(python.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.delenv("SSL_CERT_FILE", raising=False)
+    command, env = uv_install.uv_command(str(python), ["-r", "reqs.txt"])
+    assert command == [str(tmp_path / "bin" / "uv"), "pip", "install", "--python", str(python), "--index-strategy", "unsafe-best-match",
+                       "--index-url", "https://env.example/simple", "--extra-index-url", "file:///opt/a/simple",
+                       "--extra-index-url", "https://mirror.example/simple", "--constraint", "/etc/pip/constraints.txt", "-r", "reqs.txt"]
+    assert env["SSL_CERT_FILE"] == "/etc/ssl/certs/ca.crt"
