@@ -25,14 +25,15 @@ $(BIN)/python:
 	$(BIN)/python -m pip install -q --upgrade pip
 
 # pip compiles every installed module to bytecode one file after the other (47 of its 80 s on 2 cores): here it only
-# unpacks, and compileall then writes the bytecode of the environment and of src/ on every core (25 s). Compiled
-# once here, because Python may be told not to write bytecode itself (PYTHONDONTWRITEBYTECODE, set on some
-# machines): every process would then compile each module it imports again. A file that does not compile (a few
-# test helpers of torch written for Python 3.12) is left to be compiled when imported, as pip leaves it.
+# unpacks, and compileall then writes the environment's bytecode on every core (25 s), as pip would have. Compiled
+# here, because Python may be told not to write bytecode itself (PYTHONDONTWRITEBYTECODE, set on some machines):
+# every process would then compile each module it imports again. A file that does not compile (a few test helpers
+# of torch written for Python 3.12) is left to be compiled when imported, as pip leaves it. Nothing is written into
+# src/: bytecode there would name this checkout's path.
 $(STAMP): SHELL := /bin/bash
 $(STAMP): pyproject.toml | $(BIN)/python
 	set -o pipefail; $(BIN)/python -m pip install -q --no-compile -e ".[test]" 2>&1 | { grep -v "$(PIP_NOISE)" || test $$? = 1; }
-	$(BIN)/python -c 'import compileall, sys; [compileall.compile_dir(d, quiet=2, workers=0) for d in sys.argv[1:]]' $(VENV)/lib src
+	$(BIN)/python -c 'import compileall, sys; compileall.compile_dir(sys.argv[1], quiet=2, workers=0)' $(VENV)/lib
 	$(BIN)/gsrealblur build-native
 	@touch $(STAMP)
 
